@@ -1,0 +1,423 @@
+"""The hoisting task over N simulations at once: actuation, physics, task state, outcome, channel.
+
+``HoistCore`` is the one implementation behind both :class:`swingrl.sim.env.HoistEnv` (N = 1) and
+:class:`swingrl.sim.vector.HoistVectorEnv`. Physics runs in a ``mujoco.batch.Batch``: each simulation has
+its own compiled model (cable length, masses and damping differ per episode) and one ``rollout`` call
+advances all of them by a control period on a C++ thread pool, recording the pin-contact sensors in every
+substep. Everything else is vectorised NumPy over the N simulations; per-episode randomness was drawn by
+the scenario at reset, so a step never touches a random generator.
+
+One control step (0.1 s) for simulation i:
+  1. the velocity command is clipped to the limits and queued (one period of actuation latency);
+  2. the command leaving the queue is rate-limited (acceleration limits) and written to the servos;
+  3. wind for this step is written to the model; physics advances ``substeps`` substeps;
+  4. the true 15-D task state, seating, premature contact and failure conditions are evaluated;
+  5. the camera channel captures frame t and delivers the newest received frame and its age (eq. 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from swingrl import spaces
+from swingrl.levels import Level
+from swingrl.sim.channel import newest_received
+from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
+from swingrl.sim.scenario import Scenario
+
+FAILURES = ("timeout", "resting_on_pin", "excessive_tilt", "workspace_exit", "simulator_unstable")
+
+
+@dataclass(frozen=True)
+class ActuationLimits:
+    """End-effector limits. Commands beyond the velocity limits are clipped, not rejected."""
+
+    max_speed_xy: float = 0.30  # m/s per horizontal axis
+    max_speed_z: float = 0.15  # m/s
+    max_accel_xy: float = 1.0  # m/s^2 per horizontal axis
+    max_accel_z: float = 0.5  # m/s^2
+    latency_steps: int = 1  # control periods between a command and its execution
+
+    @property
+    def max_speed(self) -> np.ndarray:
+        return np.array([self.max_speed_xy, self.max_speed_xy, self.max_speed_z])
+
+    @property
+    def max_accel(self) -> np.ndarray:
+        return np.array([self.max_accel_xy, self.max_accel_xy, self.max_accel_z])
+
+
+@dataclass(frozen=True)
+class OutcomeConfig:
+    """Seating and failure thresholds."""
+
+    seat_height_tolerance: float = 0.004  # m, payload within this of its seated height …
+    seat_max_tilt: float = 0.05  # rad, … and this level
+    entry_depth: float = 0.001  # m, a pin has entered once its top is this far inside the socket mouth
+    entry_tolerance: float = 0.001  # m, slack on "within clearance" for contact penetration
+    rest_on_pin_steps: int = 10  # control steps of unentered pin contact that count as resting on a pin
+    max_tilt: float = 0.35  # rad (20°)
+    workspace_radius: float = 0.60  # m, payload or end-effector farther than this from the target
+    min_cable_height: float = 0.5  # fraction of L; end-effector closer above the payload top means slack cables
+    max_speed: float = 20.0  # m/s, any generalised velocity beyond this is a simulator blow-up
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Bounded shaping (swing, alignment) and terminal terms; no success bonus after premature contact."""
+
+    alignment: float = 0.05  # max reward per step for payload xy error 0 (linear to 0 at alignment_scale)
+    alignment_scale: float = 0.05  # m
+    swing: float = 0.05  # max penalty per step for swing angle >= swing_scale
+    swing_scale: float = 0.0873  # rad (5°)
+    success: float = 10.0  # strict success
+    failure: float = -5.0  # any failure but timeout
+    timeout: float = -5.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    control_dt: float = 0.1  # s, 10 Hz
+    episode_steps: int = 300  # 30 s timeout
+    physics: PhysicsOptions = field(default_factory=PhysicsOptions)
+    limits: ActuationLimits = field(default_factory=ActuationLimits)
+    outcome: OutcomeConfig = field(default_factory=OutcomeConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    @property
+    def substeps(self) -> int:
+        n = int(round(self.control_dt / self.physics.timestep))
+        if n < 1 or abs(n * self.physics.timestep - self.control_dt) > 1e-9:
+            raise ValueError(f"control_dt {self.control_dt} is not a multiple of timestep {self.physics.timestep}")
+        return n
+
+
+def _quat_tilt_yaw(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tilt (angle of body z from world z) and yaw of (N, 4) wxyz quaternions."""
+    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
+    zz = 1.0 - 2.0 * (x * x + y * y)  # R[2, 2]
+    tilt = np.arccos(np.clip(zz, -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return tilt, yaw
+
+
+class HoistCore:
+    """N hoisting simulations of one level structure (same cable link count)."""
+
+    def __init__(self, num_sims: int, config: EnvConfig = EnvConfig(), nthread: int = 1):
+        if num_sims < 1:
+            raise ValueError(f"num_sims must be >= 1, got {num_sims}")
+        self.n = int(num_sims)
+        self.config = config
+        self.nthread = int(nthread)
+        self.substeps = config.substeps
+        self.horizon = config.episode_steps
+        self.batch: mujoco.batch.Batch | None = None
+        self.models: list[mujoco.MjModel | None] = [None] * self.n
+        self.scenarios: list[Scenario | None] = [None] * self.n
+        self._structure: tuple | None = None
+        n, T = self.n, self.horizon
+        self.t = np.zeros(n, dtype=np.int64)
+        self.delay = np.zeros(n, dtype=np.int64)
+        self.capture = np.zeros(n, dtype=np.int64)
+        self.frames = np.zeros((n, T + 1, spaces.STATE_DIM))  # captured camera frames (with noise)
+        self.lost = np.zeros((n, T + 1), dtype=bool)
+        self.noise = np.zeros((n, T + 1, spaces.STATE_DIM))
+        self.wind = np.zeros((n, T + 1, 2))
+        self.cable_length = np.zeros(n)
+        self.payload_mass = np.zeros(n)
+        self.clearance = np.zeros(n)
+        self.ee_origin = np.zeros((n, 3))  # end-effector body position at zero slide displacement
+        lat = config.limits.latency_steps
+        self.queue = np.zeros((n, max(lat, 0), 3))
+        self.v_cmd = np.zeros((n, 3))
+        self.state = np.zeros((n, spaces.STATE_DIM))
+        self.premature_contact = np.zeros(n, dtype=bool)
+        self.rest_count = np.zeros(n, dtype=np.int64)
+        self.done = np.ones(n, dtype=bool)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, ids, scenarios: list[Scenario]) -> None:
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        for i, scen in zip(ids, scenarios):
+            model = build_model(scen.physical, self.config.physics)
+            self._check_structure(model, scen.level)
+            self.models[i], self.scenarios[i] = model, scen
+        if self.batch is None:
+            self.batch = mujoco.batch.Batch(self.models[ids[0]], nsim=self.n, nthread=self.nthread)
+            self._bind()
+        self.batch.set_models([m if m is not None else self.models[ids[0]] for m in self.models])
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        for i, scen in zip(ids, scenarios):
+            qpos, qvel, act, ee_origin = _initial_state(self.models[i], scen, self._adr)
+            self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act
+            self._ctrl[i] = 0.0
+            self.ee_origin[i] = ee_origin
+            self.delay[i] = scen.channel.delay
+            self.lost[i] = scen.channel_draws.lost
+            self.noise[i] = scen.channel_draws.noise
+            self.wind[i] = scen.wind_xy
+            self.cable_length[i] = scen.physical.cable_length
+            self.payload_mass[i] = scen.physical.payload_mass
+            self.clearance[i] = scen.physical.clearance
+        self.t[ids] = 0
+        self.capture[ids] = 0
+        self.queue[ids] = 0.0
+        self.v_cmd[ids] = 0.0
+        self.premature_contact[ids] = False
+        self.rest_count[ids] = 0
+        self.done[ids] = False
+        self.state[ids] = self._task_state(ids)
+        self.frames[ids] = 0.0
+        self.frames[ids, 0] = self.state[ids] + self.noise[ids, 0]
+
+    def _check_structure(self, model: mujoco.MjModel, level: Level) -> None:
+        structure = (model.nq, model.nv, model.na, model.nsensordata, model.ngeom, model.nbody)
+        if self._structure is None:
+            self._structure = structure
+            self._adr = _Addresses(model)
+        elif structure != self._structure:
+            raise ValueError(
+                f"level {level.name} has a different model structure from the other simulations in this batch "
+                f"(cable links differ); use one HoistCore per cable-link count")
+
+    def _bind(self) -> None:
+        b = self.batch
+        self._qpos, self._qvel, self._act, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("act"), b.bind("ctrl")
+        self._time = b.bind("time")
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray, ids=None) -> dict:
+        """Advance the simulations ``ids`` (default: all not done) by one control step; returns per-id results."""
+        cfg = self.config
+        ids = np.flatnonzero(~self.done) if ids is None else np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        actions = validate_actions(actions, len(ids))
+        if np.any(self.done[ids]):
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        lim = cfg.limits
+        commanded = np.clip(actions, -lim.max_speed, lim.max_speed)
+        if lim.latency_steps > 0:
+            applied = self.queue[ids, 0].copy()
+            self.queue[ids, :-1] = self.queue[ids, 1:]
+            self.queue[ids, -1] = commanded
+        else:
+            applied = commanded
+        dv = np.clip(applied - self.v_cmd[ids], -lim.max_accel * cfg.control_dt, lim.max_accel * cfg.control_dt)
+        self.v_cmd[ids] += dv
+        self._ctrl[ids] = self.v_cmd[ids]
+        for i in ids:
+            self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]
+
+        time_before = self._time[ids].copy()
+        try:
+            sensordata = self.batch.rollout(self.substeps, record=("sensordata",), ids=ids)["sensordata"]
+            errored = np.zeros(len(ids), dtype=bool)
+        except mujoco.batch.SimulationError as err:  # MuJoCo raised in some simulations: those are unstable
+            sensordata = np.zeros((len(ids), self.substeps, self._adr.nsensordata))
+            errored = np.isin(ids, np.asarray(err.ids))
+        # A simulation whose warning counters rise (e.g. a bad acceleration) stops stepping inside the rollout.
+        elapsed = self._time[ids] - time_before
+        self.t[ids] += 1
+        return self._evaluate(ids, sensordata, elapsed, errored)
+
+    def _evaluate(self, ids, sensordata, elapsed, errored) -> dict:
+        cfg, oc = self.config, self.config.outcome
+        n_ids = len(ids)
+        qpos, qvel = self._qpos[ids], self._qvel[ids]
+        advanced = np.abs(elapsed - self.substeps * cfg.physics.timestep) < 1e-6
+        finite = np.isfinite(qpos).all(axis=1) & np.isfinite(qvel).all(axis=1) & np.isfinite(sensordata).all(axis=(1, 2))
+        unstable = errored | ~finite | ~advanced | (np.abs(np.where(np.isfinite(qvel), qvel, 0)).max(axis=1) > oc.max_speed)
+        new_state = self._task_state(ids)
+        state = np.where(unstable[:, None], self.state[ids], new_state)  # keep the last good state on blow-up
+        self.state[ids] = state
+
+        # Pins: contact and entry, in every substep.
+        a = self._adr
+        contact = sensordata[:, :, a.contact] > 0  # (n, K, 4)
+        rel = sensordata[:, :, a.socket_rel].reshape(n_ids, self.substeps, 4, 3)
+        within = np.all(np.abs(rel[..., :2]) <= (self.clearance[ids, None, None, None] + oc.entry_tolerance), axis=-1)
+        entered = (rel[..., 2] < -oc.entry_depth) & within
+        premature_now = np.any(contact & ~entered, axis=(1, 2)) & ~unstable
+        self.premature_contact[ids] |= premature_now
+        on_pin = np.any(contact[:, -1] & ~entered[:, -1], axis=1)
+        self.rest_count[ids] = np.where(on_pin, self.rest_count[ids] + 1, 0)
+
+        tilt = state[:, spaces.TILT][:, 0]
+        dz = state[:, spaces.HEIGHT_ERROR][:, 0]
+        seated = (dz <= oc.seat_height_tolerance) & np.all(entered[:, -1], axis=1) & (tilt <= oc.seat_max_tilt) & ~unstable
+
+        payload_xy = state[:, spaces.PAYLOAD_OFFSET]
+        ee_xy = state[:, spaces.EE_OFFSET]
+        ee_above_top = self._ee_pos(ids)[:, 2] - 0.5 * a.ee_thickness - (self._payload_pos(ids)[:, 2] + a.half_height)
+        out_of_workspace = ((np.linalg.norm(payload_xy, axis=1) > oc.workspace_radius)
+                            | (np.linalg.norm(ee_xy, axis=1) > oc.workspace_radius)
+                            | (ee_above_top < oc.min_cable_height * self.cable_length[ids]))
+        failure = np.full(n_ids, None, dtype=object)
+        timeout = (self.t[ids] >= self.horizon) & ~seated
+        failure[timeout] = "timeout"
+        failure[self.rest_count[ids] >= oc.rest_on_pin_steps] = "resting_on_pin"
+        failure[out_of_workspace & ~seated] = "workspace_exit"
+        failure[(tilt > oc.max_tilt) & ~seated] = "excessive_tilt"
+        failure[unstable] = "simulator_unstable"
+        failed = np.array([f is not None for f in failure])
+        terminated = seated | (failed & (failure != "timeout"))
+        truncated = failed & (failure == "timeout")
+        self.done[ids] = terminated | truncated
+
+        # Camera channel: capture frame t, deliver the newest received one.
+        t = self.t[ids]
+        self.frames[ids, t] = state + self.noise[ids, t]
+        arriving = t - self.delay[ids]
+        lost_at_arrival = self.lost[ids, np.maximum(arriving, 0)]
+        self.capture[ids] = newest_received(t, self.delay[ids], lost_at_arrival, self.capture[ids])
+
+        r, r_dot = spaces.swing_offset_and_rate(state)
+        length = self.cable_length[ids]
+        theta = np.arcsin(np.clip(np.linalg.norm(r, axis=1) / length, 0.0, 1.0))
+        mass = self.payload_mass[ids]
+        energy = 0.5 * mass * np.sum(r_dot**2, axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
+
+        rw = cfg.reward
+        align = rw.alignment * (1.0 - np.minimum(np.linalg.norm(payload_xy, axis=1) / rw.alignment_scale, 1.0))
+        swing = rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
+        reward = align - swing
+        reward += np.where(seated & ~self.premature_contact[ids], rw.success, 0.0)
+        reward += np.where(failed & (failure != "timeout"), rw.failure, 0.0)
+        reward += np.where(truncated, rw.timeout, 0.0)
+        return dict(
+            ids=ids, state=state, swing_angle=theta, swing_energy=energy, reward=reward,
+            terminated=terminated, truncated=truncated, seated=seated, failure=failure,
+            success_broad=seated, success_strict=seated & ~self.premature_contact[ids],
+        )
+
+    # ------------------------------------------------------------------ observations
+    def observation(self, ids) -> dict:
+        """What a controller sees: proprioception now, the newest received camera frame, its age, ξ."""
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        t = self.t[ids]
+        wind = self.wind[ids, np.minimum(t, self.horizon)]
+        return {
+            "proprio": self.state[ids][:, spaces.PROPRIO].astype(np.float64),
+            "packet": self.frames[ids, self.capture[ids]].astype(np.float64),
+            "observation_age": (t - self.capture[ids]).astype(np.float64)[:, None],
+            "capture_step": self.capture[ids].astype(np.float64)[:, None],
+            "context": np.column_stack([self.cable_length[ids], self.payload_mass[ids], wind]),
+        }
+
+    # ------------------------------------------------------------------ state extraction
+    def _payload_pos(self, ids) -> np.ndarray:
+        return self._qpos[ids][:, self._adr.payload_qpos : self._adr.payload_qpos + 3]
+
+    def _ee_pos(self, ids) -> np.ndarray:
+        return self.ee_origin[ids] + self._qpos[ids][:, self._adr.ee_qpos]
+
+    def _task_state(self, ids) -> np.ndarray:
+        a = self._adr
+        qpos, qvel = self._qpos[ids], self._qvel[ids]
+        p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
+        quat = qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7]
+        v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
+        p_ee = self.ee_origin[ids] + qpos[:, a.ee_qpos]
+        v_ee = qvel[:, a.ee_qvel]
+        tilt, yaw = _quat_tilt_yaw(quat)
+        s = np.empty((len(ids), spaces.STATE_DIM))
+        s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
+        s[:, spaces.SWING_RATE] = v_pl[:, :2] - v_ee[:, :2]
+        s[:, spaces.HEIGHT_ERROR] = (p_pl[:, 2] - a.half_height)[:, None]
+        s[:, spaces.PAYLOAD_VZ] = v_pl[:, 2:3]
+        s[:, spaces.PAYLOAD_OFFSET] = p_pl[:, :2]
+        s[:, spaces.TILT] = tilt[:, None]
+        s[:, spaces.YAW] = yaw[:, None]
+        s[:, spaces.EE_OFFSET] = p_ee[:, :2]
+        s[:, spaces.EE_VELOCITY] = v_ee
+        return s
+
+    # ------------------------------------------------------------------ rendering support
+    def mj_data(self, i: int, data: mujoco.MjData | None = None) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """Simulation i as (model, data) with kinematics computed, e.g. for rendering."""
+        model = self.models[i]
+        data = self.batch.get_data(int(i), data)
+        mujoco.mj_forward(model, data)
+        return model, data
+
+
+def validate_actions(actions, n: int) -> np.ndarray:
+    """(n, 3) float array of velocity commands; NaN/inf or a wrong shape is a ValueError naming the problem."""
+    try:
+        a = np.asarray(actions, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"action must be numeric end-effector velocities (m/s): {err}") from None
+    if a.shape == (3,) and n == 1:
+        a = a[None]
+    if a.shape != (n, 3):
+        raise ValueError(f"action must have shape {(3,) if n == 1 else (n, 3)} (end-effector velocity vx, vy, vz "
+                         f"in m/s), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"action contains a non-finite value ({a[tuple(bad)]}) at index {tuple(int(b) for b in bad)}")
+    return a
+
+
+class _Addresses:
+    """qpos/qvel/sensor addresses, resolved once per model structure (they do not depend on parameters)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        free = model.joint("payload_free")
+        self.payload_qpos, self.payload_qvel = int(free.qposadr[0]), int(free.dofadr[0])
+        self.ee_qpos = np.array([int(model.joint(f"ee_{a}").qposadr[0]) for a in "xyz"])
+        self.ee_qvel = np.array([int(model.joint(f"ee_{a}").dofadr[0]) for a in "xyz"])
+        self.ee_act = np.array([int(model.actuator(f"ee_v{a}").actadr[0]) for a in "xyz"])
+        self.contact = np.array([int(model.sensor(f"pin{k}_contact").adr[0]) for k in range(4)])
+        self.socket_rel = np.concatenate(
+            [np.arange(3) + int(model.sensor(f"socket{k}_rel").adr[0]) for k in range(4)])
+        self.nsensordata = model.nsensordata
+        block = model.geom("payload_block")  # its top face is the payload top, at +half_height
+        self.half_height = float(block.pos[2] + block.size[2])
+        self.ee_thickness = float(2.0 * model.geom("ee_plate").size[2])
+        self.first_hinges = [(int(model.joint(f"cable{c}_j0a").qposadr[0]), int(model.joint(f"cable{c}_j0b").qposadr[0]),
+                              int(model.joint(f"cable{c}_j0a").dofadr[0]), int(model.joint(f"cable{c}_j0b").dofadr[0]))
+                             for c in range(4)]
+
+
+def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses):
+    """qpos, qvel, act for the scenario's start: offset end-effector, swung and moving payload, straight cables."""
+    data = mujoco.MjData(model)
+    start = scen.start
+    ee_origin = model.body("end_effector").pos.copy()
+    qpos = model.qpos0.copy()
+    qpos[adr.ee_qpos] = [start.ee_offset[0], start.ee_offset[1], 0.0]
+    # Top hinges rotate every cable by the swing angle towards tilt_direction (rotation Rx(qa)·Ry(qb)).
+    alpha, phi = start.swing_tilt, start.tilt_direction
+    qb = -np.arcsin(np.sin(alpha) * np.cos(phi))
+    qa = np.arctan2(np.sin(alpha) * np.sin(phi), np.cos(alpha))
+    for ja, jb, _, _ in adr.first_hinges:
+        qpos[ja], qpos[jb] = qa, qb
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    tip = data.site("cable0_tip").xpos.copy()
+    anchor_local = model.site("payload_anchor0").pos.copy()
+    qpos[adr.payload_qpos : adr.payload_qpos + 3] = tip - anchor_local
+    qpos[adr.payload_qpos + 3 : adr.payload_qpos + 7] = [1.0, 0.0, 0.0, 0.0]
+
+    # Initial swing velocity: top-hinge rates whose tip velocity has the requested horizontal part.
+    qvel = np.zeros(model.nv)
+    v_target = np.asarray(start.swing_velocity, dtype=float)
+    if np.any(v_target != 0.0):
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        jacp = np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, data, jacp, None, model.site("cable0_tip").id)
+        ja, jb, da, db = adr.first_hinges[0]
+        j2 = jacp[:, [da, db]]
+        rates = np.linalg.lstsq(j2[:2], v_target, rcond=None)[0]
+        for _, _, da_c, db_c in adr.first_hinges:
+            qvel[da_c], qvel[db_c] = rates
+        qvel[adr.payload_qvel : adr.payload_qvel + 3] = j2 @ rates
+    act = np.zeros(model.na)
+    act[adr.ee_act] = qpos[adr.ee_qpos]
+    return qpos, qvel, act, ee_origin

@@ -1,0 +1,137 @@
+"""HoistEnv: one hoisting episode as a ``gymnasium.Env`` (a thin wrapper over :class:`HoistCore` with N = 1).
+
+Observation (a ``Dict``; what a real controller has):
+  ``proprio`` (5)          end-effector offset from the target (x, y) and velocity (x, y, z), now
+  ``packet`` (15)          the newest received camera frame: the task state at its capture step, with noise
+  ``observation_age`` (1)  τ_t, control steps since that frame was captured (eq. 1)
+  ``capture_step`` (1)     c_t = t - τ_t
+  ``context`` (4)          ξ = [L_eff, m, w_x, w_y] (known in simulation, measured on the rig)
+Action: end-effector Cartesian velocity command (m/s), clipped to ``ActuationLimits``; NaN/inf or a wrong
+shape raises ``ValueError``. ``info`` carries the privileged true ``state`` (15-D), ``swing_angle`` (rad),
+``swing_energy`` (J), ``observation_age``; at episode end also ``success_broad``, ``success_strict`` and
+``failure`` (None or one of ``core.FAILURES``).
+
+``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
+of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index from the env's generator.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces as gym_spaces
+
+from swingrl import spaces
+from swingrl.levels import Level, get_level
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.core import EnvConfig, HoistCore
+
+FRESH_EPISODE_BASE = 1_000_000  # fresh episodes never collide with the paired benchmark set
+
+
+def observation_space() -> gym_spaces.Dict:
+    inf = np.inf
+    return gym_spaces.Dict({
+        "proprio": gym_spaces.Box(-inf, inf, (spaces.PROPRIO_DIM,), np.float64),
+        "packet": gym_spaces.Box(-inf, inf, (spaces.STATE_DIM,), np.float64),
+        "observation_age": gym_spaces.Box(0.0, inf, (1,), np.float64),
+        "capture_step": gym_spaces.Box(0.0, inf, (1,), np.float64),
+        "context": gym_spaces.Box(-inf, inf, (spaces.CONTEXT_DIM,), np.float64),
+    })
+
+
+def action_space(config: EnvConfig) -> gym_spaces.Box:
+    v = config.limits.max_speed
+    return gym_spaces.Box(-v, v, (3,), np.float64)
+
+
+class HoistEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, level: str | Level = "L0", config: EnvConfig | None = None, render_mode: str | None = None,
+                 render_size: tuple[int, int] = (240, 320)):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.level = get_level(level)
+        self.config = config or EnvConfig()
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.observation_space = observation_space()
+        self.action_space = action_space(self.config)
+        self.core = HoistCore(1, self.config)
+        self.benchmark_seed = scenario_lib.BENCHMARK_SEED
+        self.scenario: scenario_lib.Scenario | None = None
+        self._renderer = None
+        self._render_data = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if seed is not None:
+            self.benchmark_seed = int(seed)
+        if "episode" in options:
+            episode = int(options.pop("episode"))
+        else:
+            episode = FRESH_EPISODE_BASE + int(self.np_random.integers(2**31))
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episode'")
+        self.scenario = scenario_lib.sample(self.level, episode, self.benchmark_seed,
+                                            horizon=self.config.episode_steps, control_dt=self.config.control_dt)
+        self.core.reset([0], [self.scenario])
+        self._info_base = {"episode": episode, "seed": self.benchmark_seed}
+        return self._obs(), self._info(None)
+
+    def step(self, action):
+        if self.scenario is None:
+            raise RuntimeError("call reset() before step()")
+        if self.core.done[0]:
+            raise RuntimeError("the episode has ended; call reset() before step()")
+        out = self.core.step(action, ids=[0])
+        terminated, truncated = bool(out["terminated"][0]), bool(out["truncated"][0])
+        info = self._info(out)
+        if terminated or truncated:
+            info.update(success_broad=bool(out["success_broad"][0]), success_strict=bool(out["success_strict"][0]),
+                        failure=out["failure"][0])
+        return self._obs(), float(out["reward"][0]), terminated, truncated, info
+
+    def _obs(self) -> dict:
+        return {k: v[0] for k, v in self.core.observation([0]).items()}
+
+    def _info(self, out: dict | None) -> dict:
+        core = self.core
+        state = core.state[0].copy()
+        if out is None:
+            r = state[spaces.SWING_OFFSET]
+            length = core.cable_length[0]
+            theta = float(np.arcsin(min(np.linalg.norm(r) / length, 1.0)))
+            m = core.payload_mass[0]
+            energy = float(0.5 * m * np.sum(state[spaces.SWING_RATE] ** 2) + m * 9.81 * length * (1 - np.cos(theta)))
+        else:
+            theta, energy = float(out["swing_angle"][0]), float(out["swing_energy"][0])
+        return dict(self._info_base, state=state, swing_angle=theta, swing_energy=energy,
+                    observation_age=int(core.t[0] - core.capture[0]), step=int(core.t[0]),
+                    premature_contact=bool(core.premature_contact[0]))
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import mujoco
+
+        if self.scenario is None:
+            raise RuntimeError("call reset() before render()")
+        model, data = self.core.models[0], None
+        if self._renderer is None or self._renderer_model is not model:
+            if self._renderer is not None:
+                self._renderer.close()
+            h, w = self.render_size
+            self._renderer = mujoco.Renderer(model, height=h, width=w)
+            self._renderer_model = model
+            self._render_data = mujoco.MjData(model)
+        model, data = self.core.mj_data(0, self._render_data)
+        self._renderer.update_scene(data, camera="side")
+        return self._renderer.render().copy()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,254 @@
+"""The hoisting rig as a MuJoCo model, built with ``mujoco.MjSpec``.
+
+World frame: z up, the target at the origin. Four upright rebar pins stand on the floor at
+``(±pin_spacing/2, ±pin_spacing/2)``. The payload is a rigid 200×200×355 mm block whose lower
+``socket_depth`` is a plate with four square through-sockets; seated, its underside rests on the floor and
+each pin stands inside its socket. Four cables hang from the corners of an end-effector plate to the
+payload's top corners. Each cable is a chain of capsule links with two bending hinges per joint (twist is
+irrelevant for a thin cable); the chain tip is tied to the payload by a ``connect`` equality, which closes
+the four loops. The cables are parallel at rest, so the payload swings as a translating pendulum of the cable
+length — the analytic reference in the physics tests.
+
+The end-effector has three slide joints driven by ``intvelocity`` actuators: ``ctrl`` is the commanded
+Cartesian velocity (m/s) and the actuator servos the joint to its integral. The limits, latency and
+acceleration bounds live in :mod:`swingrl.sim.env`; anything that can produce a velocity command (a robot
+arm's Cartesian controller later) drives the same three inputs.
+
+Wind is MuJoCo's inertia-box fluid model: with ``density`` set and ``viscosity`` zero every body feels a
+quadratic drag ``½ ρ A_i |v_i - w_i| (v_i - w_i)`` per axis of its equivalent inertia box, relative to
+``opt.wind``. The payload's inertia is that of a uniform box, so its drag areas are its true faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+GRAVITY = 9.81  # m/s^2
+AIR_DENSITY = 1.204  # kg/m^3, 20 °C
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Fixed rig geometry (SI). Pin height and socket depth are our choice; the paper does not state them."""
+
+    payload_size: tuple[float, float, float] = (0.200, 0.200, 0.355)  # x, y, z extents
+    pin_radius: float = 0.005  # φ10 mm rebar
+    pin_height: float = 0.050  # pins stand 50 mm proud of the floor
+    socket_depth: float = 0.060  # sockets are 60 mm deep, so a seated payload rests on the floor, not the pins
+    pin_spacing: float = 0.120  # pins (and sockets) sit at (±60 mm, ±60 mm)
+    anchor_inset: float = 0.010  # cable anchors sit 10 mm in from the payload's top corners
+    ee_size: tuple[float, float, float] = (0.240, 0.240, 0.020)  # end-effector plate
+    cable_radius: float = 0.002  # visual / inertia only; cables do not collide
+    start_height: float = 0.200  # payload starts 200 mm above its seated pose
+
+    @property
+    def half_height(self) -> float:
+        return 0.5 * self.payload_size[2]
+
+    @property
+    def anchor_xy(self) -> np.ndarray:
+        """(4, 2) cable anchor offsets, identical on the end-effector and on the payload top."""
+        hx = 0.5 * self.payload_size[0] - self.anchor_inset
+        hy = 0.5 * self.payload_size[1] - self.anchor_inset
+        return np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+
+    @property
+    def pin_xy(self) -> np.ndarray:
+        """(4, 2) pin positions in the world (= socket centres in the payload frame)."""
+        h = 0.5 * self.pin_spacing
+        return np.array([[h, h], [-h, h], [-h, -h], [h, -h]])
+
+    def seated_center_z(self) -> float:
+        return self.half_height
+
+    def hanging_ee_z(self, payload_center_z: float, cable_length: float) -> float:
+        """End-effector height that holds the payload centre at ``payload_center_z`` on straight cables."""
+        return payload_center_z + self.half_height + cable_length + 0.5 * self.ee_size[2]
+
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """Integrator settings, chosen by ``benchmarks/sim_speed.py`` (see README, "Physics settings")."""
+
+    timestep: float = 0.004  # s
+    solver: str = "PGS"  # mjtSolver name without prefix: PGS, CG or Newton
+    iterations: int = 30
+    ls_iterations: int = 10
+    integrator: str = "Euler"
+    cone: str = "pyramidal"
+    equality_timeconst: float = 0.008  # s; loop closure time constant (>= 2 timesteps)
+    equality_impedance: float = 0.999  # near-rigid loop closure so the cables do not stretch visibly
+    contact_timeconst: float = 0.008  # s
+
+
+@dataclass(frozen=True)
+class PhysicalParams:
+    """Per-episode physical parameters (drawn by the scenario, fixed within an episode)."""
+
+    cable_length: float = 0.50  # m
+    payload_mass: float = 6.15  # kg
+    cable_links: int = 4
+    clearance: float = 0.015  # m, socket half-width minus pin radius
+    damping_scale: float = 1.0  # multiplies CABLE_JOINT_DAMPING
+    link_mass_scale: float = 1.0  # multiplies CABLE_MASS / cable_links
+    stiff_cable: bool = False
+    geometry: Geometry = field(default_factory=Geometry)
+
+
+CABLE_MASS = 0.05  # kg per cable (wire rope plus fittings)
+CABLE_JOINT_DAMPING = 0.02  # N·m·s/rad per bending hinge
+CABLE_JOINT_ARMATURE = 1e-4  # kg·m^2; regularises the light links' fast bending modes
+STIFF_CABLE_STIFFNESS = 5.0  # N·m/rad bending springs of the L0 "stiff" chain (not on the anchor hinge)
+EE_MASS = 2.0  # kg, gravity-compensated
+EE_SERVO_KP = 5.0e4  # N/m, intvelocity position servo (static sag under a 7 kg payload ≈ 1.4 mm)
+EE_TRAVEL = 1.5  # m, actuator activation range about the nominal pose
+PAYLOAD_FRICTION = 0.6
+
+
+def _socket_plate_boxes(geom: Geometry, clearance: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Boxes (centre xy, half-size xy) tiling the payload underside minus four square sockets.
+
+    Grid cuts at the socket edges split the footprint into 5×5 cells; the four socket cells stay empty and
+    the others merge into three full-width strips and six short ones.
+    """
+    w = geom.pin_radius + clearance  # socket half-width
+    h = 0.5 * geom.pin_spacing
+    hx, hy = 0.5 * geom.payload_size[0], 0.5 * geom.payload_size[1]
+    xs = np.array([-hx, -h - w, -h + w, h - w, h + w, hx])
+    ys = np.array([-hy, -h - w, -h + w, h - w, h + w, hy])
+    boxes = []
+    for j in range(5):
+        y0, y1 = ys[j], ys[j + 1]
+        if j in (0, 2, 4):  # strip without sockets
+            boxes.append((np.array([0.0, 0.5 * (y0 + y1)]), np.array([hx, 0.5 * (y1 - y0)])))
+        else:  # strip crossing two sockets: cells 0, 2, 4
+            for i in (0, 2, 4):
+                x0, x1 = xs[i], xs[i + 1]
+                boxes.append((np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]), np.array([0.5 * (x1 - x0), 0.5 * (y1 - y0)])))
+    return boxes
+
+
+def _box_inertia(mass: float, size: tuple[float, float, float]) -> list[float]:
+    x, y, z = size
+    return [mass * (y * y + z * z) / 12.0, mass * (x * x + z * z) / 12.0, mass * (x * x + y * y) / 12.0]
+
+
+def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjSpec:
+    """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0."""
+    if params.cable_links < 1:
+        raise ValueError(f"cable_links must be >= 1, got {params.cable_links}")
+    if not (0.05 <= params.cable_length <= 5.0):
+        raise ValueError(f"cable_length {params.cable_length} m is outside the supported 0.05–5 m")
+    if params.payload_mass <= 0:
+        raise ValueError(f"payload_mass must be positive, got {params.payload_mass}")
+    g = params.geometry
+    spec = mujoco.MjSpec()
+    spec.modelname = "swingrl_hoist"
+    opt = spec.option
+    opt.timestep = options.timestep
+    opt.solver = getattr(mujoco.mjtSolver, f"mjSOL_{options.solver.upper()}")
+    opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{options.integrator.upper()}")
+    opt.cone = getattr(mujoco.mjtCone, f"mjCONE_{options.cone.upper()}")
+    opt.iterations = options.iterations
+    opt.ls_iterations = options.ls_iterations
+    opt.gravity = [0.0, 0.0, -GRAVITY]
+    opt.density = AIR_DENSITY
+    opt.viscosity = 0.0
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    contact_solref = [options.contact_timeconst, 1.0]
+
+    world = spec.worldbody
+    world.add_light(pos=[0.5, -0.8, 2.5], dir=[-0.3, 0.5, -1.0], diffuse=[0.8, 0.8, 0.8])
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05],
+                   rgba=[0.55, 0.58, 0.62, 1.0], friction=[PAYLOAD_FRICTION, 0.005, 0.0001], solref=contact_solref)
+    for k, (x, y) in enumerate(g.pin_xy):
+        world.add_geom(name=f"pin{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                       size=[g.pin_radius, 0.5 * g.pin_height, 0.0], pos=[x, y, 0.5 * g.pin_height],
+                       rgba=[0.45, 0.25, 0.15, 1.0], solref=contact_solref)
+        world.add_site(name=f"pin{k}_top", pos=[x, y, g.pin_height], size=[0.002, 0, 0])
+
+    # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
+    payload_z0 = g.seated_center_z() + g.start_height
+    ee_z0 = g.hanging_ee_z(payload_z0, params.cable_length)
+
+    ee = world.add_body(name="end_effector", pos=[0.0, 0.0, ee_z0], gravcomp=1.0)
+    ee.explicitinertial = True
+    ee.mass = EE_MASS
+    ee.inertia = _box_inertia(EE_MASS, g.ee_size)
+    ee.add_geom(name="ee_plate", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.5 * s for s in g.ee_size],
+                contype=0, conaffinity=0, rgba=[0.2, 0.7, 0.3, 1.0], mass=0.0)
+    for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1])):
+        ee.add_joint(name=f"ee_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+        act = spec.add_actuator(name=f"ee_v{axis_name}", target=f"ee_{axis_name}",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_intvelocity(kp=EE_SERVO_KP, dampratio=1.0)
+        act.actlimited = True
+        act.actrange = [-EE_TRAVEL, EE_TRAVEL]
+    ee.add_site(name="ee_center", pos=[0, 0, 0], size=[0.003, 0, 0])
+
+    link_len = params.cable_length / params.cable_links
+    link_mass = CABLE_MASS * params.link_mass_scale / params.cable_links
+    damping = CABLE_JOINT_DAMPING * params.damping_scale
+    for c, (ax, ay) in enumerate(g.anchor_xy):
+        parent = ee
+        pos = [ax, ay, -0.5 * g.ee_size[2]]
+        for k in range(params.cable_links):
+            link = parent.add_body(name=f"cable{c}_link{k}", pos=pos)
+            for hinge, axis in (("a", [1, 0, 0]), ("b", [0, 1, 0])):
+                stiffness = STIFF_CABLE_STIFFNESS if (params.stiff_cable and k > 0) else 0.0
+                link.add_joint(name=f"cable{c}_j{k}{hinge}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
+                               damping=damping, armature=CABLE_JOINT_ARMATURE, stiffness=[stiffness, 0.0, 0.0])
+            link.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, -link_len],
+                          size=[g.cable_radius, 0, 0], mass=link_mass, contype=0, conaffinity=0,
+                          rgba=[0.15, 0.15, 0.15, 1.0])
+            parent, pos = link, [0.0, 0.0, -link_len]
+        parent.add_site(name=f"cable{c}_tip", pos=pos, size=[0.002, 0, 0])
+
+    payload = world.add_body(name="payload", pos=[0.0, 0.0, payload_z0])
+    payload.add_freejoint(name="payload_free")
+    payload.explicitinertial = True
+    payload.mass = params.payload_mass
+    payload.inertia = _box_inertia(params.payload_mass, g.payload_size)
+    hx, hy, hz = 0.5 * g.payload_size[0], 0.5 * g.payload_size[1], g.half_height
+    block_h = 0.5 * (g.payload_size[2] - g.socket_depth)
+    payload.add_geom(name="payload_block", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, block_h],
+                     pos=[0, 0, hz - block_h], mass=0.0, rgba=[0.75, 0.65, 0.35, 1.0],
+                     friction=[PAYLOAD_FRICTION, 0.005, 0.0001], solref=contact_solref)
+    plate_z = -hz + 0.5 * g.socket_depth
+    for i, (c, half) in enumerate(_socket_plate_boxes(g, params.clearance)):
+        payload.add_geom(name=f"payload_plate{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                         size=[half[0], half[1], 0.5 * g.socket_depth], pos=[c[0], c[1], plate_z], mass=0.0,
+                         rgba=[0.70, 0.60, 0.30, 1.0], friction=[PAYLOAD_FRICTION, 0.005, 0.0001],
+                         solref=contact_solref)
+    for k, (x, y) in enumerate(g.pin_xy):
+        payload.add_site(name=f"socket{k}_mouth", pos=[x, y, -hz], size=[0.002, 0, 0])
+    for c, (ax, ay) in enumerate(g.anchor_xy):
+        payload.add_site(name=f"payload_anchor{c}", pos=[ax, ay, hz], size=[0.002, 0, 0])
+        eq = spec.add_equality(name=f"cable{c}_tie", type=mujoco.mjtEq.mjEQ_CONNECT,
+                               objtype=mujoco.mjtObj.mjOBJ_SITE, name1=f"cable{c}_tip", name2=f"payload_anchor{c}")
+        eq.solref = [options.equality_timeconst, 1.0]
+        eq.solimp = [options.equality_impedance, options.equality_impedance, 0.001, 0.5, 2.0]
+    payload.add_site(name="payload_center", pos=[0, 0, 0], size=[0.003, 0, 0])
+
+    # Per-substep evidence for strict success: pin-payload contact and where each socket mouth is
+    # relative to its pin top. Recorded by the rollout in every substep (see env.PhysicsStepper).
+    for k in range(4):
+        spec.add_sensor(name=f"pin{k}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"pin{k}",
+                        reftype=mujoco.mjtObj.mjOBJ_BODY, refname="payload", intprm=[1, 0, 1])
+    for k in range(4):
+        spec.add_sensor(name=f"socket{k}_rel", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"socket{k}_mouth",
+                        reftype=mujoco.mjtObj.mjOBJ_SITE, refname=f"pin{k}_top")
+
+    world.add_camera(name="side", pos=[1.3, -1.3, 1.1], xyaxes=[0.707, 0.707, 0, -0.3, 0.3, 0.9])
+    return spec
+
+
+def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjModel:
+    return build_spec(params, options).compile()

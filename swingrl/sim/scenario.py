@@ -1,0 +1,105 @@
+"""(level, episode index, seed) → Scenario. All domain randomisation lives here.
+
+An episode is a pure function of its key: the generator is seeded from ``(seed, level number, episode)``
+and split into independent streams for physics, wind, start pose and channel, each of which makes a fixed
+number of uniform draws that are then scaled to the level's ranges. Two levels that differ only in, say, the
+wind band therefore share their cable lengths, masses, start poses and loss draws: ablations stay paired.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from swingrl.levels import Level, get_level
+from swingrl.sim.channel import ChannelParams, ChannelRealisation, realise
+from swingrl.sim.model import PhysicalParams
+from swingrl.sim.wind import WindParams, sample_wind, wind_series
+
+BENCHMARK_SEED = 0
+PAIRED_EPISODES = 256  # episodes 0 … 255 of each level are the fixed paired set
+
+
+@dataclass(frozen=True)
+class StartPose:
+    ee_offset: tuple[float, float]  # m, end-effector (and hanging payload) start relative to the target
+    swing_tilt: float  # rad, initial swing angle of the suspension
+    swing_velocity: tuple[float, float]  # m/s, initial horizontal payload velocity
+    tilt_direction: float  # rad, horizontal direction of the initial swing displacement
+
+
+@dataclass(frozen=True)
+class Scenario:
+    level: Level
+    episode: int
+    seed: int
+    physical: PhysicalParams
+    wind: WindParams
+    channel: ChannelParams
+    start: StartPose
+    wind_xy: np.ndarray  # (horizon + 1, 2) wind at each control step, m/s
+    channel_draws: ChannelRealisation
+
+    @property
+    def context(self) -> np.ndarray:
+        """ξ without wind: [L_eff, m]; the wind entries are read per step from ``wind_xy``."""
+        return np.array([self.physical.cable_length, self.physical.payload_mass])
+
+
+def _uniform(u: float, band: tuple[float, float]) -> float:
+    return float(band[0] + (band[1] - band[0]) * u)
+
+
+def level_number(level: Level) -> int:
+    """The integer that keys a level's episodes: 0–5 for L0–L5, a stable CRC of any other name."""
+    digits = level.name.lstrip("Ll")
+    return int(digits) if digits.isdigit() else zlib.crc32(level.name.encode()) % 100_000 + 1000
+
+
+def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon: int = 300,
+           control_dt: float = 0.1) -> Scenario:
+    """The scenario of episode ``episode`` of ``level`` under benchmark seed ``seed``."""
+    level = get_level(level)
+    if int(episode) < 0:
+        raise ValueError(f"episode index must be >= 0, got {episode}")
+    root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, level_number(level), int(episode)])
+    phys_rng, wind_rng, start_rng, channel_rng = (np.random.default_rng(s) for s in root.spawn(4))
+
+    u = phys_rng.random(4)
+    physical = PhysicalParams(
+        cable_length=_uniform(u[0], level.cable_length),
+        payload_mass=_uniform(u[1], level.payload_mass),
+        cable_links=level.cable_links,
+        clearance=level.clearance,
+        damping_scale=1.0 + level.damping_spread * (2.0 * u[2] - 1.0),
+        link_mass_scale=1.0 + level.link_mass_spread * (2.0 * u[3] - 1.0),
+        stiff_cable=level.stiff_cable,
+    )
+    wind = sample_wind(wind_rng, level.wind_speed, level.gusts)
+
+    s = start_rng.random(6)
+    offset_r = _uniform(s[0], level.start_offset)
+    offset_dir = 2.0 * np.pi * s[1]
+    speed = _uniform(s[2], level.start_speed)
+    speed_dir = 2.0 * np.pi * s[3]
+    start = StartPose(
+        ee_offset=(offset_r * np.cos(offset_dir), offset_r * np.sin(offset_dir)),
+        swing_tilt=_uniform(s[4], level.start_tilt),
+        swing_velocity=(speed * np.cos(speed_dir), speed * np.sin(speed_dir)),
+        tilt_direction=2.0 * np.pi * s[5],
+    )
+
+    c = channel_rng.random(2)
+    ch = level.channel
+    channel = ChannelParams(
+        noise=ch.noise,
+        delay=int(ch.delays[min(int(c[0] * len(ch.delays)), len(ch.delays) - 1)]),
+        loss_rate=_uniform(c[1], ch.loss_rate),
+        mean_burst_length=ch.mean_burst_length,
+    )
+    draws = realise(channel_rng, channel, horizon)
+    wind_xy = wind_series(wind, control_dt * np.arange(horizon + 1))
+    return Scenario(level=level, episode=int(episode), seed=int(seed), physical=physical, wind=wind,
+                    channel=channel, start=start, wind_xy=wind_xy, channel_draws=draws)

@@ -1,0 +1,73 @@
+"""The task-state and actor-observation layouts (paper Table II), defined once.
+
+The 15-D task state s_t (rows 1–5) and the 25-D actor observation o_t = [ŝ_t, a_base, a_res_prev, ξ]
+(rows 1–8) are flat float vectors; every consumer indexes them through the named slices below, never through
+bare integers. ``STATE_SCALE`` / ``OBS_SCALE`` are the fixed per-entry normalisation scales (SI units).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- 15-D task state --------------------------------------------------------------------------------------
+SWING_OFFSET = slice(0, 2)  # r = p_pl,xy - p_ee,xy (m)                        row 1, camera + proprioception
+SWING_RATE = slice(2, 4)  # ṙ (m/s)                                            row 1
+HEIGHT_ERROR = slice(4, 5)  # Δz = payload height above its seated pose (m)     row 2, camera
+PAYLOAD_VZ = slice(5, 6)  # ż_pl (m/s)                                          row 2
+PAYLOAD_OFFSET = slice(6, 8)  # p_pl,xy - p*_xy (m)                             row 3, camera
+TILT = slice(8, 9)  # angle between payload z-axis and world z (rad)             row 3
+YAW = slice(9, 10)  # payload yaw about world z (rad)                            row 3
+EE_OFFSET = slice(10, 12)  # p_ee,xy - p*_xy (m)                                row 4, proprioception
+EE_VELOCITY = slice(12, 15)  # v_ee,xy and ż_ee (m/s)                           row 5, proprioception
+STATE_DIM = 15
+
+# Entries a camera packet carries (rows 1–3) and entries current proprioception supplies (rows 4–5).
+CAMERA = slice(0, 10)
+PROPRIO = slice(10, 15)
+PROPRIO_DIM = 5
+
+STATE_NAMES = (
+    "r_x", "r_y", "r_dot_x", "r_dot_y", "dz", "z_dot_pl", "e_pl_x", "e_pl_y", "tilt", "yaw",
+    "e_ee_x", "e_ee_y", "v_ee_x", "v_ee_y", "v_ee_z",
+)
+STATE_SCALE = np.array(
+    [0.05, 0.05, 0.20, 0.20, 0.20, 0.10, 0.12, 0.12, 0.05, 0.10, 0.12, 0.12, 0.30, 0.30, 0.15]
+)
+
+# --- 25-D actor observation ------------------------------------------------------------------------------
+OBS_STATE = slice(0, 15)  # ŝ_t (rows 1–5)
+OBS_BASE_ACTION = slice(15, 18)  # a_base_t (row 6)
+OBS_PREV_RESIDUAL = slice(18, 21)  # a_res_{t-1} (row 7)
+OBS_CONTEXT = slice(21, 25)  # ξ = [L_eff, m, w_x, w_y] (row 8)
+OBS_DIM = 25
+
+CONTEXT_DIM = 4
+CONTEXT_NAMES = ("cable_length", "payload_mass", "wind_x", "wind_y")
+CONTEXT_SCALE = np.array([0.5, 6.0, 5.0, 5.0])
+ACTION_SCALE = np.array([0.30, 0.30, 0.15])  # m/s, the end-effector velocity limits (see env.ActuationLimits)
+OBS_SCALE = np.concatenate([STATE_SCALE, ACTION_SCALE, ACTION_SCALE, CONTEXT_SCALE])
+
+
+def swing_offset_and_rate(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return state[..., SWING_OFFSET], state[..., SWING_RATE]
+
+
+def complete_with_proprio(state: np.ndarray, proprio: np.ndarray) -> np.ndarray:
+    """Replace the end-effector entries by current proprioception and recompute r, ṙ (paper Sec. III-C).
+
+    The camera measures the payload; r and ṙ are payload-minus-end-effector quantities, so they are rebuilt
+    from the (estimated) payload position/velocity and the *current* end-effector position/velocity.
+    Works on a single (15,) vector or a batch (..., 15); returns a new array.
+    """
+    out = np.array(state, dtype=float, copy=True)
+    payload_offset = out[..., PAYLOAD_OFFSET]  # p_pl - p*
+    payload_vel_xy = out[..., SWING_RATE] + out[..., EE_VELOCITY][..., :2]  # ṙ + v_ee (at capture)
+    out[..., PROPRIO] = proprio
+    out[..., SWING_OFFSET] = payload_offset - out[..., EE_OFFSET]
+    out[..., SWING_RATE] = payload_vel_xy - out[..., EE_VELOCITY][..., :2]
+    return out
+
+
+def actor_observation(state_estimate, base_action, prev_residual, context) -> np.ndarray:
+    """Assemble o_t (25-D, SI units); normalise with ``OBS_SCALE`` where a network reads it."""
+    return np.concatenate([state_estimate, base_action, prev_residual, context], axis=-1)
