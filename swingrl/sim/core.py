@@ -59,7 +59,7 @@ class OutcomeConfig:
     seat_max_tilt: float = 0.05  # rad, … and this level
     entry_depth: float = 0.001  # m, a pin has entered once its top is this far inside the socket mouth
     entry_tolerance: float = 0.001  # m, slack on "within clearance" for contact penetration
-    rest_on_pin_steps: int = 10  # control steps of unentered pin contact that count as resting on a pin
+    rest_on_pin_steps: int = 20  # control steps of unentered pin contact that count as resting on a pin
     max_tilt: float = 0.35  # rad (20°)
     workspace_radius: float = 0.60  # m, payload or end-effector farther than this from the target
     min_cable_height: float = 0.5  # fraction of L; end-effector closer above the payload top means slack cables
@@ -158,9 +158,10 @@ class HoistCore:
             self._ctrl[i] = 0.0
             self.ee_origin[i] = ee_origin
             self.delay[i] = scen.channel.delay
-            self.lost[i] = scen.channel_draws.lost
-            self.noise[i] = scen.channel_draws.noise
-            self.wind[i] = scen.wind_xy
+            T = self.horizon
+            self.lost[i] = scen.channel_draws.lost[: T + 1]
+            self.noise[i] = scen.channel_draws.noise[: T + 1]
+            self.wind[i] = scen.wind_xy[: T + 1]
             self.cable_length[i] = scen.physical.cable_length
             self.payload_mass[i] = scen.physical.payload_mass
             self.clearance[i] = scen.physical.clearance

@@ -12,7 +12,8 @@ shape raises ``ValueError``. ``info`` carries the privileged true ``state`` (15-
 ``failure`` (None or one of ``core.FAILURES``).
 
 ``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
-of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index from the env's generator.
+of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index from the env's generator;
+``reset(options={"scenario": sc})`` plays a hand-made :class:`~swingrl.sim.scenario.Scenario` (tests, studies).
 """
 
 from __future__ import annotations
@@ -69,14 +70,21 @@ class HoistEnv(gym.Env):
         options = dict(options or {})
         if seed is not None:
             self.benchmark_seed = int(seed)
+        scenario = options.pop("scenario", None)
         if "episode" in options:
             episode = int(options.pop("episode"))
         else:
             episode = FRESH_EPISODE_BASE + int(self.np_random.integers(2**31))
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episode'")
-        self.scenario = scenario_lib.sample(self.level, episode, self.benchmark_seed,
-                                            horizon=self.config.episode_steps, control_dt=self.config.control_dt)
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episode', 'scenario'")
+        if scenario is None:
+            scenario = scenario_lib.sample(self.level, episode, self.benchmark_seed,
+                                           horizon=self.config.episode_steps, control_dt=self.config.control_dt)
+        elif scenario.wind_xy.shape[0] < self.config.episode_steps + 1:
+            raise ValueError("scenario was sampled for a shorter horizon than this env's episode_steps")
+        else:
+            episode = scenario.episode
+        self.scenario = scenario
         self.core.reset([0], [self.scenario])
         self._info_base = {"episode": episode, "seed": self.benchmark_seed}
         return self._obs(), self._info(None)

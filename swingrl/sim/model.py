@@ -164,6 +164,7 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
 
     world = spec.worldbody
     world.add_light(pos=[0.5, -0.8, 2.5], dir=[-0.3, 0.5, -1.0], diffuse=[0.8, 0.8, 0.8])
+    world.add_light(pos=[-1.0, 1.0, 2.0], dir=[0.5, -0.5, -1.0], diffuse=[0.4, 0.4, 0.4], castshadow=False)
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05],
                    rgba=[0.55, 0.58, 0.62, 1.0], friction=[PAYLOAD_FRICTION, 0.005, 0.0001], solref=contact_solref)
     for k, (x, y) in enumerate(g.pin_xy):
@@ -246,7 +247,7 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"socket{k}_mouth",
                         reftype=mujoco.mjtObj.mjOBJ_SITE, refname=f"pin{k}_top")
 
-    world.add_camera(name="side", pos=[1.3, -1.3, 1.1], xyaxes=[0.707, 0.707, 0, -0.3, 0.3, 0.9])
+    world.add_camera(name="side", pos=[1.4, -1.4, 1.05], xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
     return spec
 
 

@@ -8,6 +8,7 @@ wind band therefore share their cable lengths, masses, start poses and loss draw
 
 from __future__ import annotations
 
+import dataclasses
 import zlib
 from dataclasses import dataclass
 
@@ -103,3 +104,21 @@ def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon
     wind_xy = wind_series(wind, control_dt * np.arange(horizon + 1))
     return Scenario(level=level, episode=int(episode), seed=int(seed), physical=physical, wind=wind,
                     channel=channel, start=start, wind_xy=wind_xy, channel_draws=draws)
+
+
+def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind: WindParams | None = None,
+             channel: ChannelParams | None = None, start: StartPose | None = None, control_dt: float = 0.1) -> Scenario:
+    """A copy of ``scenario`` with some parts replaced; the wind series and channel draws follow the new parts.
+
+    For tests and controlled studies (a pendulum released from a set angle, a steady wind, a fixed delay).
+    """
+    horizon = scenario.wind_xy.shape[0] - 1
+    wind = wind or scenario.wind
+    channel = channel or scenario.channel
+    root = np.random.SeedSequence([scenario.seed & 0xFFFFFFFF, level_number(scenario.level), scenario.episode])
+    channel_rng = np.random.default_rng(root.spawn(4)[3])
+    channel_rng.random(2)  # the same stream position as in sample()
+    return dataclasses.replace(
+        scenario, physical=physical or scenario.physical, wind=wind, channel=channel, start=start or scenario.start,
+        wind_xy=wind_series(wind, control_dt * np.arange(horizon + 1)),
+        channel_draws=realise(channel_rng, channel, horizon))

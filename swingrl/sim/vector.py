@@ -1,0 +1,99 @@
+"""HoistVectorEnv: N hoisting episodes stepped together (Gymnasium ``VectorEnv`` API).
+
+Physics of all N simulations advances in one ``mujoco.batch`` rollout on ``nthread`` C++ threads; the task
+logic is the same vectorised :class:`HoistCore` that backs the single ``HoistEnv``, so the two give
+bit-identical episodes. Autoreset is *same-step*: when a sub-environment ends, the returned observation is
+already that of its next (fresh) episode, and ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last
+observation and the outcome of the finished one (``infos["_final_info"]`` marks which).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from swingrl.levels import Level, get_level
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.core import EnvConfig, HoistCore
+from swingrl.sim.env import FRESH_EPISODE_BASE, action_space, observation_space
+
+
+class HoistVectorEnv(VectorEnv):
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, level: str | Level = "L1", num_envs: int = 8, config: EnvConfig | None = None,
+                 nthread: int = 1):
+        self.level = get_level(level)
+        self.config = config or EnvConfig()
+        self.num_envs = int(num_envs)
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space(self.config)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.core = HoistCore(self.num_envs, self.config, nthread=nthread)
+        self.benchmark_seed = scenario_lib.BENCHMARK_SEED
+        self.episodes = np.zeros(self.num_envs, dtype=np.int64)
+        self._rng = np.random.default_rng()
+
+    def set_level(self, level: str | Level) -> None:
+        """Use ``level`` for every episode started from now on (curricula); cable link count must not change."""
+        level = get_level(level)
+        if level.cable_links != self.level.cable_links:
+            raise ValueError(f"cannot switch from {self.level.cable_links}-link to {level.cable_links}-link cables "
+                             "inside one vector env")
+        self.level = level
+
+    def _scenario(self, episode: int) -> scenario_lib.Scenario:
+        return scenario_lib.sample(self.level, episode, self.benchmark_seed, horizon=self.config.episode_steps,
+                                   control_dt=self.config.control_dt)
+
+    def _fresh_episodes(self, n: int) -> np.ndarray:
+        return FRESH_EPISODE_BASE + self._rng.integers(2**31, size=n)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``options={"episodes": [...]}`` plays those episode indices (one per sub-env); else fresh ones."""
+        if seed is not None:
+            self.benchmark_seed = int(seed)
+            self._rng = np.random.default_rng(seed)
+        options = dict(options or {})
+        episodes = options.pop("episodes", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episodes'")
+        if episodes is None:
+            episodes = self._fresh_episodes(self.num_envs)
+        episodes = np.asarray(episodes, dtype=np.int64)
+        if episodes.shape != (self.num_envs,):
+            raise ValueError(f"'episodes' must list {self.num_envs} episode indices, got shape {episodes.shape}")
+        ids = np.arange(self.num_envs)
+        self.core.reset(ids, [self._scenario(int(e)) for e in episodes])
+        self.episodes[:] = episodes
+        return self.core.observation(ids), self._infos(None)
+
+    def step(self, actions):
+        ids = np.arange(self.num_envs)
+        out = self.core.step(actions, ids=ids)
+        infos = self._infos(out)
+        ended = out["terminated"] | out["truncated"]
+        if np.any(ended):
+            done_ids = np.flatnonzero(ended)
+            infos["final_obs"] = self.core.observation(ids)
+            infos["final_info"] = {
+                "success_broad": out["success_broad"].copy(), "success_strict": out["success_strict"].copy(),
+                "failure": out["failure"].copy(), "episode": self.episodes.copy(),
+            }
+            infos["_final_info"] = ended.copy()
+            infos["_final_obs"] = ended.copy()
+            fresh = self._fresh_episodes(len(done_ids))
+            self.core.reset(done_ids, [self._scenario(int(e)) for e in fresh])
+            self.episodes[done_ids] = fresh
+        return (self.core.observation(ids), out["reward"].astype(np.float64), out["terminated"].copy(),
+                out["truncated"].copy(), infos)
+
+    def _infos(self, out: dict | None) -> dict:
+        core = self.core
+        infos = {"state": core.state.copy(), "observation_age": core.t - core.capture, "episode": self.episodes.copy()}
+        if out is not None:
+            infos["swing_angle"] = out["swing_angle"]
+            infos["swing_energy"] = out["swing_energy"]
+        return infos

@@ -1,0 +1,83 @@
+"""Camera channel: loss statistics, exact delay, observation age per eq. (1)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from swingrl.levels import get_level, with_channel
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.channel import gilbert_elliott_losses, newest_received
+from swingrl.sim.env import HoistEnv
+
+
+@pytest.mark.parametrize("rate", [0.03, 0.3, 0.5])
+def test_loss_fraction_matches_configured_rate(rate):
+    lost = gilbert_elliott_losses(np.random.default_rng(1), 20_000, rate, mean_burst_length=3.0)
+    assert abs(lost.mean() - rate) <= 0.02
+
+
+def test_losses_are_bursty_with_the_configured_mean_burst_length():
+    lost = gilbert_elliott_losses(np.random.default_rng(2), 50_000, 0.3, mean_burst_length=3.0)
+    edges = np.diff(np.r_[0, lost.astype(int), 0])
+    bursts = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    assert abs(bursts.mean() - 3.0) < 0.2
+
+
+def test_invalid_loss_settings_raise():
+    with pytest.raises(ValueError, match="loss_rate"):
+        gilbert_elliott_losses(np.random.default_rng(0), 10, 1.2, 3.0)
+    with pytest.raises(ValueError, match="burst"):
+        gilbert_elliott_losses(np.random.default_rng(0), 10, 0.3, 0.5)
+
+
+def _noiseless(level):
+    return level.replace(channel=dataclasses.replace(level.channel, noise=0.0))
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2])
+def test_delay_is_exact_without_loss(delay):
+    level = _noiseless(with_channel(get_level("L3"), delay=delay, loss_rate=0.0))
+    env = HoistEnv(level)
+    obs, info = env.reset(seed=0, options={"episode": 4})
+    states, packets, ages = [info["state"]], [obs["packet"]], [obs["observation_age"][0]]
+    for _ in range(15):
+        obs, _, _, _, info = env.step(np.array([0.05, 0.0, 0.0]))
+        states.append(info["state"]); packets.append(obs["packet"]); ages.append(obs["observation_age"][0])
+    for t in range(delay, len(states)):
+        np.testing.assert_array_equal(packets[t], states[t - delay])
+        assert ages[t] == delay
+
+
+def test_observation_age_follows_eq1_under_loss():
+    level = with_channel(get_level("L4"), delay=1, loss_rate=0.5)
+    env = HoistEnv(level)
+    obs, _ = env.reset(seed=3, options={"episode": 7})
+    lost = env.core.lost[0]
+    d = 1
+    age_prev = obs["observation_age"][0]
+    assert age_prev == 0 and obs["capture_step"][0] == 0  # initialisation: the reset frame is held
+    saw_long_gap = False
+    for t in range(1, 120):
+        obs, _, term, trunc, _ = env.step(np.zeros(3))
+        age = obs["observation_age"][0]
+        expected = d if not lost[t - d] else age_prev + 1
+        assert age == expected
+        assert obs["capture_step"][0] == t - age
+        saw_long_gap |= age >= d + 3
+        age_prev = age
+        if term or trunc:
+            break
+    assert saw_long_gap
+
+
+def test_newest_received_never_goes_back_in_time():
+    capture = newest_received(np.array([5, 5]), np.array([2, 2]), np.array([False, True]), np.array([4, 1]))
+    np.testing.assert_array_equal(capture, [4, 1])
+
+
+def test_camera_noise_only_on_camera_entries():
+    scen = scenario_lib.sample("L3", 0)
+    noise = scen.channel_draws.noise
+    assert np.all(noise[:, 10:] == 0.0)
+    assert np.std(noise[:, :10]) > 0.0

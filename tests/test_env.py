@@ -1,0 +1,192 @@
+"""HoistEnv / HoistVectorEnv: seating, outcome, determinism, bad input, Gymnasium compliance."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import swingrl  # noqa: F401  (registers the environments)
+from swingrl import spaces
+from swingrl.levels import LEVELS, get_level
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.env import HoistEnv
+from swingrl.sim.scenario import StartPose
+from swingrl.sim.vector import HoistVectorEnv
+
+from helpers import calm, descend, run
+
+
+def _offset_start(dx: float) -> StartPose:
+    return StartPose(ee_offset=(dx, 0.0), swing_tilt=0.0, swing_velocity=(0.0, 0.0), tilt_direction=0.0)
+
+
+def test_aligned_descent_is_strict_success():
+    env = HoistEnv("L1")
+    env.reset(options={"scenario": calm("L1")})
+    infos, info = run(env, descend())
+    assert info["success_strict"] and info["success_broad"] and info["failure"] is None
+    assert not any(i["premature_contact"] for i in infos)
+
+
+def test_offset_beyond_clearance_is_not_a_success():
+    clearance = get_level("L1").clearance
+    env = HoistEnv("L1")
+    env.reset(options={"scenario": calm("L1", start=_offset_start(1.5 * clearance))})
+    _, info = run(env, descend())
+    assert not info["success_broad"] and not info["success_strict"]
+    assert info["failure"] == "resting_on_pin"
+
+
+def test_touching_a_pin_top_keeps_broad_but_loses_strict_success():
+    clearance = get_level("L1").clearance
+    env = HoistEnv("L1")
+    env.reset(options={"scenario": calm("L1", start=_offset_start(1.5 * clearance))})
+    phase = {"touched_at": None}
+
+    def policy(state, info):
+        t = info["step"]
+        if phase["touched_at"] is None:
+            if info["premature_contact"]:
+                phase["touched_at"] = t
+            return np.array([0.0, 0.0, -0.05])
+        if t < phase["touched_at"] + 6:  # lift off the pin top
+            return np.array([0.0, 0.0, 0.05])
+        e = -state[spaces.PAYLOAD_OFFSET]
+        aligned = np.linalg.norm(e) < 0.003
+        return np.array([*(1.0 * e - 0.5 * state[spaces.SWING_RATE]), -0.05 if aligned else 0.0])
+
+    infos, info = run(env, policy)
+    assert phase["touched_at"] is not None
+    assert info["success_broad"] and not info["success_strict"]
+
+
+def test_same_key_gives_bit_identical_trajectories_and_other_episodes_differ():
+    def trajectory(episode):
+        env = HoistEnv("L4")
+        obs, info = env.reset(seed=11, options={"episode": episode})
+        out = [np.concatenate([obs["packet"], info["state"], [0.0]])]
+        for k in range(25):
+            obs, r, term, trunc, info = env.step(np.array([0.1 * np.sin(k / 3), 0.05, -0.02]))
+            out.append(np.concatenate([obs["packet"], info["state"], [r]]))
+            if term or trunc:
+                break
+        return np.array(out)
+
+    a, b, c = trajectory(9), trajectory(9), trajectory(10)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_scenarios_respect_the_level_ranges():
+    for name in ("L1", "L2", "L3", "L4"):
+        level = get_level(name)
+        for episode in range(40):
+            s = scenario_lib.sample(level, episode)
+            assert level.cable_length[0] <= s.physical.cable_length <= level.cable_length[1]
+            assert level.payload_mass[0] <= s.physical.payload_mass <= level.payload_mass[1]
+            assert level.wind_speed[0] <= s.wind.mean_speed <= level.wind_speed[1]
+            assert np.hypot(*s.start.ee_offset) <= level.start_offset[1] + 1e-12
+            assert np.hypot(*s.start.swing_velocity) <= level.start_speed[1] + 1e-12
+            assert s.channel.delay in level.channel.delays
+            assert 0.8 <= s.physical.damping_scale <= 1.2 and 0.9 <= s.physical.link_mass_scale <= 1.1
+
+
+def test_gusts_stay_within_their_bands():
+    s = scenario_lib.sample("L4", 3, horizon=600)
+    speed = np.linalg.norm(s.wind_xy, axis=1)
+    amp = max(0.5, 0.15 * s.wind.mean_speed)
+    assert np.all(np.abs(speed - s.wind.mean_speed) <= amp + 1e-9)
+    assert speed.max() - speed.min() > 0.2 * amp  # it does drift
+    heading = np.unwrap(np.arctan2(s.wind_xy[:, 1], s.wind_xy[:, 0]))
+    assert np.all(np.abs(heading - s.wind.direction - 2 * np.pi * np.round((heading - s.wind.direction) / (2 * np.pi))) <= 0.35 + 1e-9)
+
+
+def test_bad_actions_raise_clear_errors():
+    env = HoistEnv("L0")
+    env.reset(seed=0, options={"episode": 0})
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(4))
+    with pytest.raises(ValueError, match="numeric"):
+        env.step(["a", "b", "c"])
+
+
+def test_out_of_range_actions_are_clipped_to_the_limits():
+    env = HoistEnv("L0")
+    env.reset(seed=0, options={"episode": 0})
+    limits = env.config.limits
+    info = None
+    for _ in range(12):
+        _, _, term, trunc, info = env.step(np.array([10.0, -10.0, 10.0]))
+        assert not (term and info["failure"] == "simulator_unstable")
+    v = info["state"][spaces.EE_VELOCITY]
+    assert np.all(np.abs(v) <= limits.max_speed * 1.02)
+    assert abs(v[0]) > 0.9 * limits.max_speed_xy  # it did reach the (clipped) limit
+
+
+def test_unknown_level_lists_valid_levels():
+    with pytest.raises(ValueError, match="L0, L1, L2, L3, L4, L5"):
+        HoistEnv("L9")
+    with pytest.raises(ValueError, match="unknown reset options"):
+        HoistEnv("L0").reset(options={"episdoe": 3})
+
+
+def test_simulator_blow_up_ends_the_episode_cleanly():
+    env = HoistEnv("L1")
+    env.reset(seed=0, options={"episode": 2})
+    env.step(np.zeros(3))
+    env.core._qvel[0, :] = 1e9  # a corrupted state, as after a solver failure
+    _, reward, term, trunc, info = env.step(np.zeros(3))
+    assert term and info["failure"] == "simulator_unstable"
+    assert np.isfinite(reward) and np.isfinite(info["swing_energy"]) and np.all(np.isfinite(info["state"]))
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(3))
+
+
+def test_registered_ids_and_env_checker():
+    for name in LEVELS:
+        assert f"SwingRL/Hoist-{name}-v0" in gym.registry
+    env = gym.make("SwingRL/Hoist-L2-v0")
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_vector_env_matches_single_envs_and_autoresets():
+    episodes = [3, 8]
+    venv = HoistVectorEnv("L2", num_envs=2, nthread=2)
+    obs, _ = venv.reset(seed=5, options={"episodes": episodes})
+    singles = [HoistEnv("L2") for _ in episodes]
+    single_obs = [e.reset(seed=5, options={"episode": ep})[0] for e, ep in zip(singles, episodes)]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        actions = rng.uniform(-0.1, 0.1, size=(2, 3))
+        obs, rew, term, trunc, infos = venv.step(actions)
+        for k, env in enumerate(singles):
+            o, r, te, tr, info = env.step(actions[k])
+            np.testing.assert_array_equal(obs["packet"][k], o["packet"])
+            np.testing.assert_array_equal(infos["state"][k], info["state"])
+            assert rew[k] == r
+    assert venv.observation_space.contains(obs)
+
+    # Same-step autoreset: an ended sub-env reports its outcome and continues with a fresh episode.
+    env = HoistVectorEnv("L1", num_envs=2)
+    env.reset(seed=1)
+    ended = False
+    for _ in range(400):
+        _, _, term, trunc, infos = env.step(np.tile([0.0, 0.0, -0.05], (2, 1)))
+        if np.any(term | trunc):
+            ended = True
+            assert "final_info" in infos and infos["_final_info"].any()
+            assert np.all(env.core.t[infos["_final_info"]] == 0)
+            break
+    assert ended
+
+
+def test_render_rgb_array():
+    pytest.importorskip("OpenGL")
+    env = HoistEnv("L1", render_mode="rgb_array")
+    env.reset(seed=0, options={"episode": 1})
+    frame = env.render()
+    env.close()
+    assert frame.shape == (240, 320, 3) and frame.std() > 5
