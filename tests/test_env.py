@@ -1,5 +1,7 @@
 """HoistEnv / HoistVectorEnv: seating, outcome, determinism, bad input, Gymnasium compliance."""
 
+import ctypes.util
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -183,8 +185,8 @@ def test_vector_env_matches_single_envs_and_autoresets():
     assert ended
 
 
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None, reason="libosmesa6 is not installed")
 def test_render_rgb_array():
-    pytest.importorskip("OpenGL")
     env = HoistEnv("L1", render_mode="rgb_array")
     env.reset(seed=0, options={"episode": 1})
     frame = env.render()

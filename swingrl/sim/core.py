@@ -30,6 +30,7 @@ from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
 from swingrl.sim.scenario import Scenario
 
 FAILURES = ("timeout", "resting_on_pin", "excessive_tilt", "workspace_exit", "simulator_unstable")
+FAILURE_NAMES = np.array((None,) + FAILURES, dtype=object)  # indexed by the failure code of HoistCore._evaluate
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,8 @@ class HoistCore:
         self.premature_contact = np.zeros(n, dtype=bool)
         self.rest_count = np.zeros(n, dtype=np.int64)
         self.done = np.ones(n, dtype=bool)
+        self._max_speed = config.limits.max_speed
+        self._max_dv = config.limits.max_accel * config.control_dt
 
     # ------------------------------------------------------------------ reset
     def reset(self, ids, scenarios: list[Scenario]) -> None:
@@ -192,28 +195,33 @@ class HoistCore:
         self._time = b.bind("time")
 
     # ------------------------------------------------------------------ step
+    def _select(self, ids) -> tuple[np.ndarray, slice | np.ndarray]:
+        """(ids, selector): a plain slice when all simulations step together, which NumPy indexes without copies."""
+        ids = np.arange(self.n) if ids is None else np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        full = len(ids) == self.n and np.array_equal(ids, np.arange(self.n))
+        return ids, (slice(None) if full else ids)
+
     def step(self, actions: np.ndarray, ids=None) -> dict:
-        """Advance the simulations ``ids`` (default: all not done) by one control step; returns per-id results."""
-        cfg = self.config
-        ids = np.flatnonzero(~self.done) if ids is None else np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        """Advance the simulations ``ids`` (default: all) by one control step; returns per-id results."""
+        cfg, lim = self.config, self.config.limits
+        ids, sel = self._select(ids)
         actions = validate_actions(actions, len(ids))
-        if np.any(self.done[ids]):
+        if self.done[sel].any():
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        lim = cfg.limits
-        commanded = np.clip(actions, -lim.max_speed, lim.max_speed)
+        commanded = np.minimum(np.maximum(actions, -self._max_speed), self._max_speed)
         if lim.latency_steps > 0:
-            applied = self.queue[ids, 0].copy()
-            self.queue[ids, :-1] = self.queue[ids, 1:]
-            self.queue[ids, -1] = commanded
+            applied = self.queue[sel, 0].copy()
+            self.queue[sel, :-1] = self.queue[sel, 1:]
+            self.queue[sel, -1] = commanded
         else:
             applied = commanded
-        dv = np.clip(applied - self.v_cmd[ids], -lim.max_accel * cfg.control_dt, lim.max_accel * cfg.control_dt)
-        self.v_cmd[ids] += dv
-        self._ctrl[ids] = self.v_cmd[ids]
+        v = self.v_cmd[sel] + np.minimum(np.maximum(applied - self.v_cmd[sel], -self._max_dv), self._max_dv)
+        self.v_cmd[sel] = v
+        self._ctrl[sel] = v
         for i in ids:
             self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]
 
-        time_before = self._time[ids].copy()
+        time_before = self._time[sel].copy()
         try:
             sensordata = self.batch.rollout(self.substeps, record=("sensordata",), ids=ids)["sensordata"]
             errored = np.zeros(len(ids), dtype=bool)
@@ -221,78 +229,72 @@ class HoistCore:
             sensordata = np.zeros((len(ids), self.substeps, self._adr.nsensordata))
             errored = np.isin(ids, np.asarray(err.ids))
         # A simulation whose warning counters rise (e.g. a bad acceleration) stops stepping inside the rollout.
-        elapsed = self._time[ids] - time_before
-        self.t[ids] += 1
-        return self._evaluate(ids, sensordata, elapsed, errored)
+        stalled = np.abs(self._time[sel] - time_before - self.substeps * cfg.physics.timestep) > 1e-6
+        self.t[sel] += 1
+        return self._evaluate(ids, sel, sensordata, errored | stalled)
 
-    def _evaluate(self, ids, sensordata, elapsed, errored) -> dict:
-        cfg, oc = self.config, self.config.outcome
-        n_ids = len(ids)
-        qpos, qvel = self._qpos[ids], self._qvel[ids]
-        advanced = np.abs(elapsed - self.substeps * cfg.physics.timestep) < 1e-6
-        finite = np.isfinite(qpos).all(axis=1) & np.isfinite(qvel).all(axis=1) & np.isfinite(sensordata).all(axis=(1, 2))
-        unstable = errored | ~finite | ~advanced | (np.abs(np.where(np.isfinite(qvel), qvel, 0)).max(axis=1) > oc.max_speed)
-        new_state = self._task_state(ids)
-        state = np.where(unstable[:, None], self.state[ids], new_state)  # keep the last good state on blow-up
-        self.state[ids] = state
+    def _evaluate(self, ids, sel, sensordata, errored) -> dict:
+        cfg, oc, a = self.config, self.config.outcome, self._adr
+        qvel = self._qvel[sel]
+        speed = np.abs(qvel).max(axis=1)  # NaN propagates and fails the comparison below
+        unstable = errored | ~(speed <= oc.max_speed) | ~np.isfinite(self._qpos[sel]).all(axis=1)
+        state = self._task_state(sel)
+        if unstable.any():  # keep the last good state on blow-up, so no NaN reaches metrics
+            state[unstable] = self.state[sel][unstable]
+            sensordata = np.where(unstable[:, None, None], 0.0, sensordata)
+        self.state[sel] = state
 
-        # Pins: contact and entry, in every substep.
-        a = self._adr
+        # Pins: contact and entry in every substep (sensor layout: 4 contact flags, then 4 relative positions).
         contact = sensordata[:, :, a.contact] > 0  # (n, K, 4)
-        rel = sensordata[:, :, a.socket_rel].reshape(n_ids, self.substeps, 4, 3)
-        within = np.all(np.abs(rel[..., :2]) <= (self.clearance[ids, None, None, None] + oc.entry_tolerance), axis=-1)
-        entered = (rel[..., 2] < -oc.entry_depth) & within
-        premature_now = np.any(contact & ~entered, axis=(1, 2)) & ~unstable
-        self.premature_contact[ids] |= premature_now
-        on_pin = np.any(contact[:, -1] & ~entered[:, -1], axis=1)
-        self.rest_count[ids] = np.where(on_pin, self.rest_count[ids] + 1, 0)
+        rel = sensordata[:, :, a.socket_rel].reshape(len(ids), self.substeps, 4, 3)
+        limit = (self.clearance[sel] + oc.entry_tolerance)[:, None, None]
+        entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
+        touching_unentered = contact & ~entered
+        self.premature_contact[sel] |= touching_unentered.any(axis=(1, 2))
+        rest = np.where(touching_unentered[:, -1].any(axis=1), self.rest_count[sel] + 1, 0)
+        self.rest_count[sel] = rest
 
-        tilt = state[:, spaces.TILT][:, 0]
-        dz = state[:, spaces.HEIGHT_ERROR][:, 0]
-        seated = (dz <= oc.seat_height_tolerance) & np.all(entered[:, -1], axis=1) & (tilt <= oc.seat_max_tilt) & ~unstable
-
-        payload_xy = state[:, spaces.PAYLOAD_OFFSET]
-        ee_xy = state[:, spaces.EE_OFFSET]
-        ee_above_top = self._ee_pos(ids)[:, 2] - 0.5 * a.ee_thickness - (self._payload_pos(ids)[:, 2] + a.half_height)
-        out_of_workspace = ((np.linalg.norm(payload_xy, axis=1) > oc.workspace_radius)
-                            | (np.linalg.norm(ee_xy, axis=1) > oc.workspace_radius)
-                            | (ee_above_top < oc.min_cable_height * self.cable_length[ids]))
-        failure = np.full(n_ids, None, dtype=object)
-        timeout = (self.t[ids] >= self.horizon) & ~seated
-        failure[timeout] = "timeout"
-        failure[self.rest_count[ids] >= oc.rest_on_pin_steps] = "resting_on_pin"
-        failure[out_of_workspace & ~seated] = "workspace_exit"
-        failure[(tilt > oc.max_tilt) & ~seated] = "excessive_tilt"
-        failure[unstable] = "simulator_unstable"
-        failed = np.array([f is not None for f in failure])
-        terminated = seated | (failed & (failure != "timeout"))
-        truncated = failed & (failure == "timeout")
-        self.done[ids] = terminated | truncated
+        tilt = state[:, spaces.TILT.start]
+        payload_dist = np.hypot(*state[:, spaces.PAYLOAD_OFFSET].T)
+        ee_dist = np.hypot(*state[:, spaces.EE_OFFSET].T)
+        seated = ((state[:, spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance) & entered[:, -1].all(axis=1)
+                  & (tilt <= oc.seat_max_tilt) & ~unstable)
+        qpos = self._qpos[sel]
+        ee_above_top = (self.ee_origin[sel, 2] + qpos[:, a.ee_qpos[2]] - 0.5 * a.ee_thickness
+                        - qpos[:, a.payload_qpos + 2] - a.half_height)
+        # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
+        code = np.zeros(len(ids), dtype=np.int64)
+        code[(self.t[sel] >= self.horizon)] = 1
+        code[rest >= oc.rest_on_pin_steps] = 2
+        code[(payload_dist > oc.workspace_radius) | (ee_dist > oc.workspace_radius)
+             | (ee_above_top < oc.min_cable_height * self.cable_length[sel])] = 4
+        code[tilt > oc.max_tilt] = 3
+        code[seated] = 0
+        code[unstable] = 5
+        truncated = code == 1
+        terminated = seated | (code > 1)
+        self.done[sel] = terminated | truncated
 
         # Camera channel: capture frame t, deliver the newest received one.
-        t = self.t[ids]
+        t = self.t[sel]
         self.frames[ids, t] = state + self.noise[ids, t]
-        arriving = t - self.delay[ids]
-        lost_at_arrival = self.lost[ids, np.maximum(arriving, 0)]
-        self.capture[ids] = newest_received(t, self.delay[ids], lost_at_arrival, self.capture[ids])
+        lost_at_arrival = self.lost[ids, np.maximum(t - self.delay[sel], 0)]
+        self.capture[sel] = newest_received(t, self.delay[sel], lost_at_arrival, self.capture[sel])
 
-        r, r_dot = spaces.swing_offset_and_rate(state)
-        length = self.cable_length[ids]
-        theta = np.arcsin(np.clip(np.linalg.norm(r, axis=1) / length, 0.0, 1.0))
-        mass = self.payload_mass[ids]
-        energy = 0.5 * mass * np.sum(r_dot**2, axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
+        length, mass = self.cable_length[sel], self.payload_mass[sel]
+        theta = np.arcsin(np.minimum(np.hypot(*state[:, spaces.SWING_OFFSET].T) / length, 1.0))
+        r_dot = state[:, spaces.SWING_RATE]
+        energy = 0.5 * mass * (r_dot * r_dot).sum(axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
 
         rw = cfg.reward
-        align = rw.alignment * (1.0 - np.minimum(np.linalg.norm(payload_xy, axis=1) / rw.alignment_scale, 1.0))
-        swing = rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
-        reward = align - swing
-        reward += np.where(seated & ~self.premature_contact[ids], rw.success, 0.0)
-        reward += np.where(failed & (failure != "timeout"), rw.failure, 0.0)
-        reward += np.where(truncated, rw.timeout, 0.0)
+        strict = seated & ~self.premature_contact[sel]
+        reward = (rw.alignment * (1.0 - np.minimum(payload_dist / rw.alignment_scale, 1.0))
+                  - rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
+                  + rw.success * strict + rw.failure * (code > 1) + rw.timeout * truncated)
         return dict(
             ids=ids, state=state, swing_angle=theta, swing_energy=energy, reward=reward,
-            terminated=terminated, truncated=truncated, seated=seated, failure=failure,
-            success_broad=seated, success_strict=seated & ~self.premature_contact[ids],
+            terminated=terminated, truncated=truncated, seated=seated, failure=FAILURE_NAMES[code],
+            success_broad=seated, success_strict=strict,
         )
 
     # ------------------------------------------------------------------ observations
@@ -310,22 +312,17 @@ class HoistCore:
         }
 
     # ------------------------------------------------------------------ state extraction
-    def _payload_pos(self, ids) -> np.ndarray:
-        return self._qpos[ids][:, self._adr.payload_qpos : self._adr.payload_qpos + 3]
-
-    def _ee_pos(self, ids) -> np.ndarray:
-        return self.ee_origin[ids] + self._qpos[ids][:, self._adr.ee_qpos]
-
-    def _task_state(self, ids) -> np.ndarray:
+    def _task_state(self, sel) -> np.ndarray:
+        """The true 15-D task state of simulations ``sel`` from their joint state."""
         a = self._adr
-        qpos, qvel = self._qpos[ids], self._qvel[ids]
+        qpos, qvel = self._qpos[sel], self._qvel[sel]
         p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
         quat = qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7]
         v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
-        p_ee = self.ee_origin[ids] + qpos[:, a.ee_qpos]
+        p_ee = self.ee_origin[sel] + qpos[:, a.ee_qpos]
         v_ee = qvel[:, a.ee_qvel]
         tilt, yaw = _quat_tilt_yaw(quat)
-        s = np.empty((len(ids), spaces.STATE_DIM))
+        s = np.empty((len(qpos), spaces.STATE_DIM))
         s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
         s[:, spaces.SWING_RATE] = v_pl[:, :2] - v_ee[:, :2]
         s[:, spaces.HEIGHT_ERROR] = (p_pl[:, 2] - a.half_height)[:, None]
@@ -372,9 +369,12 @@ class _Addresses:
         self.ee_qpos = np.array([int(model.joint(f"ee_{a}").qposadr[0]) for a in "xyz"])
         self.ee_qvel = np.array([int(model.joint(f"ee_{a}").dofadr[0]) for a in "xyz"])
         self.ee_act = np.array([int(model.actuator(f"ee_v{a}").actadr[0]) for a in "xyz"])
-        self.contact = np.array([int(model.sensor(f"pin{k}_contact").adr[0]) for k in range(4)])
-        self.socket_rel = np.concatenate(
-            [np.arange(3) + int(model.sensor(f"socket{k}_rel").adr[0]) for k in range(4)])
+        contact = [int(model.sensor(f"pin{k}_contact").adr[0]) for k in range(4)]
+        rel = [int(model.sensor(f"socket{k}_rel").adr[0]) for k in range(4)]
+        if contact != list(range(contact[0], contact[0] + 4)) or rel != list(range(rel[0], rel[0] + 12, 3)):
+            raise ValueError("pin sensors must be contiguous (4 contact flags, then 4 relative positions)")
+        self.contact = slice(contact[0], contact[0] + 4)
+        self.socket_rel = slice(rel[0], rel[0] + 12)
         self.nsensordata = model.nsensordata
         block = model.geom("payload_block")  # its top face is the payload top, at +half_height
         self.half_height = float(block.pos[2] + block.size[2])

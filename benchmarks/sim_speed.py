@@ -1,0 +1,132 @@
+"""Simulator speed: env control steps/s per core vs the raw mj_step limit, and the vector-env thread speed-up.
+
+    python benchmarks/sim_speed.py [--steps 600] [--repeats 3] [--solvers]
+
+For each level the env runs episodes under the scripted demo controller; the raw loop then replays the same
+commands and wind on the same compiled models with bare ``mujoco.mj_step(model, data, nstep=substeps)``, so
+env/raw is the price of everything the env adds (latency queue, limits, rollout recording, task state,
+outcome checks, channel). Runs are interleaved and the median of ``--repeats`` is reported, because machines
+here are noisy. ``--solvers`` adds the raw cost of each solver/timestep choice on the L4 cable model, with the
+loop-closure gap it leaves, which is how ``PhysicsOptions`` was chosen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import mujoco
+import numpy as np
+
+from swingrl import spaces
+from swingrl.sim.core import EnvConfig
+from swingrl.sim.env import HoistEnv
+from swingrl.sim.model import PhysicsOptions, build_model
+from swingrl.sim.render import scripted_action
+from swingrl.sim.scenario import sample
+from swingrl.sim.vector import HoistVectorEnv
+
+
+def env_run(level: str, steps: int):
+    """Time `steps` env steps; return (seconds, replay log of (model, qpos, qvel, act, [(ctrl, wind)...]))."""
+    env = HoistEnv(level)
+    episode, done, log, n = 0, True, [], 0
+    elapsed = 0.0
+    while n < steps:
+        if done:
+            obs, info = env.reset(seed=0, options={"episode": episode})
+            episode += 1
+            core = env.core
+            log.append((core.models[0], core._qpos[0].copy(), core._qvel[0].copy(), core._act[0].copy(), []))
+        state = spaces.complete_with_proprio(obs["packet"], obs["proprio"])
+        action = scripted_action(state)
+        wind = env.core.wind[0, env.core.t[0]].copy()
+        t0 = time.perf_counter()
+        obs, _, term, trunc, info = env.step(action)
+        elapsed += time.perf_counter() - t0
+        log[-1][4].append((env.core.v_cmd[0].copy(), wind))
+        done = term or trunc
+        n += 1
+    return elapsed, log
+
+
+def raw_run(log, substeps: int) -> float:
+    elapsed = 0.0
+    for model, qpos, qvel, act, steps in log:
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:], data.act[:] = qpos, qvel, act
+        for ctrl, wind in steps:
+            data.ctrl[:] = ctrl
+            model.opt.wind[:2] = wind
+            t0 = time.perf_counter()
+            mujoco.mj_step(model, data, nstep=substeps)
+            elapsed += time.perf_counter() - t0
+    return elapsed
+
+
+def vector_rate(level: str, num_envs: int, nthread: int, steps: int) -> float:
+    venv = HoistVectorEnv(level, num_envs=num_envs, nthread=nthread)
+    obs, _ = venv.reset(seed=0, options={"episodes": np.arange(num_envs)})
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.05, 0.05, size=(steps, num_envs, 3))
+    t0 = time.perf_counter()
+    for k in range(steps):
+        venv.step(actions[k])
+    return steps * num_envs / (time.perf_counter() - t0)
+
+
+def solver_table(seconds: float = 2.0) -> None:
+    scen = sample("L4", 0)
+    print("\nRaw cost per substep on the L4 cable model (10 links), EE moving at 0.2 m/s, after 0.5 s")
+    print(f"{'integrator':12s} {'solver':7s} {'dt (ms)':>7s} {'us/substep':>10s} {'ctrl steps/s':>12s} {'gap (mm)':>9s}")
+    for integrator in ("Euler", "implicitfast"):
+        for solver in ("PGS", "CG", "Newton"):
+            for dt in (0.002, 0.004):
+                opts = dataclasses.replace(PhysicsOptions(), timestep=dt, solver=solver, integrator=integrator)
+                model = build_model(scen.physical, opts)
+                data = mujoco.MjData(model)
+                data.ctrl[:] = [0.2, 0.1, -0.05]
+                mujoco.mj_step(model, data, nstep=int(0.5 / dt))
+                n = int(seconds / dt)
+                t0 = time.perf_counter()
+                mujoco.mj_step(model, data, nstep=n)
+                us = (time.perf_counter() - t0) / n * 1e6
+                gap = max(np.linalg.norm(data.site(f"cable{c}_tip").xpos - data.site(f"payload_anchor{c}").xpos)
+                          for c in range(4))
+                print(f"{integrator:12s} {solver:7s} {dt * 1e3:7.1f} {us:10.1f} {1e6 / (us * 0.1 / dt):12.0f} {gap * 1e3:9.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--vector-envs", type=int, default=8)
+    parser.add_argument("--solvers", action="store_true")
+    args = parser.parse_args()
+    substeps = EnvConfig().substeps
+    opts = PhysicsOptions()
+    print(f"physics: {opts.integrator}, {opts.solver}, dt = {opts.timestep * 1e3:.1f} ms, {substeps} substeps per 0.1 s control step")
+    print(f"\n{'level':6s} {'env steps/s':>12s} {'raw steps/s':>12s} {'env/raw':>8s}")
+    for level in ("L0", "L1", "L4"):
+        env_rates, raw_rates = [], []
+        for _ in range(args.repeats):
+            t_env, log = env_run(level, args.steps)
+            t_raw = raw_run(log, substeps)
+            env_rates.append(args.steps / t_env)
+            raw_rates.append(args.steps / t_raw)
+        e, r = np.median(env_rates), np.median(raw_rates)
+        print(f"{level:6s} {e:12.0f} {r:12.0f} {e / r:8.2f}")
+    print(f"\nVector env, L4, {args.vector_envs} envs (env steps/s, all envs together)")
+    one, two = [], []
+    for _ in range(args.repeats):
+        one.append(vector_rate("L4", args.vector_envs, 1, args.steps // 4))
+        two.append(vector_rate("L4", args.vector_envs, 2, args.steps // 4))
+    print(f"{'1 thread':10s} {np.median(one):10.0f}\n{'2 threads':10s} {np.median(two):10.0f}\n"
+          f"{'speed-up':10s} {np.median(two) / np.median(one):10.2f}x")
+    if args.solvers:
+        solver_table()
+
+
+if __name__ == "__main__":
+    main()
