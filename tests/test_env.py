@@ -148,10 +148,12 @@ def test_simulator_blow_up_ends_the_episode_cleanly():
 def test_registered_ids_and_env_checker():
     for name in LEVELS:
         assert f"SwingRL/Hoist-{name}-v0" in gym.registry
-    env = gym.make("SwingRL/Hoist-L2-v0")
     from gymnasium.utils.env_checker import check_env
 
-    check_env(env.unwrapped, skip_render_check=True)
+    can_render = ctypes.util.find_library("OSMesa") is not None
+    env = gym.make("SwingRL/Hoist-L2-v0", render_mode="rgb_array" if can_render else None)
+    check_env(env.unwrapped, skip_render_check=not can_render)
+    env.close()
 
 
 def test_vector_env_matches_single_envs_and_autoresets():
@@ -192,3 +194,21 @@ def test_render_rgb_array():
     frame = env.render()
     env.close()
     assert frame.shape == (240, 320, 3) and frame.std() > 5
+
+
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None, reason="libosmesa6 is not installed")
+def test_render_command_writes_a_video(tmp_path, capsys):
+    from swingrl.cli import main
+
+    out = tmp_path / "ep.mp4"
+    assert main(["render", "--level", "L0", "--episode", "0", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert "strict success" in capsys.readouterr().out
+
+
+def test_cli_rejects_an_unknown_level_in_one_line(capsys):
+    from swingrl.cli import main
+
+    assert main(["render", "--level", "L7", "--out", "x.mp4"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown level 'L7'" in err and "Traceback" not in err
