@@ -245,25 +245,32 @@ class HoistCore:
         self.state[sel] = state
 
         # Pins: contact and entry in every substep (sensor layout: 4 contact flags, then 4 relative positions).
+        # Most steps are far above the pins with no contact at all, so the per-substep entry test runs only
+        # when a pin touches the payload somewhere or a payload is low enough to be seated.
+        n_ids = len(ids)
         contact = sensordata[:, :, a.contact] > 0  # (n, K, 4)
-        rel = sensordata[:, :, a.socket_rel].reshape(len(ids), self.substeps, 4, 3)
-        limit = (self.clearance[sel] + oc.entry_tolerance)[:, None, None]
-        entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
-        touching_unentered = contact & ~entered
-        self.premature_contact[sel] |= touching_unentered.any(axis=(1, 2))
-        rest = np.where(touching_unentered[:, -1].any(axis=1), self.rest_count[sel] + 1, 0)
+        low = state[:, spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
+        rest = np.zeros(n_ids, dtype=np.int64)
+        seated = np.zeros(n_ids, dtype=bool)
+        if contact.any() or low.any():
+            rel = sensordata[:, :, a.socket_rel].reshape(n_ids, self.substeps, 4, 3)
+            limit = (self.clearance[sel] + oc.entry_tolerance)[:, None, None]
+            entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
+            touching_unentered = contact & ~entered
+            self.premature_contact[sel] |= touching_unentered.any(axis=(1, 2))
+            rest = np.where(touching_unentered[:, -1].any(axis=1), self.rest_count[sel] + 1, 0)
+            seated = low & entered[:, -1].all(axis=1)
         self.rest_count[sel] = rest
 
         tilt = state[:, spaces.TILT.start]
         payload_dist = np.hypot(*state[:, spaces.PAYLOAD_OFFSET].T)
         ee_dist = np.hypot(*state[:, spaces.EE_OFFSET].T)
-        seated = ((state[:, spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance) & entered[:, -1].all(axis=1)
-                  & (tilt <= oc.seat_max_tilt) & ~unstable)
+        seated &= (tilt <= oc.seat_max_tilt) & ~unstable
         qpos = self._qpos[sel]
         ee_above_top = (self.ee_origin[sel, 2] + qpos[:, a.ee_qpos[2]] - 0.5 * a.ee_thickness
                         - qpos[:, a.payload_qpos + 2] - a.half_height)
         # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
-        code = np.zeros(len(ids), dtype=np.int64)
+        code = np.zeros(n_ids, dtype=np.int64)
         code[(self.t[sel] >= self.horizon)] = 1
         code[rest >= oc.rest_on_pin_steps] = 2
         code[(payload_dist > oc.workspace_radius) | (ee_dist > oc.workspace_radius)
