@@ -26,6 +26,7 @@ import numpy as np
 from swingrl import spaces
 from swingrl.levels import Level
 from swingrl.sim.channel import newest_received
+from swingrl.sim.end_effector import EndEffector, SlideGantry
 from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
 from swingrl.sim.scenario import Scenario
 
@@ -132,7 +133,6 @@ class HoistCore:
         self.cable_length = np.zeros(n)
         self.payload_mass = np.zeros(n)
         self.clearance = np.zeros(n)
-        self.ee_origin = np.zeros((n, 3))  # end-effector body position at zero slide displacement
         lat = config.limits.latency_steps
         self.queue = np.zeros((n, max(lat, 0), 3))
         self.v_cmd = np.zeros((n, 3))
@@ -156,10 +156,9 @@ class HoistCore:
         self.batch.set_models([m if m is not None else self.models[ids[0]] for m in self.models])
         self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
         for i, scen in zip(ids, scenarios):
-            qpos, qvel, act, ee_origin = _initial_state(self.models[i], scen, self._adr)
+            qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector)
             self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act
             self._ctrl[i] = 0.0
-            self.ee_origin[i] = ee_origin
             self.delay[i] = scen.channel.delay
             T = self.horizon
             self.lost[i] = scen.channel_draws.lost[: T + 1]
@@ -184,6 +183,7 @@ class HoistCore:
         if self._structure is None:
             self._structure = structure
             self._adr = _Addresses(model)
+            self.end_effector: EndEffector = SlideGantry(model)
         elif structure != self._structure:
             raise ValueError(
                 f"level {level.name} has a different model structure from the other simulations in this batch "
@@ -217,7 +217,9 @@ class HoistCore:
             applied = commanded
         v = self.v_cmd[sel] + np.minimum(np.maximum(applied - self.v_cmd[sel], -self._max_dv), self._max_dv)
         self.v_cmd[sel] = v
-        self._ctrl[sel] = v
+        ctrl = self._ctrl[sel]  # a view for a slice, a copy for fancy ids: written back either way
+        self.end_effector.command(ctrl, v)
+        self._ctrl[sel] = ctrl
         for i in ids:
             self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]
 
@@ -267,7 +269,7 @@ class HoistCore:
         ee_dist = np.hypot(*state[:, spaces.EE_OFFSET].T)
         seated &= (tilt <= oc.seat_max_tilt) & ~unstable
         qpos = self._qpos[sel]
-        ee_above_top = (self.ee_origin[sel, 2] + qpos[:, a.ee_qpos[2]] - 0.5 * a.ee_thickness
+        ee_above_top = (self.end_effector.position(qpos)[:, 2] - 0.5 * a.ee_thickness
                         - qpos[:, a.payload_qpos + 2] - a.half_height)
         # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
         code = np.zeros(n_ids, dtype=np.int64)
@@ -326,8 +328,8 @@ class HoistCore:
         p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
         quat = qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7]
         v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
-        p_ee = self.ee_origin[sel] + qpos[:, a.ee_qpos]
-        v_ee = qvel[:, a.ee_qvel]
+        p_ee = self.end_effector.position(qpos)
+        v_ee = self.end_effector.velocity(qvel)
         tilt, yaw = _quat_tilt_yaw(quat)
         s = np.empty((len(qpos), spaces.STATE_DIM))
         s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
@@ -373,9 +375,6 @@ class _Addresses:
     def __init__(self, model: mujoco.MjModel):
         free = model.joint("payload_free")
         self.payload_qpos, self.payload_qvel = int(free.qposadr[0]), int(free.dofadr[0])
-        self.ee_qpos = np.array([int(model.joint(f"ee_{a}").qposadr[0]) for a in "xyz"])
-        self.ee_qvel = np.array([int(model.joint(f"ee_{a}").dofadr[0]) for a in "xyz"])
-        self.ee_act = np.array([int(model.actuator(f"ee_v{a}").actadr[0]) for a in "xyz"])
         contact = [int(model.sensor(f"pin{k}_contact").adr[0]) for k in range(4)]
         rel = [int(model.sensor(f"socket{k}_rel").adr[0]) for k in range(4)]
         if contact != list(range(contact[0], contact[0] + 4)) or rel != list(range(rel[0], rel[0] + 12, 3)):
@@ -391,13 +390,14 @@ class _Addresses:
                              for c in range(4)]
 
 
-def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses):
+def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses, end_effector: EndEffector):
     """qpos, qvel, act for the scenario's start: offset end-effector, swung and moving payload, straight cables."""
     data = mujoco.MjData(model)
     start = scen.start
-    ee_origin = model.body("end_effector").pos.copy()
     qpos = model.qpos0.copy()
-    qpos[adr.ee_qpos] = [start.ee_offset[0], start.ee_offset[1], 0.0]
+    act = np.zeros(model.na)
+    nominal = model.body("end_effector").pos
+    end_effector.place(qpos, act, np.array([start.ee_offset[0], start.ee_offset[1], nominal[2]]))
     # Top hinges rotate every cable by the swing angle towards tilt_direction (rotation Rx(qa)·Ry(qb)).
     alpha, phi = start.swing_tilt, start.tilt_direction
     qb = -np.arcsin(np.sin(alpha) * np.cos(phi))
@@ -426,6 +426,4 @@ def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses):
         for _, _, da_c, db_c in adr.first_hinges:
             qvel[da_c], qvel[db_c] = rates
         qvel[adr.payload_qvel : adr.payload_qvel + 3] = j2 @ rates
-    act = np.zeros(model.na)
-    act[adr.ee_act] = qpos[adr.ee_qpos]
-    return qpos, qvel, act, ee_origin
+    return qpos, qvel, act

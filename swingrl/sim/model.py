@@ -10,9 +10,9 @@ the four loops. The cables are parallel at rest, so the payload swings as a tran
 length — the analytic reference in the physics tests.
 
 The end-effector has three slide joints driven by ``intvelocity`` actuators: ``ctrl`` is the commanded
-Cartesian velocity (m/s) and the actuator servos the joint to its integral. The limits, latency and
-acceleration bounds live in :mod:`swingrl.sim.env`; anything that can produce a velocity command (a robot
-arm's Cartesian controller later) drives the same three inputs.
+Cartesian velocity (m/s) and the actuator servos the joint to its integral. It is reached only through
+:class:`swingrl.sim.end_effector.SlideGantry`; the limits, latency and acceleration bounds live in
+:mod:`swingrl.sim.core`.
 
 Wind is MuJoCo's inertia-box fluid model: with ``density`` set and ``viscosity`` zero every body feels a
 quadratic drag ``½ ρ A_i |v_i - w_i| (v_i - w_i)`` per axis of its equivalent inertia box, relative to
@@ -183,13 +183,14 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
     ee.inertia = _box_inertia(EE_MASS, g.ee_size)
     ee.add_geom(name="ee_plate", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.5 * s for s in g.ee_size],
                 contype=0, conaffinity=0, rgba=[0.2, 0.7, 0.3, 1.0], mass=0.0)
-    for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1])):
-        ee.add_joint(name=f"ee_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+    # Slide refs equal the nominal pose, so each slide's qpos is the plate's absolute world coordinate.
+    for axis_name, axis, ref in (("x", [1, 0, 0], 0.0), ("y", [0, 1, 0], 0.0), ("z", [0, 0, 1], ee_z0)):
+        ee.add_joint(name=f"ee_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, ref=ref)
         act = spec.add_actuator(name=f"ee_v{axis_name}", target=f"ee_{axis_name}",
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_intvelocity(kp=EE_SERVO_KP, dampratio=1.0)
         act.actlimited = True
-        act.actrange = [-EE_TRAVEL, EE_TRAVEL]
+        act.actrange = [ref - EE_TRAVEL, ref + EE_TRAVEL]
     ee.add_site(name="ee_center", pos=[0, 0, 0], size=[0.003, 0, 0])
 
     link_len = params.cable_length / params.cable_links
