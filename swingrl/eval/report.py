@@ -1,0 +1,159 @@
+"""Renderings of evaluation results: summary.json, the Table II-style summary.md, the swing-energy figure.
+
+Summaries arrive in SI units (rad, J, fractions); this is the one place that converts to degrees, mJ and %.
+`swingrl plot energy --results DIR --out fig.png` draws the paper's swing-energy comparison from the per-step
+traces of `swingrl eval --traces`: one panel per level, one curve per method.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Iterable, Literal
+
+import numpy as np
+import tyro
+
+from swingrl.eval.metrics import TRACES_FILE, EpisodeTrace, Summary, load_traces
+from swingrl.levels import LEVELS
+
+
+def summary_rows(summaries: Iterable[Summary]) -> list[dict]:
+    """The summary.json objects: success rates as fractions with [lo, hi] Wilson intervals, θ_s in °, E in mJ."""
+    return [dict(method=s.method, level=s.level, episodes=s.episodes, sr_strict=s.sr_strict, sr_broad=s.sr_broad,
+                 sr_strict_ci=list(s.sr_strict_ci), sr_broad_ci=list(s.sr_broad_ci),
+                 swing_angle_deg=math.degrees(s.swing_angle), swing_energy_mj=1e3 * s.swing_energy)
+            for s in summaries]
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """A kill while writing leaves the previous file, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_summary_json(summaries: Iterable[Summary], path: Path) -> None:
+    _write_atomically(path, json.dumps(summary_rows(summaries), indent=2) + "\n")
+
+
+def _percent(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def _interval(ci: tuple[float, float]) -> str:
+    return f"[{_percent(ci[0])}, {_percent(ci[1])}]"
+
+
+def _readable(x: float, decimals: int) -> str:
+    """Fixed decimals like the paper's table, but two significant digits where those would print as zero."""
+    return f"{x:.{decimals}f}" if abs(x) >= 10**-decimals or x == 0 else f"{x:.2g}"
+
+
+def _millijoule(energy: float) -> str:
+    mj = 1e3 * energy
+    return _readable(mj, 1) if mj < 100 else f"{mj:.0f}"
+
+
+def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> str:
+    """Table II of the paper: a block of rows per method, a column per level, in the order given."""
+    summaries = list(summaries)
+    methods = list(dict.fromkeys(s.method for s in summaries))
+    levels = list(dict.fromkeys(s.level for s in summaries))
+    cell = {(s.method, s.level): s for s in summaries}
+    titles = [f"{lv} {LEVELS[lv].title}" if lv in LEVELS else lv for lv in levels]
+    rows = [
+        ("SR_s / SR_b (%)", lambda s: f"{_percent(s.sr_strict)} / {_percent(s.sr_broad)}"),
+        ("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"),
+        ("θ_s (°)", lambda s: _readable(math.degrees(s.swing_angle), 2)),
+        ("E (mJ)", lambda s: _millijoule(s.swing_energy)),
+    ]
+    lines = ["| Method | Metric | " + " | ".join(titles) + " |", "|---|---|" + "---|" * len(levels)]
+    for method in methods:
+        for i, (metric, fmt) in enumerate(rows):
+            values = [fmt(cell[method, lv]) if (method, lv) in cell else "–" for lv in levels]
+            lines.append(f"| {method if i == 0 else ''} | {metric} | " + " | ".join(values) + " |")
+    table = "\n".join(lines) + "\n"
+    return table if caption is None else f"{caption}\n\n{table}"
+
+
+def write_summary_md(summaries: Iterable[Summary], path: Path, caption: str | None = None) -> None:
+    _write_atomically(path, markdown_table(summaries, caption))
+
+
+# ---------------------------------------------------------------------------------------------- figures
+def mean_energy_curve(traces: list[EpisodeTrace]) -> tuple[np.ndarray, np.ndarray]:
+    """Time (s) and mean swing energy (J) over the episodes still running at each step.
+
+    Averaging only over running episodes keeps a seated payload's final state from being carried forward as if
+    the episode went on; where the episodes end is shown separately, by the end markers."""
+    length = max(len(tr.swing_energy) for tr in traces)
+    padded = np.full((len(traces), length), np.nan)
+    for i, tr in enumerate(traces):
+        padded[i, : len(tr.swing_energy)] = tr.swing_energy
+    return traces[0].dt * np.arange(length), np.nanmean(padded, axis=0)
+
+
+def plot_energy(traces: Iterable[EpisodeTrace], out: Path, methods: tuple[str, ...] = (),
+                levels: tuple[str, ...] = ()) -> None:
+    """The swing-energy comparison: one panel per level, per method its mean energy over time (log scale) and a
+    marker at each episode's end (its duration and final energy)."""
+    from matplotlib.figure import Figure  # the object API needs no display backend; savefig renders with Agg
+
+    groups: dict[tuple[str, str], list[EpisodeTrace]] = {}
+    for tr in sorted(traces, key=lambda t: t.key):
+        groups.setdefault((tr.method, tr.level), []).append(tr)
+    if not groups:
+        raise ValueError("no traces to plot")
+    available_methods = sorted({m for m, _ in groups})
+    available_levels = sorted({lv for _, lv in groups})
+    methods = tuple(methods) or tuple(available_methods)
+    levels = tuple(levels) or tuple(available_levels)
+    for asked, available, what in ((methods, available_methods, "method"), (levels, available_levels, "level")):
+        missing = [x for x in asked if x not in available]
+        if missing:
+            raise ValueError(f"no traces for {what} {', '.join(missing)}; the traces have {', '.join(available)}")
+
+    fig = Figure(figsize=(3.2 * len(levels), 3.0), layout="constrained")
+    axes = fig.subplots(1, len(levels), sharey=True, squeeze=False)[0]
+    colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    for ax, level in zip(axes, levels):
+        for method in methods:
+            episodes = groups.get((method, level))
+            if not episodes:
+                continue
+            t, energy = mean_energy_curve(episodes)
+            ax.plot(t, 1e3 * energy, color=colours[method], label=method, linewidth=1.5)
+            ends_t = [tr.dt * (len(tr.swing_energy) - 1) for tr in episodes]
+            ends_e = [1e3 * tr.swing_energy[-1] for tr in episodes]
+            ax.scatter(ends_t, ends_e, color=colours[method], marker="o", s=10, alpha=0.35, linewidths=0)
+        ax.set_yscale("log")
+        ax.set_title(f"{level} {LEVELS[level].title}" if level in LEVELS else level, fontsize=9)
+        ax.set_xlabel("time (s)")
+        ax.grid(True, which="major", alpha=0.3)
+    axes[0].set_ylabel("swing energy E (mJ)")
+    axes[0].legend(fontsize=8)
+    fig.savefig(out, dpi=150)
+
+
+@dataclass(frozen=True)
+class PlotConfig:
+    """Figures from a results directory of `swingrl eval`."""
+
+    kind: Annotated[Literal["energy"], tyro.conf.Positional]  # energy: swing-energy trajectories (needs --traces)
+    results: Path  # the `swingrl eval --out` directory
+    out: Path = Path("fig_energy.png")
+    methods: tuple[str, ...] = ()  # methods to draw, in legend order; default: all in the traces
+    levels: tuple[str, ...] = ()  # levels (panels) to draw; default: all in the traces
+
+
+def plot_main(cfg: PlotConfig) -> int:
+    path = cfg.results / TRACES_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist; run `swingrl eval ... --out {cfg.results} --traces` first")
+    plot_energy(load_traces(path).values(), cfg.out, cfg.methods, cfg.levels)
+    print(f"wrote {cfg.out}")
+    return 0
