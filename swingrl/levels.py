@@ -61,9 +61,13 @@ _DIVERSE = dict(
 )
 
 LEVELS: dict[str, Level] = {
+    # L0 keeps the nominal rig, exact sensing and no wind. Its start is not perfectly centred: the
+    # end-effector starts up to 10 mm from the target (the curriculum's initial offset range, Table III).
+    # With no randomness at all its 256 paired episodes would be one episode repeated, and the paper's L0
+    # success rates (70.7 %, 96.1 %) show that its L0 episodes differ.
     "L0": Level(
         name="L0", title="Simplified", cable_links=4, clearance=0.015,
-        start_offset=(0.0, 0.0), start_speed=(0.0, 0.0), start_tilt=(0.0, 0.0),
+        start_offset=(0.0, 0.010), start_speed=(0.0, 0.0), start_tilt=(0.0, 0.0),
         wind_speed=(0.0, 0.0), gusts=False,
         cable_length=(NOMINAL_CABLE_LENGTH, NOMINAL_CABLE_LENGTH),
         payload_mass=(NOMINAL_PAYLOAD_MASS, NOMINAL_PAYLOAD_MASS),

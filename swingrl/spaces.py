@@ -25,6 +25,9 @@ STATE_DIM = 15
 CAMERA = slice(0, 10)
 PROPRIO = slice(10, 15)
 PROPRIO_DIM = 5
+# … and the same entries inside the 5-D proprioception vector of an observation (obs["proprio"] = s_t[PROPRIO]).
+PROPRIO_EE_OFFSET = slice(0, 2)
+PROPRIO_EE_VELOCITY = slice(2, 5)
 
 STATE_NAMES = (
     "r_x", "r_y", "r_dot_x", "r_dot_y", "dz", "z_dot_pl", "e_pl_x", "e_pl_y", "tilt", "yaw",

@@ -1,0 +1,84 @@
+"""The paper's methods as compositions (DESIGN.md, method table): name → factory of an :class:`Agent`.
+
+A method is registered once with :func:`register`; the evaluation harness and the CLI only ever call
+:func:`make_agent`, so a learned method (``residual-rl``, ``swingrl``, ``swingrl-no-wm``, ``prior-wm``) plugs in
+by registering a factory that loads its checkpoint. Classical controllers are tuned once and identical on every
+level; the level is passed so that learned methods can pick level-dependent pieces.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from swingrl.agents.base import Agent
+from swingrl.agents.estimators import HoldLast
+from swingrl.agents.mpc import MPC
+from swingrl.agents.pid import PID
+from swingrl.agents.prior import AntiSwingPrior
+from swingrl.levels import Level, get_level
+
+Factory = Callable[[Level, Path | None], Agent]
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    build: Factory  # (level, checkpoint directory or None) -> Agent
+    needs_checkpoint: bool
+    description: str
+
+
+METHODS: dict[str, Method] = {}
+
+
+def register(name: str, description: str, needs_checkpoint: bool = False) -> Callable[[Factory], Factory]:
+    """Decorator adding a factory to the registry under ``name``."""
+
+    def add(build: Factory) -> Factory:
+        if name in METHODS:
+            raise ValueError(f"method {name!r} is already registered")
+        METHODS[name] = Method(name, build, needs_checkpoint, description)
+        return build
+
+    return add
+
+
+def method_names() -> tuple[str, ...]:
+    return tuple(METHODS)
+
+
+def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | None = None) -> Agent:
+    """A fresh agent of method ``name`` for ``level``; learned methods need their ``checkpoint`` directory."""
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(METHODS)}")
+    method = METHODS[name]
+    if method.needs_checkpoint and checkpoint is None:
+        raise ValueError(f"method {name!r} needs a checkpoint directory")
+    if not method.needs_checkpoint and checkpoint is not None:
+        raise ValueError(f"method {name!r} has no learned parts; it takes no checkpoint")
+    return method.build(get_level(level), None if checkpoint is None else Path(checkpoint))
+
+
+@register("pid", "hold-last estimator + PID on the payload position error")
+def _pid(level: Level, checkpoint: Path | None) -> Agent:
+    return Agent(HoldLast(), PID())
+
+
+@register("mpc", "hold-last estimator + MPC on the nominal pendulum model")
+def _mpc(level: Level, checkpoint: Path | None) -> Agent:
+    return Agent(HoldLast(), MPC())
+
+
+@register("prior", "hold-last estimator + anti-swing prior, no residual")
+def _prior(level: Level, checkpoint: Path | None) -> Agent:
+    return Agent(HoldLast(), AntiSwingPrior())
+
+
+@register("prior-wm", "world-model estimator + anti-swing prior, no residual (the paper's w/o residual row)",
+          needs_checkpoint=True)
+def _prior_wm(level: Level, checkpoint: Path | None) -> Agent:
+    from swingrl.agents.world_model import WorldModelEstimator, load_artifact  # torch only when asked for
+
+    return Agent(WorldModelEstimator(load_artifact(checkpoint)[0]), AntiSwingPrior())

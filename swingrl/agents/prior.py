@@ -1,0 +1,173 @@
+"""The anti-swing prior (paper eq. prior) and the gate G shared by every classical controller.
+
+G turns a velocity target into the executed command (paper eq. merge): horizontal speed saturation, a
+vertical target that can only descend and is attenuated by alignment and height (the descent rule), and a
+bounded change per step. It is a pure function of (target, ŝ_t, previous command), so a controller can
+evaluate it on u_base and on u_base + a_res from the same state; only ``commit`` advances that state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swingrl import spaces
+from swingrl.sim.core import EnvConfig
+from swingrl.sim.model import Geometry
+
+CONTROL_DT = EnvConfig().control_dt  # s, the period every controller integrates over
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """G's limits and the descent rule. Heights are the payload's underside above the floor (``HEIGHT_ERROR``).
+
+    Descent runs at full speed until ``approach_height`` above the pin tops, slows to a hold at
+    ``hover_height`` above them, and continues through the pin zone only while the payload is aligned within
+    ``align_tolerance`` (well below the 7.5 mm clearance of L1–L5) and slower than ``speed_tolerance``; once the
+    pins are ``inserted_depth`` inside the sockets nothing holds it any more.
+    """
+
+    max_speed_xy: float = 0.30  # m/s per horizontal axis (the actuator limit)
+    descent_speed: float = 0.04  # m/s, v0: the nominal descent target is -v0
+    max_step_xy: float = 0.10  # m/s per control step (the rig's 1 m/s² at 10 Hz)
+    max_step_z: float = 0.05  # m/s per control step (0.5 m/s²)
+    pin_top_height: float = Geometry().pin_height  # m
+    hover_height: float = 0.015  # m above the pin tops: hold here until aligned
+    approach_height: float = 0.045  # m above the pin tops: slow down below this unless aligned
+    inserted_depth: float = 0.005  # m below the pin tops: the pins are in, finish the descent
+    align_full: float = 0.002  # m, payload xy error with full descent speed …
+    align_tolerance: float = 0.004  # m, … falling linearly to no descent here
+    speed_full: float = 0.005  # m/s, payload horizontal speed with full descent speed …
+    speed_tolerance: float = 0.015  # m/s, … falling linearly to no descent here
+
+    @property
+    def max_descent(self) -> float:
+        """Bound on the descent target: a vertical residual below v0 can at most double the descent speed."""
+        return 2.0 * self.descent_speed
+
+
+def _ramp_down(x: float, full: float, zero: float) -> float:
+    """1 for x <= full, 0 for x >= zero, linear in between."""
+    return float(np.clip((zero - x) / (zero - full), 0.0, 1.0))
+
+
+def payload_error(state: np.ndarray) -> np.ndarray:
+    """e = p*_xy - p_pl,xy (m)."""
+    return -state[spaces.PAYLOAD_OFFSET]
+
+
+def payload_velocity(state: np.ndarray) -> np.ndarray:
+    """v̂_pl,xy = ṙ + v_ee,xy (m/s)."""
+    return state[spaces.SWING_RATE] + state[spaces.EE_VELOCITY][:2]
+
+
+def descent_factor(cfg: GateConfig, state: np.ndarray) -> float:
+    """Fraction of the descent target G lets through, from height and alignment."""
+    height = float(state[spaces.HEIGHT_ERROR][0]) - cfg.pin_top_height  # underside above the pin tops
+    if height < -cfg.inserted_depth:
+        return 1.0
+    clear_above = float(np.clip((height - cfg.hover_height) / (cfg.approach_height - cfg.hover_height), 0.0, 1.0))
+    aligned = (_ramp_down(float(np.linalg.norm(payload_error(state))), cfg.align_full, cfg.align_tolerance)
+               * _ramp_down(float(np.linalg.norm(payload_velocity(state))), cfg.speed_full, cfg.speed_tolerance))
+    return max(clear_above, aligned)
+
+
+def apply_gate(cfg: GateConfig, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
+    """G(target): saturate, gate the descent, then bound the change from the previous command.
+
+    The vertical target is clipped to [-max_descent, 0] before the descent factor, so no residual can reverse
+    the descent or bypass the gate; the bounded change keeps the command within what the actuator follows.
+    """
+    target = np.asarray(target, dtype=float)
+    xy = np.clip(target[:2], -cfg.max_speed_xy, cfg.max_speed_xy)
+    z = descent_factor(cfg, state) * float(np.clip(target[2], -cfg.max_descent, 0.0))
+    step = np.array([cfg.max_step_xy, cfg.max_step_xy, cfg.max_step_z])
+    return prev_action + np.clip(np.array([*xy, z]) - prev_action, -step, step)
+
+
+def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) -> np.ndarray:
+    """∫e dt with its norm clamped to ``limit`` (anti-windup)."""
+    integral = integral + error * dt
+    norm = float(np.linalg.norm(integral))
+    return integral * (limit / norm) if norm > limit else integral
+
+
+class GatedController:
+    """A velocity target law followed by G; subclasses write ``target`` and extend ``reset``/``commit``."""
+
+    def __init__(self, gate: GateConfig, control_dt: float = CONTROL_DT):
+        self.gate_config, self.control_dt = gate, control_dt
+        self.prev_action = np.zeros(3)
+
+    def reset(self, obs: dict) -> None:
+        self.prev_action = np.zeros(3)
+
+    def gate(self, target: np.ndarray, state: np.ndarray) -> np.ndarray:
+        return apply_gate(self.gate_config, target, state, self.prev_action)
+
+    def commit(self, action: np.ndarray, state: np.ndarray) -> None:
+        self.prev_action = np.array(action, dtype=float)
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Gains of eq. (prior), tuned once and fixed for every level and method.
+
+    Tuning (once, never on the evaluation episodes 0–255): the per-axis linearised loop — the pendulum of
+    ``mpc.pendulum_axis_model``, one period of latency, G's speed and change limits, this law — for cable
+    lengths 0.4/0.5/0.6 m, a 120 mm start offset, ±0.15 m/s swing speed, ±17 mm (2°) swing offset and a
+    0 or 0.3 m/s² wind acceleration. Objective: worst plus mean time until the payload stays within 3 mm and
+    8 mm/s for 1 s. A random search (250 draws) and Nelder–Mead refinement gave three optima; in MuJoCo
+    (HoldLast) all three seated the tuning episodes 10000–10015 of L1 and L2, and on 10000–10031 of L3/L4 the
+    kept one beat the runner-up (100/78 % vs 94/59 % strict); it was then rounded. Stability needs
+    K_s (1 - K_v) > K_e in the delay-free loop; the latency asks for more margin than that.
+    """
+
+    k_e: float = 1.1  # 1/s, payload position error
+    k_i: float = 0.07  # 1/s², integral of the error
+    k_s: float = 2.4  # 1/s, swing offset r_ctrl - r̄_ctrl
+    k_v: float = 0.4  # 1, payload velocity
+    integral_limit: float = 0.05  # m·s
+    swing_mean_time: float = 3.0  # s, time constant of the low-pass mean r̄_ctrl (> two swing periods)
+    gate: GateConfig = field(default_factory=GateConfig)
+
+
+class AntiSwingPrior(GatedController):
+    """u_xy = K_e e + K_i ∫e dt + K_s (r_ctrl - r̄_ctrl) + K_v v̂_pl, u_z = -v0 (paper eq. prior).
+
+    r_ctrl is measured against the end-effector position the prior has commanded (its own executed commands
+    integrated from the measured start), which leads the measured one by the actuation latency; its low-pass
+    mean r̄_ctrl absorbs quasi-static offsets such as the wind equilibrium.
+    """
+
+    def __init__(self, config: PriorConfig = PriorConfig(), control_dt: float = CONTROL_DT):
+        super().__init__(config.gate, control_dt)
+        self.config = config
+        self.integral = np.zeros(2)
+        self.ee_reference = np.zeros(2)
+        self.swing_mean = np.zeros(2)
+
+    def reset(self, obs: dict) -> None:
+        super().reset(obs)
+        self.integral = np.zeros(2)
+        self.ee_reference = np.array(obs["proprio"][spaces.PROPRIO_EE_OFFSET], dtype=float)
+        self.swing_mean = np.zeros(2)
+
+    def swing_offset(self, state: np.ndarray) -> np.ndarray:
+        """r_ctrl = p̂_pl,xy - p_ref_ee,xy."""
+        return state[spaces.PAYLOAD_OFFSET] - self.ee_reference
+
+    def target(self, state: np.ndarray, obs: dict) -> np.ndarray:
+        c = self.config
+        u_xy = (c.k_e * payload_error(state) + c.k_i * self.integral
+                + c.k_s * (self.swing_offset(state) - self.swing_mean) + c.k_v * payload_velocity(state))
+        return np.array([*u_xy, -self.gate_config.descent_speed])
+
+    def commit(self, action: np.ndarray, state: np.ndarray) -> None:
+        dt, c = self.control_dt, self.config
+        self.integral = integrate(self.integral, payload_error(state), dt, c.integral_limit)
+        self.swing_mean += (dt / c.swing_mean_time) * (self.swing_offset(state) - self.swing_mean)
+        self.ee_reference = self.ee_reference + dt * np.asarray(action, dtype=float)[:2]
+        super().commit(action, state)

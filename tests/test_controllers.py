@@ -1,0 +1,241 @@
+"""Classical controllers, the gate G, the hold-last estimator and the method registry."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from swingrl import spaces
+from swingrl.agents.estimators import HoldLast
+from swingrl.agents.methods import make_agent, method_names
+from swingrl.agents.mpc import MPC, MPCConfig
+from swingrl.agents.prior import AntiSwingPrior, GateConfig, apply_gate
+from swingrl.levels import get_level, with_channel
+from swingrl.sim.env import HoistEnv
+
+GATE = GateConfig()
+
+
+def task_state(payload=(0.0, 0.0), payload_vel=(0.0, 0.0), ee=(0.0, 0.0), ee_vel=(0.0, 0.0, 0.0),
+               height=0.2) -> np.ndarray:
+    """A consistent 15-D task state from payload and end-effector quantities (relative to the target)."""
+    s = np.zeros(spaces.STATE_DIM)
+    s[spaces.PAYLOAD_OFFSET], s[spaces.EE_OFFSET], s[spaces.EE_VELOCITY] = payload, ee, ee_vel
+    s[spaces.SWING_OFFSET] = np.subtract(payload, ee)
+    s[spaces.SWING_RATE] = np.subtract(payload_vel, ee_vel[:2])
+    s[spaces.HEIGHT_ERROR] = height
+    return s
+
+
+def run_episodes(method: str, level, episodes) -> list[dict]:
+    env, agent = HoistEnv(level), make_agent(method, level)
+    outcomes = []
+    for episode in episodes:
+        obs, _ = env.reset(seed=0, options={"episode": episode})
+        agent.reset(obs)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        outcomes.append(info)
+    return outcomes
+
+
+# --- closed loop ----------------------------------------------------------------------------------------
+def test_prior_seats_strictly_on_l0():
+    outcomes = run_episodes("prior", "L0", range(32))
+    assert np.mean([o["success_strict"] for o in outcomes]) >= 0.95
+
+
+@pytest.mark.parametrize("method", ["pid", "mpc"])
+def test_baselines_seat_on_l0(method):
+    assert all(o["success_strict"] for o in run_episodes(method, "L0", range(3)))
+
+
+@pytest.mark.parametrize("method", ["pid", "mpc", "prior"])
+def test_controllers_recover_a_start_offset(method):
+    """L0 starts at rest over the target; the same system from L1's 0–120 mm offsets needs real tracking."""
+    level = get_level("L0").replace(name="L0-offset", start_offset=(0.08, 0.12))
+    assert all(o["success_strict"] for o in run_episodes(method, level, range(10_000, 10_002)))
+
+
+# --- the gate G -----------------------------------------------------------------------------------------
+def test_gate_saturates_and_never_ascends():
+    state, action = task_state(), np.zeros(3)
+    for _ in range(10):
+        action = apply_gate(GATE, np.array([5.0, -5.0, 1.0]), state, action)
+        assert np.all(np.abs(action[:2]) <= GATE.max_speed_xy) and action[2] == 0.0
+    assert np.allclose(action[:2], [GATE.max_speed_xy, -GATE.max_speed_xy])
+    for _ in range(10):
+        action = apply_gate(GATE, np.array([0.0, 0.0, -5.0]), state, action)
+        assert -GATE.max_descent <= action[2] <= 0.0
+    assert action[2] == pytest.approx(-GATE.max_descent)
+
+
+def test_gate_change_per_step_is_bounded():
+    rng = np.random.default_rng(0)
+    step = np.array([GATE.max_step_xy, GATE.max_step_xy, GATE.max_step_z])
+    for _ in range(200):
+        prev = apply_gate(GATE, rng.uniform(-0.5, 0.5, 3), task_state(height=0.2), np.zeros(3))
+        action = apply_gate(GATE, rng.uniform(-0.5, 0.5, 3), task_state(height=rng.uniform(0, 0.2)), prev)
+        assert np.all(np.abs(action - prev) <= step + 1e-12)
+
+
+def test_descent_is_held_above_the_pins_until_aligned():
+    near_pins = GATE.pin_top_height + 0.5 * GATE.hover_height  # below the hold height, above the pin tops
+    descend = np.array([0.0, 0.0, -GATE.descent_speed])
+    for error in (GATE.align_tolerance * 1.01, 0.01, 0.05):
+        misaligned = task_state(payload=(error, 0.0), ee=(error, 0.0), height=near_pins)
+        assert apply_gate(GATE, descend, misaligned, np.zeros(3))[2] == 0.0
+    moving = task_state(payload_vel=(GATE.speed_tolerance * 1.01, 0.0), height=near_pins)
+    assert apply_gate(GATE, descend, moving, np.zeros(3))[2] == 0.0
+    aligned = task_state(payload=(0.5 * GATE.align_full, 0.0), height=near_pins)
+    assert apply_gate(GATE, descend, aligned, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+    high_up = task_state(payload=(0.05, 0.0), height=GATE.pin_top_height + GATE.approach_height + 0.01)
+    assert apply_gate(GATE, descend, high_up, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+    inserted = task_state(payload=(0.01, 0.0), height=GATE.pin_top_height - 2 * GATE.inserted_depth)
+    assert apply_gate(GATE, descend, inserted, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+
+
+def test_prior_gate_is_pure_and_a_residual_cannot_bypass_it():
+    env = HoistEnv("L1")
+    obs, info = env.reset(seed=0, options={"episode": 3})
+    prior = AntiSwingPrior()
+    prior.reset(obs)
+    state = HoldLast().estimate(obs)
+    state[spaces.HEIGHT_ERROR] = GATE.pin_top_height  # at the pin tops, 3 mm or more off target (episode 3)
+    assert np.linalg.norm(state[spaces.PAYLOAD_OFFSET]) > GATE.align_tolerance
+    before = copy.deepcopy(vars(prior))
+    base = prior.target(state, obs)
+    residual = np.array([0.05, -0.05, -0.99 * GATE.descent_speed])  # vertical residual bounded below v0
+    first, base_action, again = (prior.gate(base + residual, state), prior.gate(base, state),
+                                 prior.gate(base + residual, state))
+    np.testing.assert_array_equal(first, again)
+    assert first[2] == 0.0 and base_action[2] == 0.0
+    assert all(np.array_equal(before[k], v) for k, v in vars(prior).items())
+    reference = prior.ee_reference.copy()
+    prior.commit(first, state)
+    np.testing.assert_allclose(prior.ee_reference, reference + prior.control_dt * first[:2])
+    np.testing.assert_array_equal(prior.prev_action, first)
+
+
+# --- MPC ------------------------------------------------------------------------------------------------
+def one_step_optimum(config: MPCConfig, mpc: MPC, x0: np.ndarray, pending: float) -> tuple[float, float]:
+    """Horizon 1, one axis: argmin (A x1 + B u)ᵀ Q (A x1 + B u) + w_u u² + w_Δ (u - u_-1)², x1 = A x0 + B u_-1.
+
+    Returns the unconstrained optimum and its clip to the speed and change bounds (a 1-D convex quadratic).
+    """
+    swing = np.array([1.0, 0.0, -1.0])
+    q = np.diag([config.position_weight, config.velocity_weight, 0.0]) + config.swing_weight * np.outer(swing, swing)
+    a, b = mpc.A, mpc.B
+    x1 = a @ x0 + b * pending
+    u = -(b @ q @ a @ x1 - config.input_change_weight * pending) / (
+        b @ q @ b + config.input_weight + config.input_change_weight)
+    lo = max(-config.gate.max_speed_xy, pending - config.gate.max_step_xy)
+    hi = min(config.gate.max_speed_xy, pending + config.gate.max_step_xy)
+    return float(u), float(np.clip(u, lo, hi))
+
+
+@pytest.mark.parametrize("swing, pending, active", [
+    (0.002, 0.0, None),  # small swing: the optimum lies inside the bounds
+    (0.2, 0.0, "change"),  # from rest, the change bound binds first
+    (0.2, 0.25, "speed"),  # already fast: the speed bound binds before the change bound
+])
+def test_mpc_one_step_matches_closed_form(swing, pending, active):
+    config = MPCConfig(horizon=1, input_weight=1e-4, input_change_weight=1e-4)  # light input costs: bounds bind
+    mpc = MPC(config)
+    mpc.reset({})
+    mpc.prev_action = np.array([pending, 0.0, 0.0])
+    state = task_state(payload=(swing, 0.0), ee=(0.0, 0.0), ee_vel=(pending, 0.0, 0.0))
+    plan = mpc.solve(state)
+    x0 = np.array([swing, pending, 0.0])  # p_pl, v_pl = ṙ + v_ee, p_ee
+    free, clipped = one_step_optimum(config, mpc, x0, pending)
+    assert plan[0, 0] == pytest.approx(clipped, abs=1e-4)  # OSQP stops at a 1e-6 dual residual; Hessian ≈ 0.02
+    assert plan[0, 1] == pytest.approx(0.0, abs=1e-4)  # the y axis is at rest on target
+    speed, change = config.gate.max_speed_xy, config.gate.max_step_xy
+    if active is None:
+        assert free == pytest.approx(clipped)
+    else:
+        assert free > clipped
+        assert clipped == pytest.approx(pending + change if active == "change" else speed)
+
+
+def test_mpc_plan_respects_its_constraints():
+    mpc, rng = MPC(), np.random.default_rng(1)
+    speed, change = mpc.config.gate.max_speed_xy, mpc.config.gate.max_step_xy
+    mpc.reset({})
+    for _ in range(20):
+        mpc.prev_action = np.array([*rng.uniform(-speed, speed, 2), 0.0])
+        plan = mpc.solve(task_state(payload=rng.uniform(-0.3, 0.3, 2), payload_vel=rng.uniform(-0.3, 0.3, 2),
+                                    ee=rng.uniform(-0.3, 0.3, 2)))
+        steps = np.diff(np.vstack([mpc.prev_action[:2], plan]), axis=0)
+        assert np.all(np.abs(plan) <= speed + 1e-5) and np.all(np.abs(steps) <= change + 1e-5)
+
+
+def test_mpc_episode_does_not_depend_on_the_previous_one():
+    """Solver warm starts must not leak across episodes (evaluation resumes in any order)."""
+    level = get_level("L0").replace(name="L0-offset", start_offset=(0.08, 0.12))
+    env, agent = HoistEnv(level), make_agent("mpc", level)
+
+    def actions(episode, steps=20):
+        obs, _ = env.reset(seed=0, options={"episode": episode})
+        agent.reset(obs)
+        out = []
+        for _ in range(steps):
+            out.append(agent.act(obs))
+            obs, *_ = env.step(out[-1])
+        return np.array(out)
+
+    first = actions(10_000)
+    actions(10_001)
+    np.testing.assert_array_equal(actions(10_000), first)
+
+
+# --- HoldLast -------------------------------------------------------------------------------------------
+def test_hold_last_passes_a_fresh_packet_and_replaces_proprio():
+    env = HoistEnv("L1")  # exact sensing: a zero-age packet is the true state
+    obs, info = env.reset(seed=0, options={"episode": 5})
+    assert obs["observation_age"][0] == 0
+    np.testing.assert_allclose(HoldLast().estimate(obs), info["state"])
+    packet = info["state"].copy()
+    proprio = np.array([0.03, -0.02, 0.1, 0.0, -0.04])  # the end-effector has moved since the capture
+    estimate = HoldLast().estimate(dict(obs, packet=packet, proprio=proprio))
+    np.testing.assert_allclose(estimate[spaces.PROPRIO], proprio)
+    for camera_only in (spaces.HEIGHT_ERROR, spaces.PAYLOAD_VZ, spaces.PAYLOAD_OFFSET, spaces.TILT, spaces.YAW):
+        np.testing.assert_array_equal(estimate[camera_only], packet[camera_only])
+    np.testing.assert_allclose(estimate[spaces.SWING_OFFSET], packet[spaces.PAYLOAD_OFFSET] - proprio[:2])
+    payload_vel = packet[spaces.SWING_RATE] + packet[spaces.EE_VELOCITY][:2]
+    np.testing.assert_allclose(estimate[spaces.SWING_RATE], payload_vel - proprio[2:4])
+
+
+def test_hold_last_holds_the_newest_packet_through_losses():
+    level = with_channel(get_level("L1"), delay=0, loss_rate=0.5)  # no noise on L1's channel
+    env, estimator = HoistEnv(level), HoldLast()
+    obs, info = env.reset(seed=0, options={"episode": 0})
+    estimator.reset(obs)
+    true_states, held = [info["state"]], 0
+    for _ in range(40):
+        obs, _, _, _, info = env.step(np.array([0.05, 0.0, 0.0]))
+        true_states.append(info["state"])
+        estimate = estimator.estimate(obs)
+        captured = true_states[int(obs["capture_step"][0])]
+        np.testing.assert_allclose(estimate[spaces.PAYLOAD_OFFSET], captured[spaces.PAYLOAD_OFFSET])
+        np.testing.assert_allclose(estimate[spaces.PROPRIO], info["state"][spaces.PROPRIO])
+        held += obs["observation_age"][0] > 0
+    assert held > 5  # the loss process did drop frames
+
+
+# --- registry -------------------------------------------------------------------------------------------
+def test_registry_builds_the_classical_methods_and_rejects_unknown_names():
+    assert {"pid", "mpc", "prior"} <= set(method_names())
+    with pytest.raises(ValueError, match="valid methods are pid, mpc, prior"):
+        make_agent("lqr", "L0")
+    with pytest.raises(ValueError, match="no learned parts"):
+        make_agent("prior", "L0", checkpoint="checkpoints/x")
+
+
+def test_configs_are_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        GATE.descent_speed = 0.1
