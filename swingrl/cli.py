@@ -12,6 +12,14 @@ import sys
 # name -> (module, config class, entry function, one-line help)
 _COMMANDS: dict[str, tuple[str, str, str, str]] = {
     "render": ("swingrl.sim.render", "RenderConfig", "main", "Write a video of one episode under a scripted controller."),
+    "eval": ("swingrl.eval.evaluate", "EvalConfig", "main",
+             "Evaluate methods on the paired episodes of levels; write records, summary.json, summary.md."),
+    "plot": ("swingrl.eval.report", "PlotConfig", "plot_main",
+             "Draw a figure from evaluation results (energy: swing-energy trajectories)."),
+    "train-wm": ("swingrl.agents.wm_train", "TrainWMConfig", "main",
+                 "Collect prior rollouts on L3/L4 channels and train the age-aware world model."),
+    "eval-wm": ("swingrl.eval.wm_eval", "EvalWMConfig", "main",
+                "World-model prediction error vs observation age against hold-last and constant velocity."),
 }
 
 

@@ -1,0 +1,326 @@
+"""Age-aware LSTM world model (paper Sec. III-C, eq. 2) and the estimator built on it.
+
+The model is an LSTM increment model: one recurrent step at control step k reads the state s̃_k, the commands
+issued at k−1 and k (with one period of actuation latency the first is the one executed during step k), the
+context ξ_k, the steps since the last measured state and a measured/predicted flag, and predicts the mean
+increment of the camera entries (rows 1–3) together with their per-entry scale σ. The increment is added on
+top of a fixed kinematic part (positions integrated with the current velocities), so the network learns
+what constant-velocity extrapolation misses. After every step the end-effector entries are replaced by the
+proprioception recorded at k+1 and r, ṙ are recomputed (``spaces.complete_with_proprio``): the robot always
+knows where its end effector was, so only the payload is predicted.
+
+:class:`WorldModelEstimator` runs the recurrence exactly as the paper describes: the recurrent state follows
+capture time up to the newest received packet (lost frames bridged by the model's own predictions); from that
+anchor it rolls forward under the executed commands to the current step, and that rollout is discarded when
+the next packet arrives. Training lives in :mod:`swingrl.agents.wm_train`; the torch module serves training,
+and a NumPy copy of its weights serves the per-step estimate (a few tens of microseconds per step).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from swingrl import spaces
+
+ARTIFACT_FORMAT = "swingrl-world-model"
+ARTIFACT_VERSION = 1
+WEIGHTS_FILE = "weights.pt"
+NORMALISATION_FILE = "normalisation.json"
+CONFIG_FILE = "config.json"
+METADATA_FILE = "metadata.json"
+
+PREDICTED = spaces.CAMERA  # the entries the model predicts; the rest come from proprioception
+PREDICTED_DIM = PREDICTED.stop - PREDICTED.start
+COMMAND_DIM = 3
+INPUT_DIM = spaces.STATE_DIM + 2 * COMMAND_DIM + spaces.CONTEXT_DIM + 2  # + steps since measurement, flag
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    hidden_size: int = 96
+    control_dt: float = 0.1  # s, one control period: the time step of the kinematic part of the increment
+    min_log_sigma: float = -6.0  # bounds on log σ (normalised units) keep the NLL finite
+    max_log_sigma: float = 2.0
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Fixed per-entry scales of the network inputs and of the predicted errors (SI units → O(1))."""
+
+    state_scale: tuple[float, ...] = tuple(spaces.STATE_SCALE)
+    command_scale: tuple[float, ...] = tuple(spaces.ACTION_SCALE)
+    context_scale: tuple[float, ...] = tuple(spaces.CONTEXT_SCALE)
+    steps_scale: float = 10.0  # control steps; divides the steps-since-measurement input
+
+    def validate(self) -> None:
+        for name, dim in (("state_scale", spaces.STATE_DIM), ("command_scale", COMMAND_DIM),
+                          ("context_scale", spaces.CONTEXT_DIM)):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.shape != (dim,) or not np.all(values > 0):
+                raise ValueError(f"normalisation {name} must be {dim} positive numbers, got {getattr(self, name)}")
+        if not self.steps_scale > 0:
+            raise ValueError(f"normalisation steps_scale must be positive, got {self.steps_scale}")
+
+
+def kinematic_matrix(control_dt: float) -> np.ndarray:
+    """K (15×15) with K·s = the increment of constant-velocity motion over one period (positions only)."""
+    k = np.zeros((spaces.STATE_DIM, spaces.STATE_DIM))
+
+    def integrate(position: slice, velocity: slice) -> None:  # pairs entries up to the shorter slice
+        for p, v in zip(range(position.start, position.stop), range(velocity.start, velocity.stop)):
+            k[p, v] += control_dt
+
+    integrate(spaces.SWING_OFFSET, spaces.SWING_RATE)
+    integrate(spaces.HEIGHT_ERROR, spaces.PAYLOAD_VZ)
+    integrate(spaces.PAYLOAD_OFFSET, spaces.SWING_RATE)  # payload velocity = ṙ + v_ee
+    integrate(spaces.PAYLOAD_OFFSET, spaces.EE_VELOCITY)
+    integrate(spaces.EE_OFFSET, spaces.EE_VELOCITY)
+    return k
+
+
+def complete_with_proprio_torch(state: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+    """``spaces.complete_with_proprio`` on tensors, differentiable (the training twin of the NumPy one)."""
+    out = state.clone()
+    payload_vel_xy = state[..., spaces.SWING_RATE] + state[..., spaces.EE_VELOCITY][..., :2]
+    out[..., spaces.PROPRIO] = proprio
+    out[..., spaces.SWING_OFFSET] = state[..., spaces.PAYLOAD_OFFSET] - proprio[..., spaces.PROPRIO_EE_OFFSET]
+    out[..., spaces.SWING_RATE] = payload_vel_xy - proprio[..., spaces.PROPRIO_EE_VELOCITY][..., :2]
+    return out
+
+
+class WorldModel(nn.Module):
+    """Δθ(s̃_k, a_k): an LSTM cell and a linear head → (mean increment, log σ) of the camera entries."""
+
+    def __init__(self, config: WorldModelConfig = WorldModelConfig(), normalisation: Normalisation = Normalisation()):
+        super().__init__()
+        normalisation.validate()
+        self.config, self.normalisation = config, normalisation
+        self.cell = nn.LSTMCell(INPUT_DIM, config.hidden_size)
+        self.head = nn.Linear(config.hidden_size, 2 * PREDICTED_DIM)
+        with torch.no_grad():  # start near the kinematic prior: small learned increments, σ ≈ 1
+            self.head.weight.mul_(0.1)
+            self.head.bias.zero_()
+        n = normalisation
+        self.register_buffer("state_scale", torch.tensor(n.state_scale, dtype=torch.float32), persistent=False)
+        self.register_buffer("command_scale", torch.tensor(n.command_scale, dtype=torch.float32), persistent=False)
+        self.register_buffer("context_scale", torch.tensor(n.context_scale, dtype=torch.float32), persistent=False)
+        self.register_buffer("kinematics", torch.tensor(kinematic_matrix(config.control_dt), dtype=torch.float32),
+                             persistent=False)
+        self.weights_version = 0  # bumped by every optimiser step so estimators know to refresh their copy
+
+    def initial_recurrent_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        like = self.state_scale
+        zeros = torch.zeros(batch, self.config.hidden_size, dtype=like.dtype, device=like.device)
+        return zeros, zeros.clone()
+
+    def network_input(self, state, command, prev_command, context, steps_since_measurement) -> torch.Tensor:
+        """The normalised LSTM input; ``steps_since_measurement`` (...,) is 0 exactly for measured states."""
+        steps = steps_since_measurement.to(state.dtype).unsqueeze(-1)
+        limit = self.command_scale  # the actuator's velocity limits (spaces.ACTION_SCALE): clip as it does
+        return torch.cat([
+            state / self.state_scale,
+            torch.clamp(command, -limit, limit) / limit,
+            torch.clamp(prev_command, -limit, limit) / limit,
+            context / self.context_scale,
+            steps / self.normalisation.steps_scale,
+            (steps == 0).to(state.dtype),
+        ], dim=-1)
+
+    def forward(self, state, command, prev_command, context, steps_since_measurement, next_proprio, recurrent):
+        """One step: (s̃_{k+1} completed with proprioception at k+1, log σ of the camera entries, recurrent)."""
+        x = self.network_input(state, command, prev_command, context, steps_since_measurement)
+        h, c = self.cell(x, recurrent)
+        mean, log_sigma = self.head(h).split(PREDICTED_DIM, dim=-1)
+        log_sigma = torch.clamp(log_sigma, self.config.min_log_sigma, self.config.max_log_sigma)
+        learned = torch.zeros_like(state)
+        learned[..., PREDICTED] = mean * self.state_scale[PREDICTED]
+        next_state = state + state @ self.kinematics.T + learned
+        return complete_with_proprio_torch(next_state, next_proprio), log_sigma, (h, c)
+
+
+class NumpyWorldModel:
+    """The same step in NumPy float64 on a snapshot of the weights: cheap enough for every control step."""
+
+    def __init__(self, model: WorldModel):
+        sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
+        n = model.normalisation
+        self.hidden_size = model.config.hidden_size
+        self.w_input, self.w_recurrent = sd["cell.weight_ih"], sd["cell.weight_hh"]
+        self.bias = sd["cell.bias_ih"] + sd["cell.bias_hh"]
+        self.w_mean = sd["head.weight"][:PREDICTED_DIM]
+        self.b_mean = sd["head.bias"][:PREDICTED_DIM]
+        self.state_scale = np.asarray(n.state_scale)
+        self.command_scale = np.asarray(n.command_scale)
+        self.context_scale = np.asarray(n.context_scale)
+        self.steps_scale = n.steps_scale
+        self.transition = np.eye(spaces.STATE_DIM) + kinematic_matrix(model.config.control_dt)
+        self.weights_version = model.weights_version
+
+    def initial_recurrent_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(self.hidden_size), np.zeros(self.hidden_size)
+
+    def step(self, state, command, prev_command, context, steps_since_measurement: int, next_proprio, recurrent):
+        limit = self.command_scale
+        x = np.concatenate([
+            state / self.state_scale,
+            np.clip(command, -limit, limit) / limit,
+            np.clip(prev_command, -limit, limit) / limit,
+            context / self.context_scale,
+            (steps_since_measurement / self.steps_scale, float(steps_since_measurement == 0)),
+        ])
+        h, c = recurrent
+        gates = self.w_input @ x + self.w_recurrent @ h + self.bias
+        i, f, g, o = np.split(gates, 4)  # torch.nn.LSTMCell gate order
+        c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
+        h = _sigmoid(o) * np.tanh(c)
+        next_state = self.transition @ state
+        next_state[PREDICTED] += (self.w_mean @ h + self.b_mean) * self.state_scale[PREDICTED]
+        return spaces.complete_with_proprio(next_state, next_proprio), (h, c)
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+class WorldModelEstimator:
+    """ŝ_t from the newest packet rolled forward to step t by the world model (Estimator protocol).
+
+    Kept between steps: the recurrent state *entering* the anchor step (the newest received capture step),
+    the anchor packet, and the proprioception, context and commands of every step so far. A newer packet
+    advances the anchor through the lost frames in between on the model's own predictions; the rollout from
+    the anchor to the current step is recomputed at every call and never stored, so no prediction outlives
+    the arrival of a newer measurement. With a constant per-episode delay frames arrive in capture order, so
+    a frame older than the anchor can never arrive later.
+    """
+
+    def __init__(self, model: WorldModel):
+        self.model = model
+        self._net = NumpyWorldModel(model)
+        self._proprio: list[np.ndarray] = []
+        self._context: list[np.ndarray] = []
+        self._commands: list[np.ndarray] = []
+
+    def reset(self, obs: dict) -> None:
+        if self._net.weights_version != self.model.weights_version:  # trained online since the last episode
+            self._net = NumpyWorldModel(self.model)
+        self._proprio, self._context, self._commands = [], [], []
+        self._anchor_step = int(obs["capture_step"][0])
+        self._anchor_packet = np.asarray(obs["packet"], dtype=float)
+        self._anchor_recurrent = self._net.initial_recurrent_state()
+        self._record(obs)
+
+    def estimate(self, obs: dict) -> np.ndarray:
+        step, capture = self._record(obs)
+        packet = np.asarray(obs["packet"], dtype=float)
+        if capture > self._anchor_step:  # a newer packet: bridge the lost frames and move the anchor
+            _, self._anchor_recurrent = self._roll(self._anchor_step, capture)
+            self._anchor_step, self._anchor_packet = capture, packet
+        if step == capture:
+            return spaces.complete_with_proprio(packet, self._proprio[step])
+        state, _ = self._roll(self._anchor_step, step)
+        return state
+
+    def record_command(self, action: np.ndarray) -> None:
+        """The command issued at the step of the last ``estimate`` (the network clips it to the limits)."""
+        self._commands.append(np.asarray(action, dtype=float))
+
+    def _record(self, obs: dict) -> tuple[int, int]:
+        capture = int(obs["capture_step"][0])
+        step = capture + int(obs["observation_age"][0])
+        if step > len(self._proprio):
+            raise ValueError(f"observation of step {step} skips steps: the estimator has seen steps "
+                             f"0…{len(self._proprio) - 1}; call estimate() at every control step")
+        proprio = np.asarray(obs["proprio"], dtype=float)
+        context = np.asarray(obs["context"], dtype=float)
+        if step == len(self._proprio):
+            self._proprio.append(proprio)
+            self._context.append(context)
+        else:  # estimate() called again within the same step
+            self._proprio[step], self._context[step] = proprio, context
+        return step, capture
+
+    def _roll(self, start: int, stop: int):
+        """s̃ at ``stop`` and the recurrent state entering ``stop``, rolled from the anchor packet at ``start``."""
+        if len(self._commands) < stop:
+            raise ValueError(f"rolling to step {stop} needs the commands of steps {start}…{stop - 1}, but only "
+                             f"{len(self._commands)} were recorded; call record_command() after every step")
+        state, recurrent = self._anchor_packet, self._anchor_recurrent
+        zero = np.zeros(COMMAND_DIM)
+        for k in range(start, stop):
+            prev_command = self._commands[k - 1] if k > 0 else zero
+            state, recurrent = self._net.step(state, self._commands[k], prev_command, self._context[k], k - start,
+                                              self._proprio[k + 1], recurrent)
+        return state, recurrent
+
+
+# ---------------------------------------------------------------------------------------------------- artifacts
+def save_artifact(directory: str | Path, model: WorldModel, training_config: dict, metadata: dict) -> Path:
+    """Write the artifact directory: weights, normalisation, config (model + training), metadata."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.save(model.state_dict(), out / WEIGHTS_FILE)
+    (out / NORMALISATION_FILE).write_text(json.dumps(asdict(model.normalisation), indent=2) + "\n")
+    config = {"format": ARTIFACT_FORMAT, "version": ARTIFACT_VERSION, "model": asdict(model.config),
+              "weights_sha256": _sha256(out / WEIGHTS_FILE), "training": training_config}
+    (out / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
+    (out / METADATA_FILE).write_text(json.dumps({"format": ARTIFACT_FORMAT, **metadata}, indent=2) + "\n")
+    return out
+
+
+def load_artifact(directory: str | Path) -> tuple[WorldModel, dict]:
+    """(model, config dict) from an artifact directory; anything foreign or damaged is a ValueError."""
+    path = Path(directory)
+    if not path.is_dir():
+        raise FileNotFoundError(f"world-model artifact {path} is not a directory")
+    config = _read_json(path / CONFIG_FILE)
+    if config.get("format") != ARTIFACT_FORMAT or config.get("version") != ARTIFACT_VERSION:
+        raise ValueError(f"{path / CONFIG_FILE} is not a {ARTIFACT_FORMAT} v{ARTIFACT_VERSION} config "
+                         f"(format={config.get('format')!r}, version={config.get('version')!r})")
+    try:
+        model_config = WorldModelConfig(**config["model"])
+        normalisation = Normalisation(**{k: tuple(v) if isinstance(v, list) else v
+                                         for k, v in _read_json(path / NORMALISATION_FILE).items()})
+        model = WorldModel(model_config, normalisation)
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path}: config or normalisation has unexpected fields: {err}") from None
+    weights = path / WEIGHTS_FILE
+    if not weights.is_file():
+        raise FileNotFoundError(f"{weights} is missing")
+    if _sha256(weights) != config.get("weights_sha256"):  # also catches damage a torch.load would not notice
+        raise ValueError(f"{weights} does not match the SHA-256 recorded in {CONFIG_FILE}: the file is damaged "
+                         f"or was replaced")
+    try:
+        state_dict = torch.load(weights, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as err:
+        raise ValueError(f"{weights} is not a readable torch state dict ({type(err).__name__})") from None
+    try:
+        model.load_state_dict(state_dict)
+    except RuntimeError as err:  # e.g. config.json edited to another hidden size
+        raise ValueError(f"{weights} does not fit the world model configured in {CONFIG_FILE}: {err}") from None
+    model.eval()
+    return model, config
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing; a world-model artifact holds {WEIGHTS_FILE}, "
+                                f"{NORMALISATION_FILE}, {CONFIG_FILE} and {METADATA_FILE}")
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path} is not valid JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must hold a JSON object")
+    return data

@@ -1,0 +1,234 @@
+"""World model: shapes and masks, the estimator's anchoring semantics, the loss weights, training, artifacts."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from swingrl import spaces
+from swingrl.agents.wm_train import (
+    CollectConfig, RecordedEpisode, UpdateConfig, WorldModelTrainer, branch_rollout, chain_recurrent_states,
+    collect_episodes, make_batch, relative_survival, tail_weights,
+)
+from swingrl.agents.world_model import (
+    WEIGHTS_FILE, NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
+    complete_with_proprio_torch, load_artifact, save_artifact,
+)
+from swingrl.eval.wm_eval import replay
+
+torch.set_num_threads(1)
+SMALL = WorldModelConfig(hidden_size=16)
+
+
+def synthetic_episode(rng: np.random.Generator, length: int = 40, delay: int = 2,
+                      lost: tuple[int, ...] = (10, 11, 12, 13, 14, 25)) -> RecordedEpisode:
+    """A random state trajectory seen through a delayed channel that drops the frames in ``lost``."""
+    true_state = np.cumsum(0.1 * rng.standard_normal((length + 1, spaces.STATE_DIM)), axis=0) * spaces.STATE_SCALE
+    frames = true_state + 0.02 * spaces.STATE_SCALE * rng.standard_normal(true_state.shape)
+    frames[:, spaces.PROPRIO] = true_state[:, spaces.PROPRIO]
+    capture = np.zeros(length + 1, dtype=int)
+    for t in range(1, length + 1):
+        k = t - delay
+        capture[t] = k if k >= 0 and k not in lost else capture[t - 1]
+    command = np.clip(0.1 * rng.standard_normal((length + 1, 3)), -spaces.ACTION_SCALE, spaces.ACTION_SCALE)
+    command[-1] = 0.0
+    context = np.tile([0.5, 6.0, 3.0, -1.0], (length + 1, 1)) + 0.1 * rng.standard_normal((length + 1, 4))
+    return RecordedEpisode(packet=frames[capture], capture_step=capture, proprio=true_state[:, spaces.PROPRIO],
+                         context=context, command=command, true_state=true_state)
+
+
+def random_model(seed: int = 0) -> WorldModel:
+    """A small model with head weights large enough that predictions differ visibly from the kinematic prior."""
+    torch.manual_seed(seed)
+    model = WorldModel(SMALL)
+    with torch.no_grad():
+        model.head.weight.normal_(0.0, 0.3)
+    return model
+
+
+@pytest.fixture(scope="module")
+def real_episodes() -> list[RecordedEpisode]:
+    """Two short L3 prior rollouts, truncated to 40 steps (fast, but real physics and channel)."""
+    episodes = collect_episodes(CollectConfig(levels=("L3",), episodes=2), seed=0)
+    return [RecordedEpisode(**{f.name: getattr(e, f.name)[:41] for f in dataclasses.fields(RecordedEpisode)})
+            for e in episodes]
+
+
+def test_torch_completion_matches_spaces():
+    rng = np.random.default_rng(0)
+    state, proprio = rng.standard_normal((4, 15)), rng.standard_normal((4, 5))
+    expected = spaces.complete_with_proprio(state, proprio)
+    got = complete_with_proprio_torch(torch.tensor(state), torch.tensor(proprio)).numpy()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_step_shapes_and_batch_masks():
+    rng = np.random.default_rng(1)
+    episodes = [synthetic_episode(rng, length=30), synthetic_episode(rng, length=18)]
+    batch = make_batch(episodes, rng, rollout_steps=6, anchors_per_episode=5)
+    b, horizon = 2, 31
+    assert batch.frames.shape == (b, horizon, spaces.STATE_DIM) and batch.received.shape == (b, horizon)
+    # received exactly at the capture steps seen; the padded tail of the short episode is never received
+    for i, e in enumerate(episodes):
+        assert set(np.flatnonzero(batch.received[i].numpy())) == set(e.capture_step.tolist())
+    n = len(batch.branch_anchor)
+    assert n == 10 and batch.branch_target.shape == (n, 6, spaces.STATE_DIM)
+    assert bool(torch.all(batch.received[batch.branch_episode, batch.branch_anchor]))
+    lengths = torch.tensor([e.length for e in episodes])[batch.branch_episode]
+    expected_valid = batch.branch_anchor[:, None] + torch.arange(1, 7) <= lengths[:, None]
+    assert torch.equal(batch.branch_valid, expected_valid)
+    model = WorldModel(SMALL)
+    prediction, log_sigma = branch_rollout(model, batch)
+    assert prediction.shape == (n, 6, spaces.STATE_DIM) and log_sigma.shape == (n, 6, 10)
+    # the end-effector entries of every prediction are the recorded proprioception
+    torch.testing.assert_close(prediction[..., spaces.PROPRIO], batch.branch_next_proprio)
+    hs, cs = chain_recurrent_states(model, batch, 7)
+    assert hs.shape == cs.shape == (8, b, SMALL.hidden_size)
+
+
+def test_zero_age_passes_the_measurement_through_with_proprio_replacement():
+    rng = np.random.default_rng(2)
+    estimator = WorldModelEstimator(random_model())
+    packet = rng.standard_normal(15) * spaces.STATE_SCALE
+    for t in range(3):
+        obs = {"packet": packet, "proprio": rng.standard_normal(5) * spaces.STATE_SCALE[spaces.PROPRIO],
+               "observation_age": np.array([0.0]), "capture_step": np.array([float(t)]),
+               "context": np.array([0.5, 6.0, 1.0, 0.0])}
+        if t == 0:
+            estimator.reset(obs)
+        np.testing.assert_array_equal(estimator.estimate(obs), spaces.complete_with_proprio(packet, obs["proprio"]))
+        estimator.record_command(np.array([0.1, 0.0, -0.02]))
+        packet = rng.standard_normal(15) * spaces.STATE_SCALE
+
+
+def test_estimator_follows_capture_order_and_reanchors():
+    """The per-step NumPy estimator equals the training recurrence: chain in capture order, lost frames bridged
+    by predictions, then an open-loop rollout from the newest packet (never from an older rollout)."""
+    rng = np.random.default_rng(3)
+    episode = synthetic_episode(rng)
+    model = random_model()
+    estimates = replay(WorldModelEstimator(model), episode)
+
+    frames, received = episode.measurements()
+    batch = make_batch([episode], rng, rollout_steps=1, anchors_per_episode=1)
+    with torch.no_grad():
+        hs, cs = chain_recurrent_states(model.double(), dataclasses.replace(
+            batch, **{k: getattr(batch, k).double() for k in ("frames", "proprio", "context", "command")}),
+            episode.length)
+    commands = np.vstack([np.zeros((1, 3)), episode.command])  # commands[k + 1] = issued at k
+    for t in range(episode.length + 1):
+        c = episode.capture_step[t]
+        if t == c:  # zero age: the measurement itself
+            np.testing.assert_allclose(estimates[t], spaces.complete_with_proprio(frames[c], episode.proprio[t]))
+            continue
+        state = torch.tensor(frames[c])[None]
+        recurrent = (hs[c], cs[c])
+        with torch.no_grad():
+            for k in range(c, t):
+                state, _, recurrent = model(state, torch.tensor(commands[k + 1])[None], torch.tensor(commands[k])[None],
+                                            torch.tensor(episode.context[k])[None], torch.tensor([k - c]),
+                                            torch.tensor(episode.proprio[k + 1])[None], recurrent)
+        np.testing.assert_allclose(estimates[t], state[0].numpy(), rtol=1e-5, atol=1e-9)  # batch inputs are float32
+    # the first packet after the 5-frame burst (captured at 15, age 2) is a fresh anchor
+    t = int(np.flatnonzero(episode.capture_step == 15)[0])
+    assert episode.observation_age[t] == 2 and not received[10:15].any()
+
+
+def test_estimator_refreshes_its_weights_after_training():
+    model = random_model()
+    estimator = WorldModelEstimator(model)
+    episode = synthetic_episode(np.random.default_rng(4))
+    before = replay(estimator, episode)
+    with torch.no_grad():
+        model.head.bias.add_(0.1)
+    model.weights_version += 1
+    after = replay(estimator, episode)
+    assert not np.allclose(before, after)
+    np.testing.assert_allclose(after, replay(WorldModelEstimator(model), episode))
+
+
+def test_tail_weights_follow_the_floor_and_sum_to_one():
+    ages_seen = np.array([0] * 30 + [1] * 40 + [2] * 20 + [3] * 6 + [4] * 3 + [6] * 1)
+    survival = relative_survival(ages_seen, max_age=8)
+    assert survival[1] == pytest.approx(1.0) and survival[2] == pytest.approx(30 / 70)
+    floor = 0.15
+    ages = torch.arange(1, 13).repeat(3, 1)
+    valid = torch.ones_like(ages, dtype=torch.float32)
+    valid[2, 6:] = 0.0
+    w = tail_weights(ages, valid, torch.tensor(survival, dtype=torch.float32), floor)
+    assert float(w.sum()) == pytest.approx(1.0, abs=1e-6)
+    assert torch.all(w[2, 6:] == 0)
+    profile = np.maximum(floor, np.concatenate([survival[1:], np.zeros(12 - 8)]))  # beyond the profile: S = 0
+    np.testing.assert_allclose(w[0].numpy() / w[0, 0].item(), profile / profile[0], rtol=1e-6)
+    assert np.all(w[0, 4:].numpy() == pytest.approx(w[0, 0].item() * floor))  # S(5…) <= ρ: at the floor
+    with pytest.raises(ValueError, match="older than 0"):
+        relative_survival(np.zeros(10, dtype=int), max_age=4)
+
+
+def test_a_few_hundred_steps_reduce_the_loss(real_episodes):
+    torch.manual_seed(0)
+    model = WorldModel(SMALL)
+    ages = np.concatenate([e.observation_age for e in real_episodes])
+    trainer = WorldModelTrainer(model, UpdateConfig(rollout_steps=6, anchors_per_episode=8, learning_rate=3e-3),
+                                relative_survival(np.append(ages, [1, 2]), 6))
+    rng = np.random.default_rng(0)
+    batch = make_batch(real_episodes, rng, 6, 8)
+    initial, _ = trainer.evaluate(batch)
+    for _ in range(250):
+        trainer.update(make_batch(real_episodes, rng, 6, 8))
+    final, per_age = trainer.evaluate(batch)
+    assert final < initial - 0.1 and np.all(np.isfinite(per_age))
+    assert model.weights_version == 250
+
+
+def test_save_load_round_trip_gives_identical_predictions(tmp_path):
+    model = random_model(seed=5)
+    episode = synthetic_episode(np.random.default_rng(5))
+    save_artifact(tmp_path / "wm", model, {"note": "test"}, {"seed": 5})
+    loaded, config = load_artifact(tmp_path / "wm")
+    assert config["training"] == {"note": "test"}
+    assert json.loads((tmp_path / "wm" / "metadata.json").read_text())["seed"] == 5
+    np.testing.assert_array_equal(replay(WorldModelEstimator(model), episode),
+                                  replay(WorldModelEstimator(loaded), episode))
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, loaded.state_dict()[key])
+    assert NumpyWorldModel(loaded).hidden_size == SMALL.hidden_size
+
+
+def test_foreign_or_corrupt_artifacts_give_clear_errors(tmp_path):
+    good = tmp_path / "wm"
+    save_artifact(good, random_model(), {}, {})
+    weights = (good / WEIGHTS_FILE).read_bytes()
+
+    damaged = {"garbage": b"definitely not a torch file", "truncated": weights[: len(weights) // 2],
+               "one flipped byte": weights[:-100] + bytes([weights[-100] ^ 0xFF]) + weights[-99:]}
+    for content in damaged.values():
+        (good / WEIGHTS_FILE).write_bytes(content)
+        with pytest.raises(ValueError, match="damaged or was replaced"):
+            load_artifact(good)
+    torch.save(WorldModel(SMALL).state_dict(), good / WEIGHTS_FILE)  # a valid file, but not this artifact's
+    with pytest.raises(ValueError, match="damaged or was replaced"):
+        load_artifact(good)
+    (good / WEIGHTS_FILE).write_bytes(weights)
+    load_artifact(good)
+
+    config = json.loads((good / "config.json").read_text())
+    (good / "config.json").write_text(json.dumps({**config, "model": {**config["model"], "hidden_size": 8}}))
+    with pytest.raises(ValueError, match="does not fit"):
+        load_artifact(good)
+    (good / "config.json").write_text(json.dumps({**config, "format": "some-other-model"}))
+    with pytest.raises(ValueError, match="is not a swingrl-world-model"):
+        load_artifact(good)
+    (good / "config.json").write_text("{ not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_artifact(good)
+    (good / "config.json").write_text(json.dumps(config))
+    (good / "normalisation.json").write_text(json.dumps({"state_scale": [1.0, 2.0]}))
+    with pytest.raises(ValueError, match="state_scale"):
+        load_artifact(good)
+    with pytest.raises(FileNotFoundError):
+        load_artifact(tmp_path / "missing")
