@@ -232,3 +232,32 @@ def test_foreign_or_corrupt_artifacts_give_clear_errors(tmp_path):
         load_artifact(good)
     with pytest.raises(FileNotFoundError):
         load_artifact(tmp_path / "missing")
+
+
+def test_prior_wm_runs_from_the_shipped_checkpoint():
+    from swingrl.agents.methods import make_agent
+    from swingrl.agents.world_model import WorldModelEstimator
+    from swingrl.sim.env import HoistEnv
+
+    agent = make_agent("prior-wm", "L4")  # no checkpoint given: checkpoints/wm_l4
+    assert isinstance(agent.estimator, WorldModelEstimator)
+    env = HoistEnv("L4")
+    obs, _ = env.reset(seed=0, options={"episode": 0})
+    agent.reset(obs)
+    for _ in range(20):
+        obs, _, term, trunc, _ = env.step(agent.act(obs))
+        assert np.all(np.isfinite(agent.last.state_estimate))
+        if term or trunc:
+            break
+
+
+def test_eval_checkpoints_option_is_checked_before_any_episode(tmp_path):
+    from swingrl.eval.evaluate import EvalConfig, evaluate
+
+    with pytest.raises(ValueError, match="not evaluated"):
+        evaluate(EvalConfig(methods=("prior",), levels=("L0",), episodes=1, out=tmp_path,
+                            checkpoints={"prior-wm": tmp_path}))
+    with pytest.raises(FileNotFoundError):
+        evaluate(EvalConfig(methods=("prior-wm",), levels=("L0",), episodes=1, out=tmp_path,
+                            checkpoints={"prior-wm": tmp_path / "missing"}))
+    assert not (tmp_path / "episodes.jsonl").exists()

@@ -20,6 +20,7 @@ from swingrl.agents.prior import AntiSwingPrior
 from swingrl.levels import Level, get_level
 
 Factory = Callable[[Level, Path | None], Agent]
+SHIPPED_CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"  # the repository's checkpoints/
 
 
 @dataclass(frozen=True)
@@ -28,18 +29,20 @@ class Method:
     build: Factory  # (level, checkpoint directory or None) -> Agent
     needs_checkpoint: bool
     description: str
+    default_checkpoint: Path | None = None  # used when no checkpoint is given
 
 
 METHODS: dict[str, Method] = {}
 
 
-def register(name: str, description: str, needs_checkpoint: bool = False) -> Callable[[Factory], Factory]:
+def register(name: str, description: str, needs_checkpoint: bool = False,
+             default_checkpoint: Path | None = None) -> Callable[[Factory], Factory]:
     """Decorator adding a factory to the registry under ``name``."""
 
     def add(build: Factory) -> Factory:
         if name in METHODS:
             raise ValueError(f"method {name!r} is already registered")
-        METHODS[name] = Method(name, build, needs_checkpoint, description)
+        METHODS[name] = Method(name, build, needs_checkpoint, description, default_checkpoint)
         return build
 
     return add
@@ -55,7 +58,10 @@ def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | No
         raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(METHODS)}")
     method = METHODS[name]
     if method.needs_checkpoint and checkpoint is None:
-        raise ValueError(f"method {name!r} needs a checkpoint directory")
+        if method.default_checkpoint is None or not method.default_checkpoint.is_dir():
+            raise ValueError(f"method {name!r} needs a checkpoint directory (the shipped one, "
+                             f"{method.default_checkpoint}, is missing)")
+        checkpoint = method.default_checkpoint
     if not method.needs_checkpoint and checkpoint is not None:
         raise ValueError(f"method {name!r} has no learned parts; it takes no checkpoint")
     return method.build(get_level(level), None if checkpoint is None else Path(checkpoint))
@@ -77,7 +83,7 @@ def _prior(level: Level, checkpoint: Path | None) -> Agent:
 
 
 @register("prior-wm", "world-model estimator + anti-swing prior, no residual (the paper's w/o residual row)",
-          needs_checkpoint=True)
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "wm_l4")
 def _prior_wm(level: Level, checkpoint: Path | None) -> Agent:
     from swingrl.agents.world_model import WorldModelEstimator, load_artifact  # torch only when asked for
 

@@ -13,6 +13,7 @@ episode's result never depends on which episodes the same worker played before.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import multiprocessing
@@ -24,7 +25,7 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
@@ -55,6 +56,9 @@ class EvalConfig:
     out: Path = Path("results/eval")  # results directory; rerunning into the same one resumes
     workers: int | None = None  # processes; default: all cores (os.cpu_count())
     traces: bool = False  # also store per-step swing angle and energy (for `swingrl plot energy`)
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+    """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
+    Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
 
 
 class EpisodeError(RuntimeError):
@@ -70,11 +74,15 @@ class EpisodeTask:
     trace: bool
 
 
-def default_factory() -> AgentFactory:
+def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
     """The method registry (swingrl.agents.methods), imported only when no other factory is given."""
+    return functools.partial(_registry_agent, dict(checkpoints or {}))
+
+
+def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> Agent:
     from swingrl.agents.methods import make_agent
 
-    return make_agent
+    return make_agent(method, level, checkpoints.get(method))
 
 
 def run_episode(env: HoistEnv, agent: Agent, method: str, episode: int, seed: int,
@@ -188,7 +196,10 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
     sets = _episode_sets(cfg)
     if cfg.workers is not None and cfg.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
-    factory = factory or default_factory()
+    unused = sorted(set(cfg.checkpoints) - set(methods))
+    if unused:
+        raise ValueError(f"--checkpoints names methods that are not evaluated: {', '.join(unused)}")
+    factory = factory or default_factory(cfg.checkpoints)
     for method in methods:  # unknown method names fail here, before any episode runs
         for episode_set in sets:
             factory(method, episode_set.level)
