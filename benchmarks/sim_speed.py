@@ -17,6 +17,7 @@ import dataclasses
 import time
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
 from swingrl import spaces
@@ -76,6 +77,19 @@ def vector_rate(level: str, num_envs: int, nthread: int, steps: int) -> float:
     return steps * num_envs / (time.perf_counter() - t0)
 
 
+def batch_physics_rate(level: str, num_envs: int, nthread: int, steps: int) -> float:
+    """The same rollout calls the vector env makes, without any task logic: the thread-scaling limit."""
+    models = [build_model(sample(level, i).physical) for i in range(num_envs)]
+    batch = mujoco.batch.Batch(models[0], nsim=num_envs, nthread=nthread)
+    batch.set_models(models)
+    batch.reset(keyframe=0)
+    substeps = EnvConfig().substeps
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        batch.rollout(substeps, record=("sensordata",))
+    return steps * num_envs / (time.perf_counter() - t0)
+
+
 def solver_table(seconds: float = 2.0) -> None:
     scen = sample("L4", 0)
     print("\nRaw cost per substep on the L4 cable model (10 links), EE moving at 0.2 m/s, after 0.5 s")
@@ -117,13 +131,17 @@ def main() -> None:
             raw_rates.append(args.steps / t_raw)
         e, r = np.median(env_rates), np.median(raw_rates)
         print(f"{level:6s} {e:12.0f} {r:12.0f} {e / r:8.2f}")
-    print(f"\nVector env, L4, {args.vector_envs} envs (env steps/s, all envs together)")
-    one, two = [], []
-    for _ in range(args.repeats):
-        one.append(vector_rate("L4", args.vector_envs, 1, args.steps // 4))
-        two.append(vector_rate("L4", args.vector_envs, 2, args.steps // 4))
-    print(f"{'1 thread':10s} {np.median(one):10.0f}\n{'2 threads':10s} {np.median(two):10.0f}\n"
-          f"{'speed-up':10s} {np.median(two) / np.median(one):10.2f}x")
+    n, k = args.vector_envs, args.steps // 4
+    print(f"\nL4, {n} simulations stepped together (env steps/s, all simulations; median of {args.repeats})")
+    rates = {(kind, t): [] for kind in ("vector env", "batch physics only") for t in (1, 2)}
+    for _ in range(args.repeats):  # interleaved, so slow phases of a noisy machine hit every column
+        for t in (1, 2):
+            rates[("vector env", t)].append(vector_rate("L4", n, t, k))
+            rates[("batch physics only", t)].append(batch_physics_rate("L4", n, t, k))
+    print(f"{'':20s} {'1 thread':>9s} {'2 threads':>9s} {'speed-up':>9s}")
+    for kind in ("vector env", "batch physics only"):
+        one, two = np.median(rates[(kind, 1)]), np.median(rates[(kind, 2)])
+        print(f"{kind:20s} {one:9.0f} {two:9.0f} {two / one:8.2f}x")
     if args.solvers:
         solver_table()
 

@@ -86,3 +86,15 @@ def test_steady_wind_swing_matches_quadratic_drag_balance():
         weight_moment += m * GRAVITY * depth
     expected = np.arctan(drag_moment / weight_moment)
     assert abs(theta - expected) / expected < 0.10, (np.rad2deg(theta), np.rad2deg(expected))
+
+
+def test_home_keyframe_is_a_consistent_rest_state():
+    from swingrl.sim.model import PhysicalParams, build_model
+
+    model = build_model(PhysicalParams(cable_links=10, cable_length=0.45, payload_mass=6.5))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    start = data.qpos.copy()
+    mujoco.mj_step(model, data, nstep=250)  # 1 s with zero commands
+    assert data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == 0
+    assert np.abs(data.qpos[:3] - start[:3]).max() < 3e-3  # the end-effector servo holds (sag only)

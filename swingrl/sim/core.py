@@ -154,7 +154,7 @@ class HoistCore:
             self.batch = mujoco.batch.Batch(self.models[ids[0]], nsim=self.n, nthread=self.nthread)
             self._bind()
         self.batch.set_models([m if m is not None else self.models[ids[0]] for m in self.models])
-        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self.batch.reset(ids, keyframe=0, stage=mujoco.mjtStage.mjSTAGE_NONE)  # "home"; the start state follows
         for i, scen in zip(ids, scenarios):
             qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector)
             self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act

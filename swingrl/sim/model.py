@@ -248,8 +248,19 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"socket{k}_mouth",
                         reftype=mujoco.mjtObj.mjOBJ_SITE, refname=f"pin{k}_top")
 
+    # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
+    # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
+    spec.add_key(name="home", qpos=list(_nominal_qpos(spec, params, ee_z0)), act=[0.0, 0.0, ee_z0])
     world.add_camera(name="side", pos=[1.4, -1.4, 1.05], xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
     return spec
+
+
+def _nominal_qpos(spec: mujoco.MjSpec, params: PhysicalParams, ee_z0: float) -> np.ndarray:
+    """qpos0 of the spec: the slides at their refs, straight cables, the payload free joint at its body pose."""
+    g = params.geometry
+    payload_z0 = g.seated_center_z() + g.start_height
+    hinges = 2 * 4 * params.cable_links
+    return np.concatenate([[0.0, 0.0, ee_z0], np.zeros(hinges), [0.0, 0.0, payload_z0, 1.0, 0.0, 0.0, 0.0]])
 
 
 def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjModel:
