@@ -140,6 +140,8 @@ class HoistCore:
         self.premature_contact = np.zeros(n, dtype=bool)
         self.rest_count = np.zeros(n, dtype=np.int64)
         self.done = np.ones(n, dtype=bool)
+        self._all_ids = np.arange(n)
+        self.context = np.zeros((n, spaces.CONTEXT_DIM))  # ξ = [L, m, w_x, w_y] at each simulation's current step
         self._max_speed = config.limits.max_speed
         self._max_dv = config.limits.max_accel * config.control_dt
 
@@ -167,6 +169,7 @@ class HoistCore:
             self.cable_length[i] = scen.physical.cable_length
             self.payload_mass[i] = scen.physical.payload_mass
             self.clearance[i] = scen.physical.clearance
+            self.context[i] = [scen.physical.cable_length, scen.physical.payload_mass, *scen.wind_xy[0]]
         self.t[ids] = 0
         self.capture[ids] = 0
         self.queue[ids] = 0.0
@@ -197,8 +200,10 @@ class HoistCore:
     # ------------------------------------------------------------------ step
     def _select(self, ids) -> tuple[np.ndarray, slice | np.ndarray]:
         """(ids, selector): a plain slice when all simulations step together, which NumPy indexes without copies."""
-        ids = np.arange(self.n) if ids is None else np.atleast_1d(np.asarray(ids, dtype=np.int64))
-        full = len(ids) == self.n and np.array_equal(ids, np.arange(self.n))
+        if ids is None:
+            return self._all_ids, slice(None)
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        full = len(ids) == self.n and np.array_equal(ids, self._all_ids)
         return ids, (slice(None) if full else ids)
 
     def step(self, actions: np.ndarray, ids=None) -> dict:
@@ -221,7 +226,7 @@ class HoistCore:
         self.end_effector.command(ctrl, v)
         self._ctrl[sel] = ctrl
         for i in ids:
-            self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]
+            self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]  # the wind of this control period
 
         time_before = self._time[sel].copy()
         try:
@@ -233,6 +238,7 @@ class HoistCore:
         # A simulation whose warning counters rise (e.g. a bad acceleration) stops stepping inside the rollout.
         stalled = np.abs(self._time[sel] - time_before - self.substeps * cfg.physics.timestep) > 1e-6
         self.t[sel] += 1
+        self.context[sel, 2:] = self.wind[ids, np.minimum(self.t[sel], self.horizon)]
         return self._evaluate(ids, sel, sensordata, errored | stalled)
 
     def _evaluate(self, ids, sel, sensordata, errored) -> dict:
@@ -307,17 +313,16 @@ class HoistCore:
         )
 
     # ------------------------------------------------------------------ observations
-    def observation(self, ids) -> dict:
+    def observation(self, ids=None) -> dict:
         """What a controller sees: proprioception now, the newest received camera frame, its age, ξ."""
-        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
-        t = self.t[ids]
-        wind = self.wind[ids, np.minimum(t, self.horizon)]
+        ids, sel = self._select(ids)
+        capture = self.capture[sel]
         return {
-            "proprio": self.state[ids][:, spaces.PROPRIO].astype(np.float64),
-            "packet": self.frames[ids, self.capture[ids]].astype(np.float64),
-            "observation_age": (t - self.capture[ids]).astype(np.float64)[:, None],
-            "capture_step": self.capture[ids].astype(np.float64)[:, None],
-            "context": np.column_stack([self.cable_length[ids], self.payload_mass[ids], wind]),
+            "proprio": self.state[sel, spaces.PROPRIO].copy(),
+            "packet": self.frames[ids, capture],
+            "observation_age": (self.t[sel] - capture).astype(np.float64)[:, None],
+            "capture_step": capture.astype(np.float64)[:, None],
+            "context": self.context[sel].copy(),
         }
 
     # ------------------------------------------------------------------ state extraction

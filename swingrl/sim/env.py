@@ -94,7 +94,7 @@ class HoistEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self.core.done[0]:
             raise RuntimeError("the episode has ended; call reset() before step()")
-        out = self.core.step(action, ids=[0])
+        out = self.core.step(action)
         terminated, truncated = bool(out["terminated"][0]), bool(out["truncated"][0])
         info = self._info(out)
         if terminated or truncated:
@@ -103,7 +103,7 @@ class HoistEnv(gym.Env):
         return self._obs(), float(out["reward"][0]), terminated, truncated, info
 
     def _obs(self) -> dict:
-        return {k: v[0] for k, v in self.core.observation([0]).items()}
+        return {k: v[0] for k, v in self.core.observation().items()}
 
     def _info(self, out: dict | None) -> dict:
         core = self.core

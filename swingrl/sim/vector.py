@@ -68,16 +68,15 @@ class HoistVectorEnv(VectorEnv):
         ids = np.arange(self.num_envs)
         self.core.reset(ids, [self._scenario(int(e)) for e in episodes])
         self.episodes[:] = episodes
-        return self.core.observation(ids), self._infos(None)
+        return self.core.observation(), self._infos(None)
 
     def step(self, actions):
-        ids = np.arange(self.num_envs)
-        out = self.core.step(actions, ids=ids)
+        out = self.core.step(actions)
         infos = self._infos(out)
         ended = out["terminated"] | out["truncated"]
         if np.any(ended):
             done_ids = np.flatnonzero(ended)
-            infos["final_obs"] = self.core.observation(ids)
+            infos["final_obs"] = self.core.observation()
             infos["final_info"] = {
                 "success_broad": out["success_broad"].copy(), "success_strict": out["success_strict"].copy(),
                 "failure": out["failure"].copy(), "episode": self.episodes.copy(),
@@ -87,7 +86,7 @@ class HoistVectorEnv(VectorEnv):
             fresh = self._fresh_episodes(len(done_ids))
             self.core.reset(done_ids, [self._scenario(int(e)) for e in fresh])
             self.episodes[done_ids] = fresh
-        return (self.core.observation(ids), out["reward"].astype(np.float64), out["terminated"].copy(),
+        return (self.core.observation(), out["reward"].astype(np.float64), out["terminated"].copy(),
                 out["truncated"].copy(), infos)
 
     def _infos(self, out: dict | None) -> dict:
