@@ -157,18 +157,19 @@ def read_jsonl(path: Path) -> list[dict]:
     return objects
 
 
-def load_records(path: Path) -> dict[RecordKey, EpisodeRecord]:
-    """Records by key. A duplicate key keeps its first record (episodes are deterministic, so duplicates agree)."""
-    records: dict[RecordKey, EpisodeRecord] = {}
+def _load_keyed(path: Path, kind):
+    """Objects of ``kind`` by key. A duplicate key keeps its first object (episodes are deterministic, so
+    duplicates agree)."""
+    by_key = {}
     for obj in read_jsonl(path):
-        record = EpisodeRecord.from_json(obj)
-        records.setdefault(record.key, record)
-    return records
+        item = kind.from_json(obj)
+        by_key.setdefault(item.key, item)
+    return by_key
+
+
+def load_records(path: Path) -> dict[RecordKey, EpisodeRecord]:
+    return _load_keyed(path, EpisodeRecord)
 
 
 def load_traces(path: Path) -> dict[RecordKey, EpisodeTrace]:
-    traces: dict[RecordKey, EpisodeTrace] = {}
-    for obj in read_jsonl(path):
-        trace = EpisodeTrace.from_json(obj)
-        traces.setdefault(trace.key, trace)
-    return traces
+    return _load_keyed(path, EpisodeTrace)
