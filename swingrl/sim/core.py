@@ -130,8 +130,6 @@ class HoistCore:
         self.lost = np.zeros((n, T + 1), dtype=bool)
         self.noise = np.zeros((n, T + 1, spaces.STATE_DIM))
         self.wind = np.zeros((n, T + 1, 2))
-        self.cable_length = np.zeros(n)
-        self.payload_mass = np.zeros(n)
         self.clearance = np.zeros(n)
         lat = config.limits.latency_steps
         self.queue = np.zeros((n, max(lat, 0), 3))
@@ -166,8 +164,6 @@ class HoistCore:
             self.lost[i] = scen.channel_draws.lost[: T + 1]
             self.noise[i] = scen.channel_draws.noise[: T + 1]
             self.wind[i] = scen.wind_xy[: T + 1]
-            self.cable_length[i] = scen.physical.cable_length
-            self.payload_mass[i] = scen.physical.payload_mass
             self.clearance[i] = scen.physical.clearance
             self.context[i] = [scen.physical.cable_length, scen.physical.payload_mass, *scen.wind_xy[0]]
         self.t[ids] = 0
@@ -296,10 +292,7 @@ class HoistCore:
         lost_at_arrival = self.lost[ids, np.maximum(t - self.delay[sel], 0)]
         self.capture[sel] = newest_received(t, self.delay[sel], lost_at_arrival, self.capture[sel])
 
-        length, mass = self.cable_length[sel], self.payload_mass[sel]
-        theta = np.arcsin(np.minimum(np.hypot(*state[:, spaces.SWING_OFFSET].T) / length, 1.0))
-        r_dot = state[:, spaces.SWING_RATE]
-        energy = 0.5 * mass * (r_dot * r_dot).sum(axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
+        theta, energy = self.swing_metrics(sel)
 
         rw = cfg.reward
         strict = seated & ~self.premature_contact[sel]
@@ -311,6 +304,24 @@ class HoistCore:
             terminated=terminated, truncated=truncated, seated=seated, failure=FAILURE_NAMES[code],
             success_broad=seated, success_strict=strict,
         )
+
+    def swing_metrics(self, sel=slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J) of the true state."""
+        state, length, mass = self.state[sel], self.cable_length[sel], self.payload_mass[sel]
+        theta = np.arcsin(np.minimum(np.hypot(*state[:, spaces.SWING_OFFSET].T) / length, 1.0))
+        r_dot = state[:, spaces.SWING_RATE]
+        energy = 0.5 * mass * (r_dot * r_dot).sum(axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
+        return theta, energy
+
+    @property
+    def cable_length(self) -> np.ndarray:
+        """L_eff per simulation (m), the first entry of ξ."""
+        return self.context[:, 0]
+
+    @property
+    def payload_mass(self) -> np.ndarray:
+        """m per simulation (kg), the second entry of ξ."""
+        return self.context[:, 1]
 
     # ------------------------------------------------------------------ observations
     def observation(self, ids=None) -> dict:

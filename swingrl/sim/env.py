@@ -108,15 +108,8 @@ class HoistEnv(gym.Env):
     def _info(self, out: dict | None) -> dict:
         core = self.core
         state = core.state[0].copy()
-        if out is None:
-            r = state[spaces.SWING_OFFSET]
-            length = core.cable_length[0]
-            theta = float(np.arcsin(min(np.linalg.norm(r) / length, 1.0)))
-            m = core.payload_mass[0]
-            energy = float(0.5 * m * np.sum(state[spaces.SWING_RATE] ** 2) + m * 9.81 * length * (1 - np.cos(theta)))
-        else:
-            theta, energy = float(out["swing_angle"][0]), float(out["swing_energy"][0])
-        return dict(self._info_base, state=state, swing_angle=theta, swing_energy=energy,
+        theta, energy = core.swing_metrics() if out is None else (out["swing_angle"], out["swing_energy"])
+        return dict(self._info_base, state=state, swing_angle=float(theta[0]), swing_energy=float(energy[0]),
                     observation_age=int(core.t[0] - core.capture[0]), step=int(core.t[0]),
                     premature_contact=bool(core.premature_contact[0]))
 
