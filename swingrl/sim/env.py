@@ -62,8 +62,7 @@ class HoistEnv(gym.Env):
         self.core = HoistCore(1, self.config)
         self.benchmark_seed = scenario_lib.BENCHMARK_SEED
         self.scenario: scenario_lib.Scenario | None = None
-        self._renderer = None
-        self._render_data = None
+        self._renderer = self._renderer_model = self._render_data = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -116,19 +115,17 @@ class HoistEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        import mujoco
-
         if self.scenario is None:
             raise RuntimeError("call reset() before render()")
-        model, data = self.core.models[0], None
-        if self._renderer is None or self._renderer_model is not model:
-            if self._renderer is not None:
-                self._renderer.close()
+        model = self.core.models[0]
+        if self._renderer is None or self._renderer_model is not model:  # each episode compiles its own model
+            import mujoco
+
+            self.close()
             h, w = self.render_size
-            self._renderer = mujoco.Renderer(model, height=h, width=w)
-            self._renderer_model = model
+            self._renderer, self._renderer_model = mujoco.Renderer(model, height=h, width=w), model
             self._render_data = mujoco.MjData(model)
-        model, data = self.core.mj_data(0, self._render_data)
+        _, data = self.core.mj_data(0, self._render_data)
         self._renderer.update_scene(data, camera="side")
         return self._renderer.render().copy()
 
