@@ -2,11 +2,12 @@
 
     python benchmarks/sim_speed.py [--steps 600] [--repeats 3] [--solvers]
 
-For each level the env runs episodes under the scripted demo controller; the raw loop then replays the same
-commands and wind on the same compiled models with bare ``mujoco.mj_step(model, data, nstep=substeps)``, so
-env/raw is the price of everything the env adds (latency queue, limits, rollout recording, task state,
-outcome checks, channel). Runs are interleaved and the median of ``--repeats`` is reported, because machines
-here are noisy. ``--solvers`` adds the raw cost of each solver/timestep choice on the L4 cable model, with the
+For each level the env runs episodes under the scripted demo controller; after each episode the raw loop
+replays the same commands and wind on the same compiled model with bare ``mujoco.mj_step(model, data,
+nstep=substeps)``, so env/raw is the price of everything the env adds (latency queue, limits, rollout
+recording, task state, outcome checks, channel). Env and raw alternate episode by episode. Machines here are
+noisy (other tenants slow single runs by up to 60 %), so each rate is the best of ``--repeats`` runs — the
+run least disturbed, as ``timeit`` recommends — with the median beside it. ``--solvers`` adds the raw cost of each solver/timestep choice on the L4 cable model, with the
 loop-closure gap it leaves, which is how ``PhysicsOptions`` was chosen.
 """
 
@@ -29,40 +30,41 @@ from swingrl.sim.scenario import sample
 from swingrl.sim.vector import HoistVectorEnv
 
 
-def env_run(level: str, steps: int):
-    """Time `steps` env steps; return (seconds, replay log of (model, qpos, qvel, act, [(ctrl, wind)...]))."""
+def paired_run(level: str, steps: int, substeps: int) -> tuple[float, float]:
+    """Seconds for `steps` env steps and for the raw replay of the same steps, alternating episode by episode
+    (so a slow phase of a noisy machine hits both sides)."""
     env = HoistEnv(level)
-    episode, done, log, n = 0, True, [], 0
-    elapsed = 0.0
+    t_env = t_raw = 0.0
+    episode, n = 0, 0
     while n < steps:
-        if done:
-            obs, info = env.reset(seed=0, options={"episode": episode})
-            episode += 1
-            core = env.core
-            log.append((core.models[0], core._qpos[0].copy(), core._qvel[0].copy(), core._act[0].copy(), []))
-        state = spaces.complete_with_proprio(obs["packet"], obs["proprio"])
-        action = scripted_action(state)
-        wind = env.core.wind[0, env.core.t[0]].copy()
-        t0 = time.perf_counter()
-        obs, _, term, trunc, info = env.step(action)
-        elapsed += time.perf_counter() - t0
-        log[-1][4].append((env.core.v_cmd[0].copy(), wind))
-        done = term or trunc
-        n += 1
-    return elapsed, log
-
-
-def raw_run(log, substeps: int) -> float:
-    elapsed = 0.0
-    for model, qpos, qvel, act, steps in log:
-        data = mujoco.MjData(model)
-        data.qpos[:], data.qvel[:], data.act[:] = qpos, qvel, act
-        for ctrl, wind in steps:
-            data.ctrl[:] = ctrl
-            model.opt.wind[:2] = wind
+        obs, _ = env.reset(seed=0, options={"episode": episode})
+        episode += 1
+        core = env.core
+        model, start = core.models[0], (core._qpos[0].copy(), core._qvel[0].copy(), core._act[0].copy())
+        replay, done = [], False
+        while not done and n < steps:
+            action = scripted_action(spaces.complete_with_proprio(obs["packet"], obs["proprio"]))
+            wind = core.wind[0, core.t[0]].copy()
             t0 = time.perf_counter()
-            mujoco.mj_step(model, data, nstep=substeps)
-            elapsed += time.perf_counter() - t0
+            obs, _, term, trunc, _ = env.step(action)
+            t_env += time.perf_counter() - t0
+            replay.append((core.v_cmd[0].copy(), wind))
+            done, n = term or trunc, n + 1
+        t_raw += raw_replay(model, start, replay, substeps)
+    return t_env, t_raw
+
+
+def raw_replay(model: mujoco.MjModel, start, replay, substeps: int) -> float:
+    """Bare mj_step over the commands and wind an env episode executed: the limit the env is measured against."""
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:], data.act[:] = start
+    elapsed = 0.0
+    for ctrl, wind in replay:
+        data.ctrl[:] = ctrl
+        model.opt.wind[:2] = wind
+        t0 = time.perf_counter()
+        mujoco.mj_step(model, data, nstep=substeps)
+        elapsed += time.perf_counter() - t0
     return elapsed
 
 
@@ -121,18 +123,21 @@ def main() -> None:
     substeps = EnvConfig().substeps
     opts = PhysicsOptions()
     print(f"physics: {opts.integrator}, {opts.solver}, dt = {opts.timestep * 1e3:.1f} ms, {substeps} substeps per 0.1 s control step")
-    print(f"\n{'level':6s} {'env steps/s':>12s} {'raw steps/s':>12s} {'env/raw':>8s}")
+    print(f"\none core, best of {args.repeats} runs of {args.steps} control steps")
+    print(f"{'level':6s} {'env steps/s':>12s} {'raw steps/s':>12s} {'env/raw':>8s}")
+    medians = {}
     for level in ("L0", "L1", "L4"):
         env_rates, raw_rates = [], []
         for _ in range(args.repeats):
-            t_env, log = env_run(level, args.steps)
-            t_raw = raw_run(log, substeps)
+            t_env, t_raw = paired_run(level, args.steps, substeps)
             env_rates.append(args.steps / t_env)
             raw_rates.append(args.steps / t_raw)
-        e, r = np.median(env_rates), np.median(raw_rates)
+        e, r = max(env_rates), max(raw_rates)
+        medians[level] = np.median(env_rates) / np.median(raw_rates)
         print(f"{level:6s} {e:12.0f} {r:12.0f} {e / r:8.2f}")
     n, k = args.vector_envs, args.steps // 4
-    print(f"\nL4, {n} simulations stepped together (env steps/s, all simulations; median of {args.repeats})")
+    print("median env/raw: " + ", ".join(f"{name} {ratio:.2f}" for name, ratio in medians.items()))
+    print(f"\nL4, {n} simulations stepped together (env steps/s, all simulations; best of {args.repeats})")
     rates = {(kind, t): [] for kind in ("vector env", "batch physics only") for t in (1, 2)}
     for _ in range(args.repeats):  # interleaved, so slow phases of a noisy machine hit every column
         for t in (1, 2):
@@ -140,7 +145,7 @@ def main() -> None:
             rates[("batch physics only", t)].append(batch_physics_rate("L4", n, t, k))
     print(f"{'':20s} {'1 thread':>9s} {'2 threads':>9s} {'speed-up':>9s}")
     for kind in ("vector env", "batch physics only"):
-        one, two = np.median(rates[(kind, 1)]), np.median(rates[(kind, 2)])
+        one, two = max(rates[(kind, 1)]), max(rates[(kind, 2)])
         print(f"{kind:20s} {one:9.0f} {two:9.0f} {two / one:8.2f}x")
     if args.solvers:
         solver_table()
