@@ -102,7 +102,7 @@ def _quat_tilt_yaw(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tilt (angle of body z from world z) and yaw of (N, 4) wxyz quaternions."""
     w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
     zz = 1.0 - 2.0 * (x * x + y * y)  # R[2, 2]
-    tilt = np.arccos(np.clip(zz, -1.0, 1.0))
+    tilt = np.arccos(np.minimum(np.maximum(zz, -1.0), 1.0))
     yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return tilt, yaw
 
@@ -120,6 +120,7 @@ class HoistCore:
         self.horizon = config.episode_steps
         self.batch: mujoco.batch.Batch | None = None
         self.models: list[mujoco.MjModel | None] = [None] * self.n
+        self._model_wind: list[np.ndarray | None] = [None] * self.n  # views of each model's opt.wind
         self.scenarios: list[Scenario | None] = [None] * self.n
         self._structure: tuple | None = None
         n, T = self.n, self.horizon
@@ -150,6 +151,7 @@ class HoistCore:
             model = build_model(scen.physical, self.config.physics)
             self._check_structure(model, scen.level)
             self.models[i], self.scenarios[i] = model, scen
+            self._model_wind[i] = model.opt.wind
         if self.batch is None:
             self.batch = mujoco.batch.Batch(self.models[ids[0]], nsim=self.n, nthread=self.nthread)
             self._bind()
@@ -221,8 +223,9 @@ class HoistCore:
         ctrl = self._ctrl[sel]  # a view for a slice, a copy for fancy ids: written back either way
         self.end_effector.command(ctrl, v)
         self._ctrl[sel] = ctrl
-        for i in ids:
-            self.models[i].opt.wind[:2] = self.wind[i, self.t[i]]  # the wind of this control period
+        wind_now = self.wind[ids, self.t[sel]]  # the wind of this control period
+        for i, w in zip(ids, wind_now):
+            self._model_wind[i][:2] = w
 
         time_before = self._time[sel].copy()
         try:
@@ -342,19 +345,18 @@ class HoistCore:
         a = self._adr
         qpos, qvel = self._qpos[sel], self._qvel[sel]
         p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
-        quat = qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7]
         v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
         p_ee = self.end_effector.position(qpos)
         v_ee = self.end_effector.velocity(qvel)
-        tilt, yaw = _quat_tilt_yaw(quat)
+        tilt, yaw = _quat_tilt_yaw(qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7])
         s = np.empty((len(qpos), spaces.STATE_DIM))
         s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
         s[:, spaces.SWING_RATE] = v_pl[:, :2] - v_ee[:, :2]
-        s[:, spaces.HEIGHT_ERROR] = (p_pl[:, 2] - a.half_height)[:, None]
-        s[:, spaces.PAYLOAD_VZ] = v_pl[:, 2:3]
+        s[:, spaces.HEIGHT_ERROR.start] = p_pl[:, 2] - a.half_height
+        s[:, spaces.PAYLOAD_VZ.start] = v_pl[:, 2]
         s[:, spaces.PAYLOAD_OFFSET] = p_pl[:, :2]
-        s[:, spaces.TILT] = tilt[:, None]
-        s[:, spaces.YAW] = yaw[:, None]
+        s[:, spaces.TILT.start] = tilt
+        s[:, spaces.YAW.start] = yaw
         s[:, spaces.EE_OFFSET] = p_ee[:, :2]
         s[:, spaces.EE_VELOCITY] = v_ee
         return s
