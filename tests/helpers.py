@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from swingrl import spaces
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import StartPose
@@ -37,7 +36,3 @@ def run(env: HoistEnv, policy, max_steps: int = 300):
 def descend(vz: float = -0.05):
     """Straight-down scripted descent with zero horizontal command."""
     return lambda state, info: np.array([0.0, 0.0, vz])
-
-
-def payload_xy(state):
-    return state[spaces.PAYLOAD_OFFSET]

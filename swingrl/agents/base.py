@@ -17,6 +17,8 @@ from typing import Protocol
 
 import numpy as np
 
+from swingrl import spaces
+
 
 class Estimator(Protocol):
     def reset(self, obs: dict) -> None: ...
@@ -77,8 +79,6 @@ class Agent:
         self.last = None
 
     def act(self, obs: dict) -> np.ndarray:
-        from swingrl import spaces
-
         state = self.estimator.estimate(obs)
         target = self.controller.target(state, obs)
         base_action = self.controller.gate(target, state)

@@ -32,6 +32,7 @@ from swingrl.sim.scenario import Scenario
 
 FAILURES = ("timeout", "resting_on_pin", "excessive_tilt", "workspace_exit", "simulator_unstable")
 FAILURE_NAMES = np.array((None,) + FAILURES, dtype=object)  # indexed by the failure code of HoistCore._evaluate
+_CODE = {name: code for code, name in enumerate(FAILURE_NAMES) if name is not None}
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,6 @@ class HoistCore:
         self.batch: mujoco.batch.Batch | None = None
         self.models: list[mujoco.MjModel | None] = [None] * self.n
         self._model_wind: list[np.ndarray | None] = [None] * self.n  # views of each model's opt.wind
-        self.scenarios: list[Scenario | None] = [None] * self.n
         self._structure: tuple | None = None
         n, T = self.n, self.horizon
         self.t = np.zeros(n, dtype=np.int64)
@@ -150,7 +150,7 @@ class HoistCore:
         for i, scen in zip(ids, scenarios):
             model = build_model(scen.physical, self.config.physics)
             self._check_structure(model, scen.level)
-            self.models[i], self.scenarios[i] = model, scen
+            self.models[i] = model
             self._model_wind[i] = model.opt.wind
         if self.batch is None:
             self.batch = mujoco.batch.Batch(self.models[ids[0]], nsim=self.n, nthread=self.nthread)
@@ -278,15 +278,16 @@ class HoistCore:
                         - qpos[:, a.payload_qpos + 2] - a.half_height)
         # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
         code = np.zeros(n_ids, dtype=np.int64)
-        code[(self.t[sel] >= self.horizon)] = 1
-        code[rest >= oc.rest_on_pin_steps] = 2
+        code[self.t[sel] >= self.horizon] = _CODE["timeout"]
+        code[rest >= oc.rest_on_pin_steps] = _CODE["resting_on_pin"]
         code[(payload_dist > oc.workspace_radius) | (ee_dist > oc.workspace_radius)
-             | (ee_above_top < oc.min_cable_height * self.cable_length[sel])] = 4
-        code[tilt > oc.max_tilt] = 3
+             | (ee_above_top < oc.min_cable_height * self.cable_length[sel])] = _CODE["workspace_exit"]
+        code[tilt > oc.max_tilt] = _CODE["excessive_tilt"]
         code[seated] = 0
-        code[unstable] = 5
-        truncated = code == 1
-        terminated = seated | (code > 1)
+        code[unstable] = _CODE["simulator_unstable"]
+        truncated = code == _CODE["timeout"]
+        failed = (code != 0) & ~truncated
+        terminated = seated | failed
         self.done[sel] = terminated | truncated
 
         # Camera channel: capture frame t, deliver the newest received one.
@@ -301,7 +302,7 @@ class HoistCore:
         strict = seated & ~self.premature_contact[sel]
         reward = (rw.alignment * (1.0 - np.minimum(payload_dist / rw.alignment_scale, 1.0))
                   - rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
-                  + rw.success * strict + rw.failure * (code > 1) + rw.timeout * truncated)
+                  + rw.success * strict + rw.failure * failed + rw.timeout * truncated)
         return dict(
             ids=ids, state=state, swing_angle=theta, swing_energy=energy, reward=reward,
             terminated=terminated, truncated=truncated, seated=seated, failure=FAILURE_NAMES[code],
