@@ -7,7 +7,7 @@ import pytest
 
 from swingrl.levels import get_level, with_channel
 from swingrl.sim import scenario as scenario_lib
-from swingrl.sim.channel import gilbert_elliott_losses, newest_received
+from swingrl.sim.channel import capture_steps, gilbert_elliott_losses
 from swingrl.sim.env import HoistEnv
 
 
@@ -53,7 +53,7 @@ def test_observation_age_follows_eq1_under_loss():
     level = with_channel(get_level("L4"), delay=1, loss_rate=0.5)
     env = HoistEnv(level)
     obs, _ = env.reset(seed=3, options={"episode": 7})
-    lost = env.core.lost[0]
+    lost = env.scenario.channel_draws.lost
     d = 1
     age_prev = obs["observation_age"][0]
     assert age_prev == 0 and obs["capture_step"][0] == 0  # initialisation: the reset frame is held
@@ -71,9 +71,17 @@ def test_observation_age_follows_eq1_under_loss():
     assert saw_long_gap
 
 
-def test_newest_received_never_goes_back_in_time():
-    capture = newest_received(np.array([5, 5]), np.array([2, 2]), np.array([False, True]), np.array([4, 1]))
-    np.testing.assert_array_equal(capture, [4, 1])
+@pytest.mark.parametrize("delay", [0, 1, 2, 5])
+def test_capture_steps_follow_the_eq1_recursion(delay):
+    lost = gilbert_elliott_losses(np.random.default_rng(delay), 400, 0.4, mean_burst_length=3.0)
+    lost[0] = False
+    capture = capture_steps(lost, delay)
+    age = 0  # tau_0 = 0: the reset frame is held
+    for t in range(len(lost)):
+        if t > 0:
+            age = delay if t >= delay and not lost[t - delay] else age + 1
+        assert capture[t] == t - age
+    assert np.all(np.diff(capture) >= 0)  # never goes back in time
 
 
 def test_camera_noise_only_on_camera_entries():

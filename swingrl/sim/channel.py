@@ -11,8 +11,9 @@ capture order, and the newest received frame has age
     τ_t = τ_{t-1} + 1 otherwise,          c_t = t - τ_t              (eq. 1)
 
 Initialisation: at reset the controller holds the frame of the reset state (c_0 = 0, τ_0 = 0); frame 0 is
-never lost. All randomness of an episode's channel is drawn at reset (see :class:`ChannelRealisation`), so
-the channel is a pure table lookup per step and vectorises over environments.
+never lost. The channel does not depend on what the camera sees, so an episode's whole channel — noise,
+losses and the capture step c_t of every step — is drawn at reset (see :class:`ChannelRealisation`) and a
+control step only looks it up.
 """
 
 from __future__ import annotations
@@ -34,10 +35,11 @@ class ChannelParams:
 
 @dataclass(frozen=True)
 class ChannelRealisation:
-    """One episode's channel draws: per-frame loss flags and camera noise, for frames 0 … horizon."""
+    """One episode's channel draws for frames and steps 0 … horizon."""
 
-    lost: np.ndarray  # (horizon + 1,) bool
+    lost: np.ndarray  # (horizon + 1,) bool, frame k is lost
     noise: np.ndarray  # (horizon + 1, 15) additive noise in SI units (zero outside the camera entries)
+    capture: np.ndarray  # (horizon + 1,) int, c_t: capture step of the newest frame received by step t
 
 
 def gilbert_elliott_losses(rng: np.random.Generator, n: int, loss_rate: float, mean_burst_length: float) -> np.ndarray:
@@ -67,14 +69,18 @@ def realise(rng: np.random.Generator, params: ChannelParams, horizon: int) -> Ch
     noise = np.zeros((horizon + 1, spaces.STATE_DIM))
     draws = rng.standard_normal((horizon + 1, spaces.CAMERA.stop - spaces.CAMERA.start))
     noise[:, spaces.CAMERA] = params.noise * spaces.STATE_SCALE[spaces.CAMERA] * draws
-    return ChannelRealisation(lost=lost, noise=noise)
+    return ChannelRealisation(lost=lost, noise=noise, capture=capture_steps(lost, params.delay))
 
 
-def newest_received(step: np.ndarray, delay: np.ndarray, lost_at_arrival: np.ndarray, prev_capture: np.ndarray) -> np.ndarray:
-    """Capture step c_t of the newest received frame, vectorised over environments.
+def capture_steps(lost: np.ndarray, delay: int) -> np.ndarray:
+    """c_t for t = 0 … len(lost) - 1 (eq. 1): frame t - d arrives at t unless lost; the newest one is held.
 
-    ``lost_at_arrival[i]`` says whether frame ``step[i] - delay[i]`` was lost (ignored when that index is < 0).
+    Frame 0 is held from the start (c_0 = 0), so steps before the first arrival keep c_t = 0.
     """
+    if delay < 0:
+        raise ValueError(f"delay must be >= 0 control periods, got {delay}")
+    step = np.arange(len(lost))
     arriving = step - delay
-    arrives = (arriving >= 0) & ~lost_at_arrival
-    return np.where(arrives, np.maximum(arriving, prev_capture), prev_capture)
+    arrives = arriving >= 0
+    arrives[arrives] = ~lost[arriving[arrives]]
+    return np.maximum.accumulate(np.where(arrives, arriving, 0))

@@ -12,7 +12,11 @@ One control step (0.1 s) for simulation i:
   2. the command leaving the queue is rate-limited (acceleration limits) and written to the servos;
   3. wind for this step is written to the model; physics advances ``substeps`` substeps;
   4. the true 15-D task state, seating, premature contact and failure conditions are evaluated;
-  5. the camera channel captures frame t and delivers the newest received frame and its age (eq. 1).
+  5. the camera channel captures frame t and delivers the newest received frame (its capture step c_t was
+     drawn with the episode's channel at reset, eq. 1).
+
+At N = 1 a NumPy call costs more than the numbers it moves, so the task logic is written as few calls on
+(N, ·) arrays as reads clearly; ``benchmarks/sim_speed.py`` measures what it adds to the physics.
 """
 
 from __future__ import annotations
@@ -25,7 +29,6 @@ import numpy as np
 
 from swingrl import spaces
 from swingrl.levels import Level
-from swingrl.sim.channel import newest_received
 from swingrl.sim.end_effector import EndEffector, SlideGantry
 from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
 from swingrl.sim.scenario import Scenario
@@ -99,12 +102,12 @@ class EnvConfig:
         return n
 
 
-def _quat_tilt_yaw(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tilt (angle of body z from world z) and yaw of (N, 4) wxyz quaternions."""
-    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    zz = 1.0 - 2.0 * (x * x + y * y)  # R[2, 2]
-    tilt = np.arccos(np.minimum(np.maximum(zz, -1.0), 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+def _tilt_yaw(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tilt (angle of body z from world z) and yaw of (N, 4) wxyz unit quaternions."""
+    w, x, y, z = quat.T
+    sq = quat * quat
+    tilt = np.arccos(np.maximum(1.0 - 2.0 * (sq[:, 1] + sq[:, 2]), -1.0))  # R[2, 2] = 1 - 2(x² + y²) <= 1
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (sq[:, 2] + sq[:, 3]))  # atan2(R[1, 0], R[0, 0])
     return tilt, yaw
 
 
@@ -125,24 +128,32 @@ class HoistCore:
         self._structure: tuple | None = None
         n, T = self.n, self.horizon
         self.t = np.zeros(n, dtype=np.int64)
-        self.delay = np.zeros(n, dtype=np.int64)
-        self.capture = np.zeros(n, dtype=np.int64)
+        self.capture = np.zeros(n, dtype=np.int64)  # c_t of the newest received frame
+        self.capture_table = np.zeros((n, T + 1), dtype=np.int64)  # c_t of every step, drawn at reset
         self.frames = np.zeros((n, T + 1, spaces.STATE_DIM))  # captured camera frames (with noise)
-        self.lost = np.zeros((n, T + 1), dtype=bool)
         self.noise = np.zeros((n, T + 1, spaces.STATE_DIM))
         self.wind = np.zeros((n, T + 1, 2))
-        self.clearance = np.zeros(n)
+        self.entry_limit = np.zeros(n)  # clearance + entry tolerance (m)
+        self.min_cable_room = np.zeros(n)  # end-effector closer than this above the payload: slack cables (m)
         lat = config.limits.latency_steps
         self.queue = np.zeros((n, max(lat, 0), 3))
         self.v_cmd = np.zeros((n, 3))
         self.state = np.zeros((n, spaces.STATE_DIM))
+        self.cable_room = np.zeros(n)  # end-effector plate bottom above the payload top (m)
         self.premature_contact = np.zeros(n, dtype=bool)
         self.rest_count = np.zeros(n, dtype=np.int64)
         self.done = np.ones(n, dtype=bool)
         self._all_ids = np.arange(n)
         self.context = np.zeros((n, spaces.CONTEXT_DIM))  # ξ = [L, m, w_x, w_y] at each simulation's current step
-        self._max_speed = config.limits.max_speed
+        self._half_mass, self._mgl = np.zeros(n), np.zeros(n)  # ½m and mgL, for the swing energy
+        self._max_speed, self._min_speed = config.limits.max_speed, -config.limits.max_speed
         self._max_dv = config.limits.max_accel * config.control_dt
+        self._min_dv = -self._max_dv
+        # A simulation that MuJoCo stops mid-rollout (its warning counters rose) advanced less than a period.
+        self._min_elapsed = config.control_dt - 0.5 * config.physics.timestep
+        rw = config.reward
+        self._terminal_reward = np.full(len(FAILURE_NAMES), rw.failure)  # by failure code
+        self._terminal_reward[0], self._terminal_reward[_CODE["timeout"]] = 0.0, rw.timeout
 
     # ------------------------------------------------------------------ reset
     def reset(self, ids, scenarios: list[Scenario]) -> None:
@@ -157,17 +168,19 @@ class HoistCore:
             self._bind()
         self.batch.set_models([m if m is not None else self.models[ids[0]] for m in self.models])
         self.batch.reset(ids, keyframe=0, stage=mujoco.mjtStage.mjSTAGE_NONE)  # "home"; the start state follows
+        oc, T = self.config.outcome, self.horizon
         for i, scen in zip(ids, scenarios):
             qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector)
             self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act
             self._ctrl[i] = 0.0
-            self.delay[i] = scen.channel.delay
-            T = self.horizon
-            self.lost[i] = scen.channel_draws.lost[: T + 1]
+            self.capture_table[i] = scen.channel_draws.capture[: T + 1]
             self.noise[i] = scen.channel_draws.noise[: T + 1]
             self.wind[i] = scen.wind_xy[: T + 1]
-            self.clearance[i] = scen.physical.clearance
-            self.context[i] = [scen.physical.cable_length, scen.physical.payload_mass, *scen.wind_xy[0]]
+            length, mass = scen.physical.cable_length, scen.physical.payload_mass
+            self.entry_limit[i] = scen.physical.clearance + oc.entry_tolerance
+            self.min_cable_room[i] = oc.min_cable_height * length
+            self.context[i] = [length, mass, *scen.wind_xy[0]]
+            self._half_mass[i], self._mgl[i] = 0.5 * mass, mass * GRAVITY * length
         self.t[ids] = 0
         self.capture[ids] = 0
         self.queue[ids] = 0.0
@@ -175,7 +188,7 @@ class HoistCore:
         self.premature_contact[ids] = False
         self.rest_count[ids] = 0
         self.done[ids] = False
-        self.state[ids] = self._task_state(ids)
+        self.state[ids], self.cable_room[ids] = self._task_state(ids)
         self.frames[ids] = 0.0
         self.frames[ids, 0] = self.state[ids] + self.noise[ids, 0]
 
@@ -206,115 +219,113 @@ class HoistCore:
 
     def step(self, actions: np.ndarray, ids=None) -> dict:
         """Advance the simulations ``ids`` (default: all) by one control step; returns per-id results."""
-        cfg, lim = self.config, self.config.limits
         ids, sel = self._select(ids)
+        everyone = isinstance(sel, slice)
         actions = validate_actions(actions, len(ids))
-        if self.done[sel].any():
+        if np.count_nonzero(self.done[sel]):  # (count_nonzero costs a third of .any() on small arrays)
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        commanded = np.minimum(np.maximum(actions, -self._max_speed), self._max_speed)
-        if lim.latency_steps > 0:
-            applied = self.queue[sel, 0].copy()
-            self.queue[sel, :-1] = self.queue[sel, 1:]
-            self.queue[sel, -1] = commanded
+        commanded = np.minimum(np.maximum(actions, self._min_speed), self._max_speed)
+        queue = self.queue
+        if queue.shape[1]:  # actuation latency: the command leaving the queue is executed now
+            applied = queue[sel, 0].copy()
+            if queue.shape[1] > 1:
+                queue[sel, :-1] = queue[sel, 1:]
+            queue[sel, -1] = commanded
         else:
             applied = commanded
-        v = self.v_cmd[sel] + np.minimum(np.maximum(applied - self.v_cmd[sel], -self._max_dv), self._max_dv)
+        v_prev = self.v_cmd[sel]
+        v = v_prev + np.minimum(np.maximum(applied - v_prev, self._min_dv), self._max_dv)
         self.v_cmd[sel] = v
-        ctrl = self._ctrl[sel]  # a view for a slice, a copy for fancy ids: written back either way
+        ctrl = self._ctrl[sel]  # a view for a slice, a copy for fancy ids
         self.end_effector.command(ctrl, v)
-        self._ctrl[sel] = ctrl
-        wind_now = self.wind[ids, self.t[sel]]  # the wind of this control period
-        for i, w in zip(ids, wind_now):
+        if not everyone:
+            self._ctrl[sel] = ctrl
+        t = self.t[sel]
+        for i, w in zip(ids, self.wind[ids, t]):  # the wind of this control period
             self._model_wind[i][:2] = w
 
         time_before = self._time[sel].copy()
         try:
-            sensordata = self.batch.rollout(self.substeps, record=("sensordata",), ids=ids)["sensordata"]
-            errored = np.zeros(len(ids), dtype=bool)
+            sensordata = self.batch.rollout(self.substeps, record=("sensordata",),
+                                            ids=None if everyone else ids)["sensordata"]
+            unstable = self._time[sel] - time_before < self._min_elapsed
         except mujoco.batch.SimulationError as err:  # MuJoCo raised in some simulations: those are unstable
             sensordata = np.zeros((len(ids), self.substeps, self._adr.nsensordata))
-            errored = np.isin(ids, np.asarray(err.ids))
-        # A simulation whose warning counters rise (e.g. a bad acceleration) stops stepping inside the rollout.
-        stalled = np.abs(self._time[sel] - time_before - self.substeps * cfg.physics.timestep) > 1e-6
-        self.t[sel] += 1
-        self.context[sel, 2:] = self.wind[ids, np.minimum(self.t[sel], self.horizon)]
-        return self._evaluate(ids, sel, sensordata, errored | stalled)
+            unstable = np.isin(ids, np.asarray(err.ids)) | (self._time[sel] - time_before < self._min_elapsed)
+        t = t + 1
+        self.t[sel] = t
+        self.context[sel, 2:] = self.wind[ids, t]
+        return self._evaluate(ids, sel, t, sensordata, unstable)
 
-    def _evaluate(self, ids, sel, sensordata, errored) -> dict:
-        cfg, oc, a = self.config, self.config.outcome, self._adr
-        qvel = self._qvel[sel]
-        speed = np.abs(qvel).max(axis=1)  # NaN propagates and fails the comparison below
-        unstable = errored | ~(speed <= oc.max_speed) | ~np.isfinite(self._qpos[sel]).all(axis=1)
-        state = self._task_state(sel)
-        if unstable.any():  # keep the last good state on blow-up, so no NaN reaches metrics
-            state[unstable] = self.state[sel][unstable]
+    def _evaluate(self, ids, sel, t, sensordata, unstable) -> dict:
+        oc, a = self.config.outcome, self._adr
+        # A NaN speed fails the comparison too; finite speeds keep qpos finite over one period.
+        unstable |= ~(np.abs(self._qvel[sel]).max(axis=1) <= oc.max_speed)
+        state, cable_room = self._task_state(sel)
+        if np.count_nonzero(unstable):  # keep the last good state on blow-up, so no NaN reaches metrics
+            state[unstable], cable_room[unstable] = self.state[sel][unstable], self.cable_room[sel][unstable]
             sensordata = np.where(unstable[:, None, None], 0.0, sensordata)
-        self.state[sel] = state
+        self.state[sel], self.cable_room[sel] = state, cable_room
+        n_ids = len(ids)
 
         # Pins: contact and entry in every substep (sensor layout: 4 contact flags, then 4 relative positions).
         # Most steps are far above the pins with no contact at all, so the per-substep entry test runs only
         # when a pin touches the payload somewhere or a payload is low enough to be seated.
-        n_ids = len(ids)
         contact = sensordata[:, :, a.contact] > 0  # (n, K, 4)
         low = state[:, spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
-        rest = np.zeros(n_ids, dtype=np.int64)
-        seated = np.zeros(n_ids, dtype=bool)
-        if contact.any() or low.any():
+        tilt = state[:, spaces.TILT.start]
+        if np.count_nonzero(contact) or np.count_nonzero(low):
             rel = sensordata[:, :, a.socket_rel].reshape(n_ids, self.substeps, 4, 3)
-            limit = (self.clearance[sel] + oc.entry_tolerance)[:, None, None]
+            limit = self.entry_limit[sel][:, None, None]
             entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
             touching_unentered = contact & ~entered
             self.premature_contact[sel] |= touching_unentered.any(axis=(1, 2))
             rest = np.where(touching_unentered[:, -1].any(axis=1), self.rest_count[sel] + 1, 0)
-            seated = low & entered[:, -1].all(axis=1)
+            seated = low & entered[:, -1].all(axis=1) & (tilt <= oc.seat_max_tilt) & ~unstable
+        else:
+            rest, seated = np.zeros(n_ids, dtype=np.int64), np.zeros(n_ids, dtype=bool)
         self.rest_count[sel] = rest
 
-        tilt = state[:, spaces.TILT.start]
-        payload_dist = np.hypot(*state[:, spaces.PAYLOAD_OFFSET].T)
-        ee_dist = np.hypot(*state[:, spaces.EE_OFFSET].T)
-        seated &= (tilt <= oc.seat_max_tilt) & ~unstable
-        qpos = self._qpos[sel]
-        ee_above_top = (self.end_effector.position(qpos)[:, 2] - 0.5 * a.ee_thickness
-                        - qpos[:, a.payload_qpos + 2] - a.half_height)
+        theta, energy = self.swing_metrics(sel, state)
+        payload_dist = np.hypot(state[:, spaces.PAYLOAD_OFFSET.start], state[:, spaces.PAYLOAD_OFFSET.start + 1])
+        ee_dist = np.hypot(state[:, spaces.EE_OFFSET.start], state[:, spaces.EE_OFFSET.start + 1])
         # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
         code = np.zeros(n_ids, dtype=np.int64)
-        code[self.t[sel] >= self.horizon] = _CODE["timeout"]
+        code[t >= self.horizon] = _CODE["timeout"]
         code[rest >= oc.rest_on_pin_steps] = _CODE["resting_on_pin"]
-        code[(payload_dist > oc.workspace_radius) | (ee_dist > oc.workspace_radius)
-             | (ee_above_top < oc.min_cable_height * self.cable_length[sel])] = _CODE["workspace_exit"]
+        code[(np.maximum(payload_dist, ee_dist) > oc.workspace_radius)
+             | (cable_room < self.min_cable_room[sel])] = _CODE["workspace_exit"]
         code[tilt > oc.max_tilt] = _CODE["excessive_tilt"]
         code[seated] = 0
         code[unstable] = _CODE["simulator_unstable"]
         truncated = code == _CODE["timeout"]
-        failed = (code != 0) & ~truncated
-        terminated = seated | failed
-        self.done[sel] = terminated | truncated
+        ended = seated | (code > 0)
+        terminated = ended & ~truncated
+        self.done[sel] = ended
 
         # Camera channel: capture frame t, deliver the newest received one.
-        t = self.t[sel]
         self.frames[ids, t] = state + self.noise[ids, t]
-        lost_at_arrival = self.lost[ids, np.maximum(t - self.delay[sel], 0)]
-        self.capture[sel] = newest_received(t, self.delay[sel], lost_at_arrival, self.capture[sel])
+        self.capture[sel] = self.capture_table[ids, t]
 
-        theta, energy = self.swing_metrics(sel)
-
-        rw = cfg.reward
+        rw = self.config.reward
         strict = seated & ~self.premature_contact[sel]
         reward = (rw.alignment * (1.0 - np.minimum(payload_dist / rw.alignment_scale, 1.0))
                   - rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
-                  + rw.success * strict + rw.failure * failed + rw.timeout * truncated)
+                  + rw.success * strict + self._terminal_reward[code])
         return dict(
             ids=ids, state=state, swing_angle=theta, swing_energy=energy, reward=reward,
             terminated=terminated, truncated=truncated, seated=seated, failure=FAILURE_NAMES[code],
             success_broad=seated, success_strict=strict,
         )
 
-    def swing_metrics(self, sel=slice(None)) -> tuple[np.ndarray, np.ndarray]:
-        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J) of the true state."""
-        state, length, mass = self.state[sel], self.cable_length[sel], self.payload_mass[sel]
-        theta = np.arcsin(np.minimum(np.hypot(*state[:, spaces.SWING_OFFSET].T) / length, 1.0))
-        r_dot = state[:, spaces.SWING_RATE]
-        energy = 0.5 * mass * (r_dot * r_dot).sum(axis=1) + mass * GRAVITY * length * (1.0 - np.cos(theta))
+    def swing_metrics(self, sel=slice(None), state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J) of simulations
+        ``sel`` in ``state`` (default: their current true state)."""
+        state = self.state[sel] if state is None else state
+        r_x, r_y, r_dot_x, r_dot_y = state[:, spaces.SWING_OFFSET.start : spaces.SWING_RATE.stop].T
+        theta = np.arcsin(np.minimum(np.hypot(r_x, r_y) / self.cable_length[sel], 1.0))
+        energy = (self._half_mass[sel] * (r_dot_x * r_dot_x + r_dot_y * r_dot_y)
+                  + self._mgl[sel] * (1.0 - np.cos(theta)))
         return theta, energy
 
     @property
@@ -341,26 +352,25 @@ class HoistCore:
         }
 
     # ------------------------------------------------------------------ state extraction
-    def _task_state(self, sel) -> np.ndarray:
-        """The true 15-D task state of simulations ``sel`` from their joint state."""
+    def _task_state(self, sel) -> tuple[np.ndarray, np.ndarray]:
+        """The true 15-D task state of simulations ``sel`` from their joint state, and their cable room (m)."""
         a = self._adr
         qpos, qvel = self._qpos[sel], self._qvel[sel]
         p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
         v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
         p_ee = self.end_effector.position(qpos)
         v_ee = self.end_effector.velocity(qvel)
-        tilt, yaw = _quat_tilt_yaw(qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7])
         s = np.empty((len(qpos), spaces.STATE_DIM))
         s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
         s[:, spaces.SWING_RATE] = v_pl[:, :2] - v_ee[:, :2]
-        s[:, spaces.HEIGHT_ERROR.start] = p_pl[:, 2] - a.half_height
-        s[:, spaces.PAYLOAD_VZ.start] = v_pl[:, 2]
+        s[:, spaces.HEIGHT_ERROR] = p_pl[:, 2:] - a.half_height
+        s[:, spaces.PAYLOAD_VZ] = v_pl[:, 2:]
         s[:, spaces.PAYLOAD_OFFSET] = p_pl[:, :2]
-        s[:, spaces.TILT.start] = tilt
-        s[:, spaces.YAW.start] = yaw
+        s[:, spaces.TILT.start], s[:, spaces.YAW.start] = _tilt_yaw(qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7])
         s[:, spaces.EE_OFFSET] = p_ee[:, :2]
         s[:, spaces.EE_VELOCITY] = v_ee
-        return s
+        cable_room = p_ee[:, 2] - p_pl[:, 2] - a.ee_plate_to_payload_top
+        return s, cable_room
 
     # ------------------------------------------------------------------ rendering support
     def mj_data(self, i: int, data: mujoco.MjData | None = None) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -382,7 +392,7 @@ def validate_actions(actions, n: int) -> np.ndarray:
     if a.shape != (n, 3):
         raise ValueError(f"action must have shape {(3,) if n == 1 else (n, 3)} (end-effector velocity vx, vy, vz "
                          f"in m/s), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(f"action contains a non-finite value ({a[tuple(bad)]}) at index {tuple(int(b) for b in bad)}")
     return a
@@ -403,7 +413,8 @@ class _Addresses:
         self.nsensordata = model.nsensordata
         block = model.geom("payload_block")  # its top face is the payload top, at +half_height
         self.half_height = float(block.pos[2] + block.size[2])
-        self.ee_thickness = float(2.0 * model.geom("ee_plate").size[2])
+        # cable room = end-effector z - payload z - this (plate half-thickness + payload origin to its top)
+        self.ee_plate_to_payload_top = float(model.geom("ee_plate").size[2]) + self.half_height
         self.first_hinges = [(int(model.joint(f"cable{c}_j0a").qposadr[0]), int(model.joint(f"cable{c}_j0b").qposadr[0]),
                               int(model.joint(f"cable{c}_j0a").dofadr[0]), int(model.joint(f"cable{c}_j0b").dofadr[0]))
                              for c in range(4)]
