@@ -21,10 +21,10 @@ def calm(level: str, episode: int = 0, start: StartPose = AT_REST, wind: WindPar
     return scenario_lib.override(scen, physical=phys, start=start, wind=wind or WindParams())
 
 
-def run(env: HoistEnv, policy, max_steps: int = 300):
-    """Roll a policy(state, info) → action; returns (list of infos, final info)."""
+def run(env: HoistEnv, scenario, policy, max_steps: int = 300):
+    """Reset to ``scenario`` and roll a policy(state, info) → action; returns (list of infos, final info)."""
     infos = []
-    info = env._info(None)
+    _, info = env.reset(options={"scenario": scenario})
     for _ in range(max_steps):
         _, _, term, trunc, info = env.step(policy(info["state"], info))
         infos.append(info)

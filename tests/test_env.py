@@ -23,8 +23,7 @@ def _offset_start(dx: float) -> StartPose:
 
 def test_aligned_descent_is_strict_success():
     env = HoistEnv("L1")
-    env.reset(options={"scenario": calm("L1")})
-    infos, info = run(env, descend())
+    infos, info = run(env, calm("L1"), descend())
     assert info["success_strict"] and info["success_broad"] and info["failure"] is None
     assert not any(i["premature_contact"] for i in infos)
 
@@ -32,8 +31,7 @@ def test_aligned_descent_is_strict_success():
 def test_offset_beyond_clearance_is_not_a_success():
     clearance = get_level("L1").clearance
     env = HoistEnv("L1")
-    env.reset(options={"scenario": calm("L1", start=_offset_start(1.5 * clearance))})
-    _, info = run(env, descend())
+    _, info = run(env, calm("L1", start=_offset_start(1.5 * clearance)), descend())
     assert not info["success_broad"] and not info["success_strict"]
     assert info["failure"] == "resting_on_pin"
 
@@ -41,7 +39,6 @@ def test_offset_beyond_clearance_is_not_a_success():
 def test_touching_a_pin_top_keeps_broad_but_loses_strict_success():
     clearance = get_level("L1").clearance
     env = HoistEnv("L1")
-    env.reset(options={"scenario": calm("L1", start=_offset_start(1.5 * clearance))})
     phase = {"touched_at": None}
 
     def policy(state, info):
@@ -56,7 +53,7 @@ def test_touching_a_pin_top_keeps_broad_but_loses_strict_success():
         aligned = np.linalg.norm(e) < 0.003
         return np.array([*(1.0 * e - 0.5 * state[spaces.SWING_RATE]), -0.05 if aligned else 0.0])
 
-    infos, info = run(env, policy)
+    infos, info = run(env, calm("L1", start=_offset_start(1.5 * clearance)), policy)
     assert phase["touched_at"] is not None
     assert info["success_broad"] and not info["success_strict"]
 
@@ -76,6 +73,43 @@ def test_same_key_gives_bit_identical_trajectories_and_other_episodes_differ():
     a, b, c = trajectory(9), trajectory(9), trajectory(10)
     np.testing.assert_array_equal(a, b)
     assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+
+_TRAJECTORY_DIGEST = """
+import hashlib, numpy as np
+from swingrl.sim.env import HoistEnv
+digest = hashlib.sha256()
+for level, episode in (("L4", 3), ("L3", 5)):
+    env = HoistEnv(level)
+    obs, info = env.reset(seed=0, options={"episode": episode})
+    for k in range(40):
+        obs, reward, term, trunc, info = env.step([0.1 * np.sin(k / 5), 0.05, -0.02])
+        digest.update(np.concatenate([obs["packet"], info["state"],
+                                      [reward, info["swing_angle"], info["swing_energy"]]]).tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_episodes_do_not_depend_on_numpys_simd_dispatch():
+    """NumPy picks SIMD kernels by CPU, and its AVX-512 arcsin/arctan2 differ from the others in the last bit;
+    an episode must be the same on every machine, so the env's trigonometry may not go through them."""
+    import os
+    import subprocess
+    import sys
+
+    from numpy._core import _multiarray_umath as umath
+
+    dispatched = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
+    if not dispatched:
+        pytest.skip("this CPU runs NumPy's baseline kernels only: nothing to switch off")
+
+    def digest(disabled: str) -> str:
+        env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=disabled)
+        return subprocess.run([sys.executable, "-c", _TRAJECTORY_DIGEST], env=env, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    assert digest("") == digest(" ".join(dispatched))
 
 
 def test_scenarios_respect_the_level_ranges():

@@ -24,8 +24,7 @@ def test_small_angle_swing_period_matches_pendulum(level):
     start = StartPose(ee_offset=(0.0, 0.0), swing_tilt=np.deg2rad(1.5), swing_velocity=(0.0, 0.0), tilt_direction=0.0)
     scen = calm(level, start=start)
     env = HoistEnv(level)
-    env.reset(options={"scenario": scen})
-    infos, _ = run(env, lambda s, i: np.zeros(3), max_steps=120)
+    infos, _ = run(env, scen, lambda s, i: np.zeros(3), max_steps=120)
     r_x = np.array([i["state"][spaces.SWING_OFFSET][0] for i in infos])
     crossings = _crossing_times(r_x, env.config.control_dt)
     assert len(crossings) >= 6
@@ -39,8 +38,7 @@ def test_small_angle_swing_period_matches_pendulum(level):
 def test_cable_length_preserved_under_static_load(level, mass):
     scen = calm(level, payload_mass=mass, cable_length=0.40 if level == "L1" else 0.50)
     env = HoistEnv(level)
-    env.reset(options={"scenario": scen})
-    run(env, lambda s, i: np.zeros(3), max_steps=30)
+    run(env, scen, lambda s, i: np.zeros(3), max_steps=30)
     model, data = env.core.mj_data(0)
     nominal = scen.physical.cable_length
     for c in range(4):
@@ -53,8 +51,7 @@ def test_cable_length_preserved_under_static_load(level, mass):
 
 def test_hangs_vertically_at_rest_without_wind():
     env = HoistEnv("L1")
-    env.reset(options={"scenario": calm("L1", episode=5)})
-    _, info = run(env, lambda s, i: np.zeros(3), max_steps=40)
+    _, info = run(env, calm("L1", episode=5), lambda s, i: np.zeros(3), max_steps=40)
     state = info["state"]
     assert np.linalg.norm(state[spaces.SWING_OFFSET]) < 1e-3
     assert state[spaces.TILT][0] < np.deg2rad(0.5)
@@ -65,8 +62,7 @@ def test_steady_wind_swing_matches_quadratic_drag_balance():
     wind = WindParams(mean_speed=6.0, direction=0.0, gusts=False)
     scen = calm("L1", wind=wind, cable_length=0.5, payload_mass=6.15)
     env = HoistEnv("L1")
-    env.reset(options={"scenario": scen})
-    infos, _ = run(env, lambda s, i: np.zeros(3), max_steps=150)
+    infos, _ = run(env, scen, lambda s, i: np.zeros(3), max_steps=150)
     theta = np.mean([i["swing_angle"] for i in infos[-80:]])
 
     # Moment balance about the cable tops of a rigid straight suspension: quadratic drag ½ρA w² of every body's

@@ -15,12 +15,16 @@ One control step (0.1 s) for simulation i:
   5. the camera channel captures frame t and delivers the newest received frame (its capture step c_t was
      drawn with the episode's channel at reset, eq. 1).
 
-At N = 1 a NumPy call costs more than the numbers it moves, so the task logic is written as few calls on
-(N, ·) arrays as reads clearly; ``benchmarks/sim_speed.py`` measures what it adds to the physics.
+Work on arrays that grow with N (actuation limits, the per-substep pin sensors, the camera frames) is NumPy
+over the N simulations. The task state and outcome of one simulation are a few dozen scalar formulas; at the
+N of an env (1) or a vector env (8–64) each NumPy call (≈ 0.5 µs) would cost more than its arithmetic, so
+``_evaluate`` runs them on plain floats, one simulation at a time (≈ 10 µs each, where vectorised NumPy
+took ≈ 50 µs at N = 1). ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -34,8 +38,6 @@ from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
 from swingrl.sim.scenario import Scenario
 
 FAILURES = ("timeout", "resting_on_pin", "excessive_tilt", "workspace_exit", "simulator_unstable")
-FAILURE_NAMES = np.array((None,) + FAILURES, dtype=object)  # indexed by the failure code of HoistCore._evaluate
-_CODE = {name: code for code, name in enumerate(FAILURE_NAMES) if name is not None}
 
 
 @dataclass(frozen=True)
@@ -102,15 +104,6 @@ class EnvConfig:
         return n
 
 
-def _tilt_yaw(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tilt (angle of body z from world z) and yaw of (N, 4) wxyz unit quaternions."""
-    w, x, y, z = quat.T
-    sq = quat * quat
-    tilt = np.arccos(np.maximum(1.0 - 2.0 * (sq[:, 1] + sq[:, 2]), -1.0))  # R[2, 2] = 1 - 2(x² + y²) <= 1
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (sq[:, 2] + sq[:, 3]))  # atan2(R[1, 0], R[0, 0])
-    return tilt, yaw
-
-
 class HoistCore:
     """N hoisting simulations of one level structure (same cable link count)."""
 
@@ -127,33 +120,39 @@ class HoistCore:
         self._model_wind: list[np.ndarray | None] = [None] * self.n  # views of each model's opt.wind
         self._structure: tuple | None = None
         n, T = self.n, self.horizon
-        self.t = np.zeros(n, dtype=np.int64)
-        self.capture = np.zeros(n, dtype=np.int64)  # c_t of the newest received frame
-        self.capture_table = np.zeros((n, T + 1), dtype=np.int64)  # c_t of every step, drawn at reset
-        self.frames = np.zeros((n, T + 1, spaces.STATE_DIM))  # captured camera frames (with noise)
-        self.noise = np.zeros((n, T + 1, spaces.STATE_DIM))
-        self.wind = np.zeros((n, T + 1, 2))
+        # Per-episode data, drawn by the scenario at reset.
+        self.capture_table = np.zeros((n, T + 1), dtype=np.int64)  # c_t of every step (eq. 1)
+        self.noise = np.zeros((n, T + 1, spaces.STATE_DIM))  # camera noise of every frame
+        self.wind = np.zeros((n, T + 1, 2))  # mean wind + gust of every control period (m/s)
+        self.context = np.zeros((n, spaces.CONTEXT_DIM))  # ξ = [L, m, w_x, w_y] at each simulation's current step
         self.entry_limit = np.zeros(n)  # clearance + entry tolerance (m)
         self.min_cable_room = np.zeros(n)  # end-effector closer than this above the payload: slack cables (m)
-        lat = config.limits.latency_steps
-        self.queue = np.zeros((n, max(lat, 0), 3))
-        self.v_cmd = np.zeros((n, 3))
-        self.state = np.zeros((n, spaces.STATE_DIM))
-        self.cable_room = np.zeros(n)  # end-effector plate bottom above the payload top (m)
+        self._half_mass, self._mgl = np.zeros(n), np.zeros(n)  # ½m and mgL, for the swing energy
+        # Episode progress.
+        self.t = np.zeros(n, dtype=np.int64)
+        self.done = np.ones(n, dtype=bool)
+        self.queue = np.zeros((n, max(config.limits.latency_steps, 0), 3))  # commands not yet executed
+        self.v_cmd = np.zeros((n, 3))  # executed (rate-limited) velocity command
+        self.frames = np.zeros((n, T + 1, spaces.STATE_DIM))  # captured camera frames (with noise)
+        self.capture = np.zeros(n, dtype=np.int64)  # c_t of the newest received frame
         self.premature_contact = np.zeros(n, dtype=bool)
         self.rest_count = np.zeros(n, dtype=np.int64)
-        self.done = np.ones(n, dtype=bool)
+        # Results of the last step (or reset) per simulation, written by _evaluate.
+        self.state = np.zeros((n, spaces.STATE_DIM))  # true task state
+        self.cable_room = np.zeros(n)  # end-effector plate bottom above the payload top (m)
+        self.swing_angle, self.swing_energy = np.zeros(n), np.zeros(n)
+        self.reward = np.zeros(n)
+        self.seated, self.strict = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.terminated, self.truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.failure = np.full(n, None, dtype=object)
         self._all_ids = np.arange(n)
-        self.context = np.zeros((n, spaces.CONTEXT_DIM))  # ξ = [L, m, w_x, w_y] at each simulation's current step
-        self._half_mass, self._mgl = np.zeros(n), np.zeros(n)  # ½m and mgL, for the swing energy
         self._max_speed, self._min_speed = config.limits.max_speed, -config.limits.max_speed
         self._max_dv = config.limits.max_accel * config.control_dt
         self._min_dv = -self._max_dv
         # A simulation that MuJoCo stops mid-rollout (its warning counters rose) advanced less than a period.
         self._min_elapsed = config.control_dt - 0.5 * config.physics.timestep
         rw = config.reward
-        self._terminal_reward = np.full(len(FAILURE_NAMES), rw.failure)  # by failure code
-        self._terminal_reward[0], self._terminal_reward[_CODE["timeout"]] = 0.0, rw.timeout
+        self._terminal_reward = {None: 0.0, "timeout": rw.timeout, **{f: rw.failure for f in FAILURES[1:]}}
 
     # ------------------------------------------------------------------ reset
     def reset(self, ids, scenarios: list[Scenario]) -> None:
@@ -169,7 +168,7 @@ class HoistCore:
         self.batch.set_models([m if m is not None else self.models[ids[0]] for m in self.models])
         self.batch.reset(ids, keyframe=0, stage=mujoco.mjtStage.mjSTAGE_NONE)  # "home"; the start state follows
         oc, T = self.config.outcome, self.horizon
-        for i, scen in zip(ids, scenarios):
+        for i, scen in zip(ids.tolist(), scenarios):
             qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector)
             self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act
             self._ctrl[i] = 0.0
@@ -177,18 +176,23 @@ class HoistCore:
             self.noise[i] = scen.channel_draws.noise[: T + 1]
             self.wind[i] = scen.wind_xy[: T + 1]
             length, mass = scen.physical.cable_length, scen.physical.payload_mass
+            self.context[i] = [length, mass, *scen.wind_xy[0]]
             self.entry_limit[i] = scen.physical.clearance + oc.entry_tolerance
             self.min_cable_room[i] = oc.min_cable_height * length
-            self.context[i] = [length, mass, *scen.wind_xy[0]]
             self._half_mass[i], self._mgl[i] = 0.5 * mass, mass * GRAVITY * length
+            state, self.cable_room[i] = self._task_state(i)
+            self.state[i] = state
+            self.swing_angle[i], self.swing_energy[i] = self._swing_metrics(i, state)
         self.t[ids] = 0
-        self.capture[ids] = 0
+        self.done[ids] = False
         self.queue[ids] = 0.0
         self.v_cmd[ids] = 0.0
+        self.capture[ids] = 0
         self.premature_contact[ids] = False
         self.rest_count[ids] = 0
-        self.done[ids] = False
-        self.state[ids], self.cable_room[ids] = self._task_state(ids)
+        self.reward[ids] = 0.0
+        self.seated[ids] = self.strict[ids] = self.terminated[ids] = self.truncated[ids] = False
+        self.failure[ids] = None
         self.frames[ids] = 0.0
         self.frames[ids, 0] = self.state[ids] + self.noise[ids, 0]
 
@@ -222,7 +226,7 @@ class HoistCore:
         ids, sel = self._select(ids)
         everyone = isinstance(sel, slice)
         actions = validate_actions(actions, len(ids))
-        if np.count_nonzero(self.done[sel]):  # (count_nonzero costs a third of .any() on small arrays)
+        if np.count_nonzero(self.done[sel]):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         commanded = np.minimum(np.maximum(actions, self._min_speed), self._max_speed)
         queue = self.queue
@@ -248,85 +252,93 @@ class HoistCore:
         try:
             sensordata = self.batch.rollout(self.substeps, record=("sensordata",),
                                             ids=None if everyone else ids)["sensordata"]
-            unstable = self._time[sel] - time_before < self._min_elapsed
+            stopped = self._time[sel] - time_before < self._min_elapsed
         except mujoco.batch.SimulationError as err:  # MuJoCo raised in some simulations: those are unstable
             sensordata = np.zeros((len(ids), self.substeps, self._adr.nsensordata))
-            unstable = np.isin(ids, np.asarray(err.ids)) | (self._time[sel] - time_before < self._min_elapsed)
+            stopped = np.isin(ids, np.asarray(err.ids)) | (self._time[sel] - time_before < self._min_elapsed)
         t = t + 1
         self.t[sel] = t
         self.context[sel, 2:] = self.wind[ids, t]
-        return self._evaluate(ids, sel, t, sensordata, unstable)
-
-    def _evaluate(self, ids, sel, t, sensordata, unstable) -> dict:
-        oc, a = self.config.outcome, self._adr
-        # A NaN speed fails the comparison too; finite speeds keep qpos finite over one period.
-        unstable |= ~(np.abs(self._qvel[sel]).max(axis=1) <= oc.max_speed)
-        state, cable_room = self._task_state(sel)
-        if np.count_nonzero(unstable):  # keep the last good state on blow-up, so no NaN reaches metrics
-            state[unstable], cable_room[unstable] = self.state[sel][unstable], self.cable_room[sel][unstable]
-            sensordata = np.where(unstable[:, None, None], 0.0, sensordata)
-        self.state[sel], self.cable_room[sel] = state, cable_room
-        n_ids = len(ids)
-
-        # Pins: contact and entry in every substep (sensor layout: 4 contact flags, then 4 relative positions).
-        # Most steps are far above the pins with no contact at all, so the per-substep entry test runs only
-        # when a pin touches the payload somewhere or a payload is low enough to be seated.
-        contact = sensordata[:, :, a.contact] > 0  # (n, K, 4)
-        low = state[:, spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
-        tilt = state[:, spaces.TILT.start]
-        if np.count_nonzero(contact) or np.count_nonzero(low):
-            rel = sensordata[:, :, a.socket_rel].reshape(n_ids, self.substeps, 4, 3)
-            limit = self.entry_limit[sel][:, None, None]
-            entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
-            touching_unentered = contact & ~entered
-            self.premature_contact[sel] |= touching_unentered.any(axis=(1, 2))
-            rest = np.where(touching_unentered[:, -1].any(axis=1), self.rest_count[sel] + 1, 0)
-            seated = low & entered[:, -1].all(axis=1) & (tilt <= oc.seat_max_tilt) & ~unstable
-        else:
-            rest, seated = np.zeros(n_ids, dtype=np.int64), np.zeros(n_ids, dtype=bool)
-        self.rest_count[sel] = rest
-
-        theta, energy = self.swing_metrics(sel, state)
-        payload_dist = np.hypot(state[:, spaces.PAYLOAD_OFFSET.start], state[:, spaces.PAYLOAD_OFFSET.start + 1])
-        ee_dist = np.hypot(state[:, spaces.EE_OFFSET.start], state[:, spaces.EE_OFFSET.start + 1])
-        # Failure codes, later ones take precedence; 0 means none (index into FAILURE_NAMES).
-        code = np.zeros(n_ids, dtype=np.int64)
-        code[t >= self.horizon] = _CODE["timeout"]
-        code[rest >= oc.rest_on_pin_steps] = _CODE["resting_on_pin"]
-        code[(np.maximum(payload_dist, ee_dist) > oc.workspace_radius)
-             | (cable_room < self.min_cable_room[sel])] = _CODE["workspace_exit"]
-        code[tilt > oc.max_tilt] = _CODE["excessive_tilt"]
-        code[seated] = 0
-        code[unstable] = _CODE["simulator_unstable"]
-        truncated = code == _CODE["timeout"]
-        ended = seated | (code > 0)
-        terminated = ended & ~truncated
-        self.done[sel] = ended
+        for k, (i, step, unstable) in enumerate(zip(ids.tolist(), t.tolist(), stopped.tolist())):
+            self._evaluate(i, step, sensordata[k], unstable)
 
         # Camera channel: capture frame t, deliver the newest received one.
-        self.frames[ids, t] = state + self.noise[ids, t]
+        self.frames[ids, t] = self.state[sel] + self.noise[ids, t]
         self.capture[sel] = self.capture_table[ids, t]
-
-        rw = self.config.reward
-        strict = seated & ~self.premature_contact[sel]
-        reward = (rw.alignment * (1.0 - np.minimum(payload_dist / rw.alignment_scale, 1.0))
-                  - rw.swing * np.minimum(theta / rw.swing_scale, 1.0)
-                  + rw.success * strict + self._terminal_reward[code])
         return dict(
-            ids=ids, state=state, swing_angle=theta, swing_energy=energy, reward=reward,
-            terminated=terminated, truncated=truncated, seated=seated, failure=FAILURE_NAMES[code],
-            success_broad=seated, success_strict=strict,
+            ids=ids, state=self.state[sel].copy(), swing_angle=self.swing_angle[sel].copy(),
+            swing_energy=self.swing_energy[sel].copy(), reward=self.reward[sel].copy(),
+            terminated=self.terminated[sel].copy(), truncated=self.truncated[sel].copy(),
+            failure=self.failure[sel].copy(), success_broad=self.seated[sel].copy(),
+            success_strict=self.strict[sel].copy(),
         )
 
-    def swing_metrics(self, sel=slice(None), state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J) of simulations
-        ``sel`` in ``state`` (default: their current true state)."""
-        state = self.state[sel] if state is None else state
-        r_x, r_y, r_dot_x, r_dot_y = state[:, spaces.SWING_OFFSET.start : spaces.SWING_RATE.stop].T
-        theta = np.arcsin(np.minimum(np.hypot(r_x, r_y) / self.cable_length[sel], 1.0))
-        energy = (self._half_mass[sel] * (r_dot_x * r_dot_x + r_dot_y * r_dot_y)
-                  + self._mgl[sel] * (1.0 - np.cos(theta)))
-        return theta, energy
+    def _evaluate(self, i: int, t: int, sensordata: np.ndarray, unstable: bool) -> None:
+        """Simulation i after its rollout to step t: task state, pins, outcome and reward.
+
+        ``sensordata`` is its (substeps, nsensordata) record; ``unstable`` says MuJoCo stopped or failed it.
+        """
+        oc, rw, a = self.config.outcome, self.config.reward, self._adr
+        unstable = unstable or not np.abs(self._qvel[i]).max() <= oc.max_speed  # a NaN speed fails too
+        if unstable:  # keep the last good state, so no NaN reaches metrics; finite speeds keep qpos finite
+            state, cable_room = self.state[i].tolist(), float(self.cable_room[i])
+        else:
+            state, cable_room = self._task_state(i)
+            self.state[i], self.cable_room[i] = state, cable_room
+        tilt = state[spaces.TILT.start]
+
+        # Pins, in every substep (sensor layout: 4 contact flags, then 4 relative positions). Most steps are
+        # far above the pins with no contact, so the entry test runs only on contact or near the seat.
+        low = state[spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
+        seated, rest = False, 0
+        if not unstable:
+            contact = sensordata[:, a.contact] > 0  # (K, 4)
+            if low or np.count_nonzero(contact):
+                rel = sensordata[:, a.socket_rel].reshape(-1, 4, 3)
+                limit = self.entry_limit[i]
+                entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
+                touching_unentered = contact & ~entered
+                if np.count_nonzero(touching_unentered):
+                    self.premature_contact[i] = True
+                rest = int(self.rest_count[i]) + 1 if np.count_nonzero(touching_unentered[-1]) else 0
+                seated = low and bool(entered[-1].all()) and tilt <= oc.seat_max_tilt
+        self.rest_count[i] = rest
+
+        theta, energy = self._swing_metrics(i, state)
+        payload_dist = math.hypot(*state[spaces.PAYLOAD_OFFSET])
+        ee_dist = math.hypot(*state[spaces.EE_OFFSET])
+        if unstable:
+            failure = "simulator_unstable"
+        elif seated:
+            failure = None
+        elif tilt > oc.max_tilt:
+            failure = "excessive_tilt"
+        elif max(payload_dist, ee_dist) > oc.workspace_radius or cable_room < self.min_cable_room[i]:
+            failure = "workspace_exit"
+        elif rest >= oc.rest_on_pin_steps:
+            failure = "resting_on_pin"
+        elif t >= self.horizon:
+            failure = "timeout"
+        else:
+            failure = None
+        strict = seated and not self.premature_contact[i]
+        reward = (rw.alignment * (1.0 - min(payload_dist / rw.alignment_scale, 1.0))
+                  - rw.swing * min(theta / rw.swing_scale, 1.0)
+                  + (rw.success if strict else 0.0) + self._terminal_reward[failure])
+
+        self.swing_angle[i], self.swing_energy[i], self.reward[i] = theta, energy, reward
+        self.seated[i], self.strict[i], self.failure[i] = seated, strict, failure
+        self.truncated[i] = failure == "timeout"
+        self.terminated[i] = seated or (failure is not None and failure != "timeout")
+        self.done[i] = seated or failure is not None
+
+    def _swing_metrics(self, i: int, state: list[float]) -> tuple[float, float]:
+        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J)."""
+        r_x, r_y = state[spaces.SWING_OFFSET]
+        r_dot_x, r_dot_y = state[spaces.SWING_RATE]
+        theta = math.asin(min(math.hypot(r_x, r_y) / self.context[i, 0], 1.0))
+        energy = self._half_mass[i] * (r_dot_x * r_dot_x + r_dot_y * r_dot_y) + self._mgl[i] * (1.0 - math.cos(theta))
+        return theta, float(energy)
 
     @property
     def cable_length(self) -> np.ndarray:
@@ -352,25 +364,26 @@ class HoistCore:
         }
 
     # ------------------------------------------------------------------ state extraction
-    def _task_state(self, sel) -> tuple[np.ndarray, np.ndarray]:
-        """The true 15-D task state of simulations ``sel`` from their joint state, and their cable room (m)."""
+    def _task_state(self, i: int) -> tuple[list[float], float]:
+        """The true 15-D task state of simulation i from its joint state, and its cable room (m)."""
         a = self._adr
-        qpos, qvel = self._qpos[sel], self._qvel[sel]
-        p_pl = qpos[:, a.payload_qpos : a.payload_qpos + 3]
-        v_pl = qvel[:, a.payload_qvel : a.payload_qvel + 3]
-        p_ee = self.end_effector.position(qpos)
+        qpos, qvel = self._qpos[i].tolist(), self._qvel[i].tolist()
+        x_pl, y_pl, z_pl, qw, qx, qy, qz = qpos[a.payload_qpos : a.payload_qpos + 7]
+        vx_pl, vy_pl, vz_pl = qvel[a.payload_qvel : a.payload_qvel + 3]
+        x_ee, y_ee, z_ee = self.end_effector.position(qpos)
         v_ee = self.end_effector.velocity(qvel)
-        s = np.empty((len(qpos), spaces.STATE_DIM))
-        s[:, spaces.SWING_OFFSET] = p_pl[:, :2] - p_ee[:, :2]
-        s[:, spaces.SWING_RATE] = v_pl[:, :2] - v_ee[:, :2]
-        s[:, spaces.HEIGHT_ERROR] = p_pl[:, 2:] - a.half_height
-        s[:, spaces.PAYLOAD_VZ] = v_pl[:, 2:]
-        s[:, spaces.PAYLOAD_OFFSET] = p_pl[:, :2]
-        s[:, spaces.TILT.start], s[:, spaces.YAW.start] = _tilt_yaw(qpos[:, a.payload_qpos + 3 : a.payload_qpos + 7])
-        s[:, spaces.EE_OFFSET] = p_ee[:, :2]
-        s[:, spaces.EE_VELOCITY] = v_ee
-        cable_room = p_ee[:, 2] - p_pl[:, 2] - a.ee_plate_to_payload_top
-        return s, cable_room
+        s = [0.0] * spaces.STATE_DIM
+        s[spaces.SWING_OFFSET] = x_pl - x_ee, y_pl - y_ee
+        s[spaces.SWING_RATE] = vx_pl - v_ee[0], vy_pl - v_ee[1]
+        s[spaces.HEIGHT_ERROR.start] = z_pl - a.half_height
+        s[spaces.PAYLOAD_VZ.start] = vz_pl
+        s[spaces.PAYLOAD_OFFSET] = x_pl, y_pl
+        # Tilt: angle between body z and world z, R[2, 2] = 1 - 2(x² + y²); yaw = atan2(R[1, 0], R[0, 0]).
+        s[spaces.TILT.start] = math.acos(max(1.0 - 2.0 * (qx * qx + qy * qy), -1.0))
+        s[spaces.YAW.start] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        s[spaces.EE_OFFSET] = x_ee, y_ee
+        s[spaces.EE_VELOCITY] = v_ee
+        return s, z_ee - z_pl - a.ee_plate_to_payload_top
 
     # ------------------------------------------------------------------ rendering support
     def mj_data(self, i: int, data: mujoco.MjData | None = None) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -429,9 +442,10 @@ def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses, end_e
     nominal = model.body("end_effector").pos
     end_effector.place(qpos, act, np.array([start.ee_offset[0], start.ee_offset[1], nominal[2]]))
     # Top hinges rotate every cable by the swing angle towards tilt_direction (rotation Rx(qa)·Ry(qb)).
-    alpha, phi = start.swing_tilt, start.tilt_direction
-    qb = -np.arcsin(np.sin(alpha) * np.cos(phi))
-    qa = np.arctan2(np.sin(alpha) * np.sin(phi), np.cos(alpha))
+    # Scalar math and a hand-solved 2x2 system below, not NumPy/LAPACK, whose kernels vary with the CPU.
+    alpha, phi = float(start.swing_tilt), float(start.tilt_direction)
+    qb = -math.asin(math.sin(alpha) * math.cos(phi))
+    qa = math.atan2(math.sin(alpha) * math.sin(phi), math.cos(alpha))
     for ja, jb, _, _ in adr.first_hinges:
         qpos[ja], qpos[jb] = qa, qb
     data.qpos[:] = qpos
@@ -443,17 +457,18 @@ def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses, end_e
 
     # Initial swing velocity: top-hinge rates whose tip velocity has the requested horizontal part.
     qvel = np.zeros(model.nv)
-    v_target = np.asarray(start.swing_velocity, dtype=float)
-    if np.any(v_target != 0.0):
+    vx, vy = (float(v) for v in start.swing_velocity)
+    if vx != 0.0 or vy != 0.0:
         data.qpos[:] = qpos
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         jacp = np.zeros((3, model.nv))
         mujoco.mj_jacSite(model, data, jacp, None, model.site("cable0_tip").id)
-        ja, jb, da, db = adr.first_hinges[0]
-        j2 = jacp[:, [da, db]]
-        rates = np.linalg.lstsq(j2[:2], v_target, rcond=None)[0]
+        _, _, da, db = adr.first_hinges[0]
+        (a, b), (c, d) = jacp[0, [da, db]].tolist(), jacp[1, [da, db]].tolist()  # tip xy velocity per hinge rate
+        det = a * d - b * c
+        rate_a, rate_b = (d * vx - b * vy) / det, (a * vy - c * vx) / det
         for _, _, da_c, db_c in adr.first_hinges:
-            qvel[da_c], qvel[db_c] = rates
-        qvel[adr.payload_qvel : adr.payload_qvel + 3] = j2 @ rates
+            qvel[da_c], qvel[db_c] = rate_a, rate_b
+        qvel[adr.payload_qvel : adr.payload_qvel + 3] = jacp[:, da] * rate_a + jacp[:, db] * rate_b
     return qpos, qvel, act

@@ -9,6 +9,7 @@ Cartesian command to its joints; the task code does not change.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import mujoco
@@ -19,11 +20,11 @@ class EndEffector(Protocol):
     def command(self, ctrl: np.ndarray, velocity: np.ndarray) -> None:
         """Write (n, 3) Cartesian velocity commands (m/s) into the (n, nu) actuator inputs."""
 
-    def position(self, qpos: np.ndarray) -> np.ndarray:
-        """(n, 3) end-effector positions (the cable-anchor plate centre) from (n, nq) joint positions."""
+    def position(self, qpos: Sequence[float]) -> tuple[float, float, float]:
+        """One simulation's end-effector position (the cable-anchor plate centre) from its joint positions."""
 
-    def velocity(self, qvel: np.ndarray) -> np.ndarray:
-        """(n, 3) end-effector velocities from (n, nv) joint velocities."""
+    def velocity(self, qvel: Sequence[float]) -> tuple[float, float, float]:
+        """One simulation's end-effector velocity from its joint velocities."""
 
     def place(self, qpos: np.ndarray, act: np.ndarray, position: np.ndarray) -> None:
         """Put one simulation's end-effector (qpos (nq,), act (na,)) at ``position`` with its servos at rest."""
@@ -35,19 +36,21 @@ class SlideGantry:
     def __init__(self, model: mujoco.MjModel):
         joints = [model.joint(f"ee_{a}") for a in "xyz"]
         actuators = [model.actuator(f"ee_v{a}") for a in "xyz"]
-        self.qpos_adr = np.array([int(j.qposadr[0]) for j in joints])
-        self.dof_adr = np.array([int(j.dofadr[0]) for j in joints])
+        self.qpos_adr = [int(j.qposadr[0]) for j in joints]
+        self.dof_adr = [int(j.dofadr[0]) for j in joints]
         self.ctrl_adr = np.array([int(act.id) for act in actuators])
         self.act_adr = np.array([int(act.actadr[0]) for act in actuators])
 
     def command(self, ctrl: np.ndarray, velocity: np.ndarray) -> None:
         ctrl[:, self.ctrl_adr] = velocity
 
-    def position(self, qpos: np.ndarray) -> np.ndarray:
-        return qpos[:, self.qpos_adr]
+    def position(self, qpos: Sequence[float]) -> tuple[float, float, float]:
+        x, y, z = self.qpos_adr
+        return qpos[x], qpos[y], qpos[z]
 
-    def velocity(self, qvel: np.ndarray) -> np.ndarray:
-        return qvel[:, self.dof_adr]
+    def velocity(self, qvel: Sequence[float]) -> tuple[float, float, float]:
+        x, y, z = self.dof_adr
+        return qvel[x], qvel[y], qvel[z]
 
     def place(self, qpos: np.ndarray, act: np.ndarray, position: np.ndarray) -> None:
         qpos[self.qpos_adr] = position

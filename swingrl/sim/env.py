@@ -86,31 +86,30 @@ class HoistEnv(gym.Env):
         self.scenario = scenario
         self.core.reset([0], [self.scenario])
         self._info_base = {"episode": episode, "seed": self.benchmark_seed}
-        return self._obs(), self._info(None)
+        return self._obs(), self._info()
 
     def step(self, action):
         if self.scenario is None:
             raise RuntimeError("call reset() before step()")
         if self.core.done[0]:
             raise RuntimeError("the episode has ended; call reset() before step()")
-        out = self.core.step(action)
-        terminated, truncated = bool(out["terminated"][0]), bool(out["truncated"][0])
-        info = self._info(out)
+        core = self.core
+        core.step(action)
+        terminated, truncated = bool(core.terminated[0]), bool(core.truncated[0])
+        info = self._info()
         if terminated or truncated:
-            info.update(success_broad=bool(out["success_broad"][0]), success_strict=bool(out["success_strict"][0]),
-                        failure=out["failure"][0])
-        return self._obs(), float(out["reward"][0]), terminated, truncated, info
+            info.update(success_broad=bool(core.seated[0]), success_strict=bool(core.strict[0]),
+                        failure=core.failure[0])
+        return self._obs(), float(core.reward[0]), terminated, truncated, info
 
     def _obs(self) -> dict:
         return {k: v[0] for k, v in self.core.observation().items()}
 
-    def _info(self, out: dict | None) -> dict:
+    def _info(self) -> dict:
         core = self.core
-        state = core.state[0].copy()
-        theta, energy = core.swing_metrics() if out is None else (out["swing_angle"], out["swing_energy"])
-        return dict(self._info_base, state=state, swing_angle=float(theta[0]), swing_energy=float(energy[0]),
-                    observation_age=int(core.t[0] - core.capture[0]), step=int(core.t[0]),
-                    premature_contact=bool(core.premature_contact[0]))
+        return dict(self._info_base, state=core.state[0].copy(), swing_angle=float(core.swing_angle[0]),
+                    swing_energy=float(core.swing_energy[0]), observation_age=int(core.t[0] - core.capture[0]),
+                    step=int(core.t[0]), premature_contact=bool(core.premature_contact[0]))
 
     def render(self):
         if self.render_mode != "rgb_array":

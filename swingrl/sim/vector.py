@@ -68,11 +68,11 @@ class HoistVectorEnv(VectorEnv):
         ids = np.arange(self.num_envs)
         self.core.reset(ids, [self._scenario(int(e)) for e in episodes])
         self.episodes[:] = episodes
-        return self.core.observation(), self._infos(None)
+        return self.core.observation(), self._infos()
 
     def step(self, actions):
         out = self.core.step(actions)
-        infos = self._infos(out)
+        infos = self._infos()
         ended = out["terminated"] | out["truncated"]
         if np.any(ended):
             done_ids = np.flatnonzero(ended)
@@ -89,10 +89,8 @@ class HoistVectorEnv(VectorEnv):
         return (self.core.observation(), out["reward"].astype(np.float64), out["terminated"].copy(),
                 out["truncated"].copy(), infos)
 
-    def _infos(self, out: dict | None) -> dict:
+    def _infos(self) -> dict:
         core = self.core
-        infos = {"state": core.state.copy(), "observation_age": core.t - core.capture, "episode": self.episodes.copy()}
-        if out is not None:
-            infos["swing_angle"] = out["swing_angle"]
-            infos["swing_energy"] = out["swing_energy"]
-        return infos
+        return {"state": core.state.copy(), "swing_angle": core.swing_angle.copy(),
+                "swing_energy": core.swing_energy.copy(), "observation_age": core.t - core.capture,
+                "episode": self.episodes.copy()}
