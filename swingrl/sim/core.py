@@ -4,8 +4,8 @@
 :class:`swingrl.sim.vector.HoistVectorEnv`. Physics runs in a ``mujoco.batch.Batch``: each simulation has
 its own compiled model (cable length, masses and damping differ per episode) and one ``rollout`` call
 advances all of them by a control period on a C++ thread pool, recording the pin-contact sensors in every
-substep. Everything else is vectorised NumPy over the N simulations; per-episode randomness was drawn by
-the scenario at reset, so a step never touches a random generator.
+substep. Per-episode randomness was drawn by the scenario at reset, so a step never touches a random
+generator.
 
 One control step (0.1 s) for simulation i:
   1. the velocity command is clipped to the limits and queued (one period of actuation latency);
@@ -19,7 +19,9 @@ Work on arrays that grow with N (actuation limits, the per-substep pin sensors, 
 over the N simulations. The task state and outcome of one simulation are a few dozen scalar formulas; at the
 N of an env (1) or a vector env (8–64) each NumPy call (≈ 0.5 µs) would cost more than its arithmetic, so
 ``_evaluate`` runs them on plain floats, one simulation at a time (≈ 10 µs each, where vectorised NumPy
-took ≈ 50 µs at N = 1). ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
+took ≈ 50 µs at N = 1). Plain floats also use the C library's trigonometry rather than NumPy's, whose
+kernels change with the CPU's SIMD level (AVX-512 arcsin differs in the last bit), so an episode is the same
+on every machine. ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
 """
 
 from __future__ import annotations
@@ -137,7 +139,7 @@ class HoistCore:
         self.capture = np.zeros(n, dtype=np.int64)  # c_t of the newest received frame
         self.premature_contact = np.zeros(n, dtype=bool)
         self.rest_count = np.zeros(n, dtype=np.int64)
-        # Results of the last step (or reset) per simulation, written by _evaluate.
+        # Results of each simulation's last step (or reset), written by _evaluate.
         self.state = np.zeros((n, spaces.STATE_DIM))  # true task state
         self.cable_room = np.zeros(n)  # end-effector plate bottom above the payload top (m)
         self.swing_angle, self.swing_energy = np.zeros(n), np.zeros(n)
@@ -221,8 +223,11 @@ class HoistCore:
         full = len(ids) == self.n and np.array_equal(ids, self._all_ids)
         return ids, (slice(None) if full else ids)
 
-    def step(self, actions: np.ndarray, ids=None) -> dict:
-        """Advance the simulations ``ids`` (default: all) by one control step; returns per-id results."""
+    def step(self, actions: np.ndarray, ids=None) -> None:
+        """Advance the simulations ``ids`` (default: all) by one control step.
+
+        Results are in the per-simulation arrays (``state``, ``reward``, ``terminated``, ``failure``, …).
+        """
         ids, sel = self._select(ids)
         everyone = isinstance(sel, slice)
         actions = validate_actions(actions, len(ids))
@@ -259,19 +264,12 @@ class HoistCore:
         t = t + 1
         self.t[sel] = t
         self.context[sel, 2:] = self.wind[ids, t]
-        for k, (i, step, unstable) in enumerate(zip(ids.tolist(), t.tolist(), stopped.tolist())):
-            self._evaluate(i, step, sensordata[k], unstable)
+        for k, (i, t_i, unstable) in enumerate(zip(ids.tolist(), t.tolist(), stopped.tolist())):
+            self._evaluate(i, t_i, sensordata[k], unstable)
 
         # Camera channel: capture frame t, deliver the newest received one.
         self.frames[ids, t] = self.state[sel] + self.noise[ids, t]
         self.capture[sel] = self.capture_table[ids, t]
-        return dict(
-            ids=ids, state=self.state[sel].copy(), swing_angle=self.swing_angle[sel].copy(),
-            swing_energy=self.swing_energy[sel].copy(), reward=self.reward[sel].copy(),
-            terminated=self.terminated[sel].copy(), truncated=self.truncated[sel].copy(),
-            failure=self.failure[sel].copy(), success_broad=self.seated[sel].copy(),
-            success_strict=self.strict[sel].copy(),
-        )
 
     def _evaluate(self, i: int, t: int, sensordata: np.ndarray, unstable: bool) -> None:
         """Simulation i after its rollout to step t: task state, pins, outcome and reward.

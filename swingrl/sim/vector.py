@@ -1,7 +1,7 @@
 """HoistVectorEnv: N hoisting episodes stepped together (Gymnasium ``VectorEnv`` API).
 
 Physics of all N simulations advances in one ``mujoco.batch`` rollout on ``nthread`` C++ threads; the task
-logic is the same vectorised :class:`HoistCore` that backs the single ``HoistEnv``, so the two give
+logic is the same :class:`HoistCore` that backs the single ``HoistEnv``, so the two give
 bit-identical episodes. Autoreset is *same-step*: when a sub-environment ends, the returned observation is
 already that of its next (fresh) episode, and ``infos["final_obs"]`` / ``infos["final_info"]`` hold the last
 observation and the outcome of the finished one (``infos["_final_info"]`` marks which).
@@ -71,23 +71,24 @@ class HoistVectorEnv(VectorEnv):
         return self.core.observation(), self._infos()
 
     def step(self, actions):
-        out = self.core.step(actions)
+        core = self.core
+        core.step(actions)
+        reward, terminated, truncated = core.reward.copy(), core.terminated.copy(), core.truncated.copy()
         infos = self._infos()
-        ended = out["terminated"] | out["truncated"]
+        ended = terminated | truncated
         if np.any(ended):
             done_ids = np.flatnonzero(ended)
-            infos["final_obs"] = self.core.observation()
+            infos["final_obs"] = core.observation()
             infos["final_info"] = {
-                "success_broad": out["success_broad"].copy(), "success_strict": out["success_strict"].copy(),
-                "failure": out["failure"].copy(), "episode": self.episodes.copy(),
+                "success_broad": core.seated.copy(), "success_strict": core.strict.copy(),
+                "failure": core.failure.copy(), "episode": self.episodes.copy(),
             }
             infos["_final_info"] = ended.copy()
             infos["_final_obs"] = ended.copy()
             fresh = self._fresh_episodes(len(done_ids))
-            self.core.reset(done_ids, [self._scenario(int(e)) for e in fresh])
+            core.reset(done_ids, [self._scenario(int(e)) for e in fresh])
             self.episodes[done_ids] = fresh
-        return (self.core.observation(), out["reward"].astype(np.float64), out["terminated"].copy(),
-                out["truncated"].copy(), infos)
+        return core.observation(), reward, terminated, truncated, infos
 
     def _infos(self) -> dict:
         core = self.core
