@@ -10,6 +10,7 @@ import swingrl  # noqa: F401  (registers the environments)
 from swingrl import spaces
 from swingrl.levels import LEVELS, get_level
 from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import StartPose
 from swingrl.sim.vector import HoistVectorEnv
@@ -78,6 +79,7 @@ def test_same_key_gives_bit_identical_trajectories_and_other_episodes_differ():
 
 _TRAJECTORY_DIGEST = """
 import hashlib, numpy as np
+from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
 digest = hashlib.sha256()
 for level, episode in (("L4", 3), ("L3", 5)):
@@ -158,6 +160,32 @@ def test_out_of_range_actions_are_clipped_to_the_limits():
     v = info["state"][spaces.EE_VELOCITY]
     assert np.all(np.abs(v) <= limits.max_speed * 1.02)
     assert abs(v[0]) > 0.9 * limits.max_speed_xy  # it did reach the (clipped) limit
+
+
+def test_hovering_until_the_horizon_is_a_timeout_truncation():
+    env = HoistEnv("L1", config=EnvConfig(episode_steps=15))
+    infos, info = run(env, calm("L1"), lambda s, i: np.zeros(3))
+    assert len(infos) == 15 and info["failure"] == "timeout"
+    assert not info["success_broad"] and not info["success_strict"]
+
+
+def test_leaving_the_workspace_ends_the_episode():
+    env = HoistEnv("L1")
+    infos, info = run(env, calm("L1"), lambda s, i: np.array([0.3, 0.0, 0.0]))
+    assert info["failure"] == "workspace_exit"
+    assert abs(info["state"][spaces.EE_OFFSET][0]) > env.config.outcome.workspace_radius - 0.05
+    assert len(infos) < 40  # 0.6 m at 0.3 m/s
+
+
+def test_lowering_onto_a_payload_held_up_by_the_pins_slackens_the_cables():
+    """The payload rests on the pin tops (1.5x clearance off); driving on down is a slack-cable exit."""
+    env = HoistEnv("L1")
+    start = _offset_start(1.5 * get_level("L1").clearance)
+    infos, info = run(env, calm("L1", start=start), descend(-0.15))
+    assert info["failure"] == "workspace_exit"
+    assert infos[-1]["premature_contact"]
+    payload_dist = np.hypot(*info["state"][spaces.PAYLOAD_OFFSET])
+    assert payload_dist < env.config.outcome.workspace_radius  # not a horizontal exit
 
 
 def test_unknown_level_lists_valid_levels():
