@@ -1,13 +1,15 @@
 """Evaluation harness: determinism, resume after interruption, metrics, summaries and the energy figure.
 
 Uses scripted agents (not the method registry) so the harness is tested on its own: ``descent`` centres the
-end-effector and lowers the payload (seats on L0 in ~2 s), ``hover`` does nothing (times out), ``crash`` raises.
+end-effector and lowers the payload (seats on L0 in ~2 s), ``hover`` does nothing (times out), ``crash`` raises,
+``die`` kills its worker process.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 
 import numpy as np
@@ -34,6 +36,8 @@ class ScriptedAgent:
         self.steps += 1
         if self.name == "crash" and self.steps == 3:
             raise RuntimeError("scripted failure")
+        if self.name == "die" and self.steps == 3:
+            os._exit(3)  # as a segfault in native code would: no exception, no report
         if self.name == "hover":
             return np.zeros(3)
         ee_offset = obs["proprio"][:2]
@@ -41,7 +45,7 @@ class ScriptedAgent:
 
 
 def scripted_factory(name: str, level) -> ScriptedAgent:
-    if name not in ("descent", "hover", "crash"):
+    if name not in ("descent", "hover", "crash", "die"):
         raise ValueError(f"unknown method {name!r}")
     return ScriptedAgent(name)
 
@@ -153,6 +157,14 @@ def test_worker_error_names_the_episode_and_keeps_records(tmp_path):
         evaluate(cfg, factory=scripted_factory)
     assert sorted(k[0] for k in load_records(tmp_path / RECORDS_FILE)) == ["descent", "descent"]
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_worker_death_names_the_episode_and_keeps_records(tmp_path):
+    cfg = EvalConfig(methods=("descent", "die"), levels=("L0",), episodes=2, out=tmp_path, workers=1)
+    with pytest.raises(EpisodeError, match=r"worker process died .* while playing die on L0, episode 0 \(seed 0\)$"):
+        evaluate(cfg, factory=scripted_factory)
+    assert sorted(k[0] for k in load_records(tmp_path / RECORDS_FILE)) == ["descent", "descent"]
+    assert not (tmp_path / ".playing").exists()
 
 
 def test_unknown_method_or_level_is_a_value_error(tmp_path):

@@ -18,12 +18,14 @@ import json
 import math
 import multiprocessing
 import os
+import shutil
 import signal
 import sys
 import threading
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,7 +64,7 @@ class EvalConfig:
 
 
 class EpisodeError(RuntimeError):
-    """An episode raised in a worker; the message names (method, level, episode) and carries the traceback."""
+    """An episode failed in a worker (raised, or the worker died); the message names (method, level, episode)."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,10 @@ class EpisodeTask:
     episode: int
     seed: int
     trace: bool
+
+    @property
+    def name(self) -> str:
+        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed})"
 
 
 def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
@@ -111,13 +117,19 @@ def run_episode(env: HoistEnv, agent: Agent, method: str, episode: int, seed: in
 
 # ---------------------------------------------------------------------------------------------- pool workers
 class _Worker:
-    """Per-process state: the agent factory and one HoistEnv per level (building a MuJoCo batch is not free)."""
+    """Per-process state: the agent factory and one HoistEnv per level (building a MuJoCo batch is not free).
 
-    def __init__(self, factory: AgentFactory):
+    While it plays an episode, a worker keeps the episode's name in ``playing_dir/<pid>``: a worker that dies
+    (a segfault in native code, an OOM kill) cannot report, and this file is how the parent names its episode.
+    """
+
+    def __init__(self, factory: AgentFactory, playing_dir: Path):
         self.factory = factory
         self.envs: dict[Level, HoistEnv] = {}
+        self.playing = playing_dir / str(os.getpid())
 
     def run(self, task: EpisodeTask) -> tuple[EpisodeRecord, EpisodeTrace | None]:
+        self.playing.write_text(task.name)
         try:
             if task.level not in self.envs:
                 self.envs[task.level] = HoistEnv(task.level)
@@ -125,9 +137,10 @@ class _Worker:
             _one_torch_thread()
             return run_episode(self.envs[task.level], agent, task.method, task.episode, task.seed, task.trace)
         except Exception as err:  # re-raised with the episode's name; the parent stops the run
-            raise EpisodeError(
-                f"{task.method} on {task.level.name}, episode {task.episode} (seed {task.seed}) failed: "
-                f"{type(err).__name__}: {err}\n--- worker traceback ---\n{traceback.format_exc()}") from None
+            raise EpisodeError(f"{task.name} failed: {type(err).__name__}: {err}\n"
+                               f"--- worker traceback ---\n{traceback.format_exc()}") from None
+        finally:
+            self.playing.unlink(missing_ok=True)
 
 
 def _one_torch_thread() -> None:
@@ -141,11 +154,11 @@ def _one_torch_thread() -> None:
 _worker: _Worker | None = None
 
 
-def _init_worker(factory: AgentFactory, parent_pid: int) -> None:
+def _init_worker(factory: AgentFactory, parent_pid: int, playing_dir: Path) -> None:
     global _worker
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the pool
     threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True).start()
-    _worker = _Worker(factory)
+    _worker = _Worker(factory, playing_dir)
 
 
 def _exit_when_orphaned(parent_pid: int) -> None:
@@ -231,15 +244,19 @@ def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeR
     """Play ``tasks`` on a process pool, appending each record (and trace) to disk the moment it arrives.
 
     A process pool executor rather than ``multiprocessing.Pool``: a worker that dies (segfault, OOM kill, a
-    failing initializer) breaks the run with ``BrokenProcessPool`` instead of hanging it."""
+    failing initializer) breaks the run with ``BrokenProcessPool`` instead of hanging it, and the run stops
+    with an EpisodeError naming the episodes the pool's workers were playing."""
     context = multiprocessing.get_context("spawn")  # no fork of a parent that may hold torch/MuJoCo threads
     workers = min(workers, len(tasks))
+    playing_dir = out / ".playing"
+    shutil.rmtree(playing_dir, ignore_errors=True)
+    playing_dir.mkdir()
     traces_file = _open_for_append(out / TRACES_FILE) if any(t.trace for t in tasks) else nullcontext()
     progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         TimeRemainingColumn(), console=console)
     with _open_for_append(out / RECORDS_FILE) as records_file, traces_file, progress, \
             ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                initargs=(factory, os.getpid())) as pool:
+                                initargs=(factory, os.getpid(), playing_dir)) as pool:
         bar = progress.add_task(f"eval → {out}", total=total, completed=total - len(tasks))
         futures = {pool.submit(_run_task, task) for task in tasks}
         try:
@@ -253,9 +270,27 @@ def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeR
                     _append(records_file, record.to_json())
                     records[record.key] = record
                 progress.advance(bar)
+        except BrokenProcessPool:
+            playing = _episodes_playing(playing_dir)
+            raise EpisodeError(
+                f"a worker process died (a crash in native code, or killed) while playing "
+                f"{'; '.join(playing) or 'an episode'}" + (" (one of them died; --workers 1 tells which)"
+                                                            if len(playing) > 1 else "")) from None
         except BaseException:  # an episode failed or Ctrl-C: drop the queued episodes, let running ones end
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+        finally:
+            shutil.rmtree(playing_dir, ignore_errors=True)
+
+
+def _episodes_playing(playing_dir: Path) -> list[str]:
+    names = []
+    for path in sorted(playing_dir.iterdir()):
+        try:
+            names.append(path.read_text())
+        except FileNotFoundError:  # that worker finished its episode meanwhile
+            pass
+    return names
 
 
 def _caption(episode_set: EpisodeSet) -> str:
