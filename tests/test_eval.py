@@ -151,20 +151,16 @@ def test_traces_are_added_without_rewriting_records(reference, tmp_path):
     assert load_traces(tmp_path / TRACES_FILE) == load_traces(out / TRACES_FILE)
 
 
-def test_worker_error_names_the_episode_and_keeps_records(tmp_path):
-    cfg = EvalConfig(methods=("descent", "crash"), levels=("L0",), episodes=2, out=tmp_path, workers=1)
-    with pytest.raises(EpisodeError, match=r"crash on L0, episode 0 \(seed 0\) failed: RuntimeError: scripted"):
+@pytest.mark.parametrize("method, message", [
+    ("crash", r"crash on L0, episode 0 \(seed 0\) failed: RuntimeError: scripted"),  # the agent raises
+    ("die", r"worker process died .* while playing die on L0, episode 0 \(seed 0\)$"),  # the worker vanishes
+])
+def test_a_failing_episode_is_named_and_finished_records_are_kept(tmp_path, method, message):
+    cfg = EvalConfig(methods=("descent", method), levels=("L0",), episodes=2, out=tmp_path, workers=1)
+    with pytest.raises(EpisodeError, match=message):
         evaluate(cfg, factory=scripted_factory)
     assert sorted(k[0] for k in load_records(tmp_path / RECORDS_FILE)) == ["descent", "descent"]
-    assert not (tmp_path / "summary.json").exists()
-
-
-def test_worker_death_names_the_episode_and_keeps_records(tmp_path):
-    cfg = EvalConfig(methods=("descent", "die"), levels=("L0",), episodes=2, out=tmp_path, workers=1)
-    with pytest.raises(EpisodeError, match=r"worker process died .* while playing die on L0, episode 0 \(seed 0\)$"):
-        evaluate(cfg, factory=scripted_factory)
-    assert sorted(k[0] for k in load_records(tmp_path / RECORDS_FILE)) == ["descent", "descent"]
-    assert not (tmp_path / ".playing").exists()
+    assert not (tmp_path / "summary.json").exists() and not (tmp_path / ".playing").exists()
 
 
 def test_unknown_method_or_level_is_a_value_error(tmp_path):
