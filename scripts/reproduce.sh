@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerate every result the README shows and copy it under docs/ (about 45 min on 2 cores, no GPU).
+# Regenerate every result the README shows and copy it under docs/ (about 13 min on 2 cores, no GPU).
 #
 #   scripts/reproduce.sh            evaluate with the shipped checkpoints/wm_l4
 #   RETRAIN_WM=1 scripts/reproduce.sh   first retrain the world model into checkpoints/wm_l4 (+ 7 min)
