@@ -60,6 +60,13 @@ _DIVERSE = dict(
     link_mass_spread=0.10,
 )
 
+_NOMINAL_RIG = dict(  # no physical randomisation: L0's system and the rig's (L5)
+    cable_length=(NOMINAL_CABLE_LENGTH, NOMINAL_CABLE_LENGTH),
+    payload_mass=(NOMINAL_PAYLOAD_MASS, NOMINAL_PAYLOAD_MASS),
+    damping_spread=0.0,
+    link_mass_spread=0.0,
+)
+
 LEVELS: dict[str, Level] = {
     # L0 keeps the nominal rig, exact sensing and no wind. Its start is not perfectly centred: the
     # end-effector starts up to 10 mm from the target (the curriculum's initial offset range, Table III).
@@ -68,10 +75,7 @@ LEVELS: dict[str, Level] = {
     "L0": Level(
         name="L0", title="Simplified", cable_links=4, clearance=0.015,
         start_offset=(0.0, 0.010), start_speed=(0.0, 0.0), start_tilt=(0.0, 0.0),
-        wind_speed=(0.0, 0.0), gusts=False,
-        cable_length=(NOMINAL_CABLE_LENGTH, NOMINAL_CABLE_LENGTH),
-        payload_mass=(NOMINAL_PAYLOAD_MASS, NOMINAL_PAYLOAD_MASS),
-        damping_spread=0.0, link_mass_spread=0.0, channel=_EXACT, stiff_cable=True,
+        wind_speed=(0.0, 0.0), gusts=False, channel=_EXACT, stiff_cable=True, **_NOMINAL_RIG,
     ),
     "L1": Level(name="L1", title="Diverse system", wind_speed=(0.0, 0.0), gusts=False, channel=_EXACT, **_DIVERSE),
     "L2": Level(name="L2", title="External disturbance", wind_speed=(2.0, 5.0), gusts=True, channel=_EXACT,
@@ -84,11 +88,8 @@ LEVELS: dict[str, Level] = {
     "L5": Level(
         name="L5", title="Real case (sim proxy)", cable_links=10, clearance=0.0075,
         start_offset=(0.120, 0.150), start_speed=(0.0, 0.15), start_tilt=(0.0, 0.0349066),
-        wind_speed=(6.5, 7.5), gusts=True,
-        cable_length=(NOMINAL_CABLE_LENGTH, NOMINAL_CABLE_LENGTH),
-        payload_mass=(NOMINAL_PAYLOAD_MASS, NOMINAL_PAYLOAD_MASS),
-        damping_spread=0.0, link_mass_spread=0.0,
-        channel=ChannelSpec(noise=0.02, delays=(1,), loss_rate=(0.03, 0.03)),
+        wind_speed=(6.5, 7.5), gusts=True, channel=ChannelSpec(noise=0.02, delays=(1,), loss_rate=(0.03, 0.03)),
+        **_NOMINAL_RIG,
     ),
 }
 

@@ -338,16 +338,6 @@ class HoistCore:
         energy = self._half_mass[i] * (r_dot_x * r_dot_x + r_dot_y * r_dot_y) + self._mgl[i] * (1.0 - math.cos(theta))
         return theta, float(energy)
 
-    @property
-    def cable_length(self) -> np.ndarray:
-        """L_eff per simulation (m), the first entry of ξ."""
-        return self.context[:, 0]
-
-    @property
-    def payload_mass(self) -> np.ndarray:
-        """m per simulation (kg), the second entry of ξ."""
-        return self.context[:, 1]
-
     # ------------------------------------------------------------------ observations
     def observation(self, ids=None) -> dict:
         """What a controller sees: proprioception now, the newest received camera frame, its age, ξ."""
