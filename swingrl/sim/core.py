@@ -154,7 +154,7 @@ class HoistCore:
         # A simulation that MuJoCo stops mid-rollout (its warning counters rose) advanced less than a period.
         self._min_elapsed = config.control_dt - 0.5 * config.physics.timestep
         rw = config.reward
-        self._terminal_reward = {None: 0.0, "timeout": rw.timeout, **{f: rw.failure for f in FAILURES[1:]}}
+        self._terminal_reward = {None: 0.0, **{f: rw.failure for f in FAILURES}, "timeout": rw.timeout}
 
     # ------------------------------------------------------------------ reset
     def reset(self, ids, scenarios: list[Scenario]) -> None:
@@ -254,13 +254,14 @@ class HoistCore:
             self._model_wind[i][:2] = w
 
         time_before = self._time[sel].copy()
+        raised = False
         try:
             sensordata = self.batch.rollout(self.substeps, record=("sensordata",),
                                             ids=None if everyone else ids)["sensordata"]
-            stopped = self._time[sel] - time_before < self._min_elapsed
         except mujoco.batch.SimulationError as err:  # MuJoCo raised in some simulations: those are unstable
             sensordata = np.zeros((len(ids), self.substeps, self._adr.nsensordata))
-            stopped = np.isin(ids, np.asarray(err.ids)) | (self._time[sel] - time_before < self._min_elapsed)
+            raised = np.isin(ids, np.asarray(err.ids))
+        stopped = (self._time[sel] - time_before < self._min_elapsed) | raised
         t = t + 1
         self.t[sel] = t
         self.context[sel, 2:] = self.wind[ids, t]
@@ -325,10 +326,10 @@ class HoistCore:
                   + (rw.success if strict else 0.0) + self._terminal_reward[failure])
 
         self.swing_angle[i], self.swing_energy[i], self.reward[i] = theta, energy, reward
+        truncated = failure == "timeout"
+        terminated = seated or (failure is not None and not truncated)
         self.seated[i], self.strict[i], self.failure[i] = seated, strict, failure
-        self.truncated[i] = failure == "timeout"
-        self.terminated[i] = seated or (failure is not None and failure != "timeout")
-        self.done[i] = seated or failure is not None
+        self.terminated[i], self.truncated[i], self.done[i] = terminated, truncated, terminated or truncated
 
     def _swing_metrics(self, i: int, state: list[float]) -> tuple[float, float]:
         """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J)."""
