@@ -17,11 +17,10 @@ One control step (0.1 s) for simulation i:
 
 Work on arrays that grow with N (actuation limits, the per-substep pin sensors, the camera frames) is NumPy
 over the N simulations. The task state and outcome of one simulation are a few dozen scalar formulas; at the
-N of an env (1) or a vector env (8–64) each NumPy call (≈ 0.5 µs) would cost more than its arithmetic, so
-``_evaluate`` runs them on plain floats, one simulation at a time (≈ 10 µs each, where vectorised NumPy
-took ≈ 50 µs at N = 1). Plain floats also use the C library's trigonometry rather than NumPy's, whose
-kernels change with the CPU's SIMD level (AVX-512 arcsin differs in the last bit), so an episode is the same
-on every machine. ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
+N of an env (1) or a vector env (8–64) each NumPy call would cost more than its arithmetic, so ``_evaluate``
+runs them on plain floats, one simulation at a time. Plain floats also use the C library's trigonometry
+rather than NumPy's, whose kernels change with the CPU's SIMD level (AVX-512 arcsin differs in the last bit),
+so an episode is the same on every machine. ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
 """
 
 from __future__ import annotations
