@@ -53,21 +53,28 @@ class Residual(Protocol):
 
 @dataclass
 class AgentStep:
-    """What one act() produced, for logging and for the residual trainer."""
+    """What one control step produced, for logging and for the residual trainer."""
 
-    state_estimate: np.ndarray
-    target: np.ndarray
-    base_action: np.ndarray
-    residual: np.ndarray
-    action: np.ndarray
+    state_estimate: np.ndarray  # ŝ_t (15,)
+    target: np.ndarray  # u_base (3,), the prior's pre-gate target
+    base_action: np.ndarray  # a_base = G(u_base) (3,)
+    actor_observation: np.ndarray  # o_t = [ŝ_t, a_base, a_res_{t-1}, ξ] (25,), SI units
+    residual: np.ndarray | None = None  # a_res (3,), set by finish()
+    action: np.ndarray | None = None  # a = G(u_base + a_res) (3,), set by finish()
 
 
 class Agent:
-    """Estimator + controller (+ residual): one policy for HoistEnv observations."""
+    """Estimator + controller (+ residual): one policy for HoistEnv observations.
+
+    One control step is ``prepare(obs)`` (ŝ_t, u_base, a_base, o_t; no state changes) then ``finish(a_res)``
+    (a = G(u_base + a_res), committed to controller and estimator). ``act`` does both with the agent's own
+    residual; a trainer that runs one batched network for N simulations calls the two halves itself.
+    """
 
     def __init__(self, estimator: Estimator, controller: Controller, residual: Residual | None = None):
         self.estimator, self.controller, self.residual = estimator, controller, residual
         self._prev_residual = np.zeros(3)
+        self._pending: AgentStep | None = None
         self.last: AgentStep | None = None
 
     def reset(self, obs: dict) -> None:
@@ -76,20 +83,36 @@ class Agent:
         if self.residual is not None:
             self.residual.reset()
         self._prev_residual = np.zeros(3)
+        self._pending = None
         self.last = None
 
-    def act(self, obs: dict) -> np.ndarray:
+    def prepare(self, obs: dict) -> AgentStep:
+        """ŝ_t, u_base and a_base = G(u_base) from the same controller state, and o_t for the residual."""
         state = self.estimator.estimate(obs)
         target = self.controller.target(state, obs)
         base_action = self.controller.gate(target, state)
-        residual = np.zeros(3)
-        action = base_action
-        if self.residual is not None:
-            o = spaces.actor_observation(state, base_action, self._prev_residual, obs["context"])
-            residual = np.asarray(self.residual.act(o), dtype=float)
-            action = self.controller.gate(target + residual, state)
-        self.controller.commit(action, state)
+        o = spaces.actor_observation(state, base_action, self._prev_residual, obs["context"])
+        self._pending = AgentStep(state, target, base_action, o)
+        return self._pending
+
+    def finish(self, residual: np.ndarray | None = None) -> np.ndarray:
+        """Execute a = G(u_base + a_res) (a_base when there is no residual) and commit it."""
+        step = self._pending
+        if step is None:
+            raise RuntimeError("finish() needs a prepare() of the same control step first")
+        if residual is None:
+            residual, action = np.zeros(3), step.base_action
+        else:
+            residual = np.asarray(residual, dtype=float)
+            action = self.controller.gate(step.target + residual, step.state_estimate)
+        self.controller.commit(action, step.state_estimate)
         self.estimator.record_command(action)
         self._prev_residual = residual
-        self.last = AgentStep(state, target, base_action, residual, action)
+        step.residual, step.action = residual, action
+        self._pending, self.last = None, step
         return action
+
+    def act(self, obs: dict) -> np.ndarray:
+        step = self.prepare(obs)
+        residual = None if self.residual is None else self.residual.act(step.actor_observation)
+        return self.finish(residual)
