@@ -7,6 +7,8 @@ rate. Ranges are ``(low, high)`` tuples sampled uniformly per episode by :mod:`s
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 
 NOMINAL_CABLE_LENGTH = 0.50  # m, the rig's cable
@@ -40,14 +42,25 @@ class Level:
     link_mass_spread: float  # ± fraction of cable link mass, drawn per episode
     channel: ChannelSpec
     stiff_cable: bool = False  # L0: bending springs keep the 4-link chain straight
+    family: str = ""  # the pairing key: the ladder level a variant derives from ("" = this level's own name)
+
+    def __post_init__(self):
+        if not self.family:
+            object.__setattr__(self, "family", self.name)
 
     def replace(self, **changes) -> "Level":
-        """A copy with some fields changed (ablations: another wind band, delay or loss rate)."""
+        """A copy with some fields changed; it keeps ``name`` and ``family`` unless they are changed too."""
         return dataclasses.replace(self, **changes)
 
 
+def level_digest(level: Level) -> str:
+    """12 hex digits of SHA-256 over every field of the level: records of two different levels never mix."""
+    fields = json.dumps(dataclasses.asdict(level), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(fields.encode()).hexdigest()[:12]
+
+
 _EXACT = ChannelSpec()
-_REAL = ChannelSpec(noise=0.02, delays=(0, 1, 2), loss_rate=(0.0, 0.5))
+_REAL = ChannelSpec(noise=0.02, delays=(0, 1, 2), loss_rate=(0.5, 0.5))  # paper Sec. IV-A: loss rate 0.5
 _DIVERSE = dict(
     cable_links=10,
     clearance=0.0075,
@@ -94,42 +107,116 @@ LEVELS: dict[str, Level] = {
 }
 
 
-def get_level(name: str | Level) -> Level:
-    """Look a level up by name ("L0" … "L5", case-insensitive); a Level passes through."""
-    if isinstance(name, Level):
-        return name
-    key = str(name).strip().upper()
+VARIANT_FIELDS = {  # field -> what it sets; the syntax of a level spec is LEVEL[:FIELD=VALUE[,FIELD=VALUE…]]
+    "delay": "the per-episode channel delay in control periods (0.1 s), e.g. delay=2",
+    "loss": "the stationary loss rate of the bursty channel, in [0, 1), e.g. loss=0.3",
+    "wind": "the mean-wind band in m/s as LOW-HIGH, e.g. wind=6-8",
+    "injected_loss": "L5 only: bursty loss injected on top of the rig's natural ~0.03, e.g. injected_loss=0.3",
+}
+LEVEL_SPEC_HELP = (f"a level is one of {', '.join(LEVELS)}, or a variant LEVEL:FIELD=VALUE[,FIELD=VALUE…] with fields "
+                   + "; ".join(f"{k} ({v})" for k, v in VARIANT_FIELDS.items())
+                   + ". A variant keeps the physical draws of its level's episodes (paired), and its records "
+                     "are kept apart from the level's by its full name.")
+
+
+def get_level(spec: str | Level) -> Level:
+    """A level by name ("L0" … "L5", case-insensitive) or variant spec ("L4:loss=0.3,delay=2"); a Level passes.
+
+    Bad names, fields or values are a ValueError that says what is valid."""
+    if isinstance(spec, Level):
+        return spec
+    text = str(spec).strip()
+    base_name, _, fields = text.partition(":")
+    key = base_name.strip().upper()
     if key not in LEVELS:
-        raise ValueError(f"unknown level {name!r}; valid levels are {', '.join(LEVELS)}")
-    return LEVELS[key]
+        raise ValueError(f"unknown level {base_name.strip()!r} in {text!r}; {LEVEL_SPEC_HELP}")
+    if not _:
+        return LEVELS[key]
+    changes: dict[str, str] = {}
+    for item in fields.split(","):
+        name, eq, value = (part.strip() for part in item.partition("="))
+        if not eq or not name or not value:
+            raise ValueError(f"level spec {text!r}: {item.strip()!r} is not FIELD=VALUE; {LEVEL_SPEC_HELP}")
+        if name not in VARIANT_FIELDS:
+            raise ValueError(f"level spec {text!r}: unknown field {name!r}; valid fields are "
+                             f"{', '.join(VARIANT_FIELDS)}")
+        if name in changes:
+            raise ValueError(f"level spec {text!r}: field {name!r} is given twice")
+        changes[name] = value
+    return variant(LEVELS[key], **{k: _parse_value(text, k, v) for k, v in changes.items()})
+
+
+def _parse_value(spec: str, field: str, value: str):
+    try:
+        if field == "delay":
+            return int(value)
+        if field == "wind":
+            low, dash, high = value.partition("-")
+            if not dash:
+                raise ValueError
+            return float(low), float(high)
+        return float(value)
+    except ValueError:
+        raise ValueError(f"level spec {spec!r}: bad value {value!r} for {field}: {VARIANT_FIELDS[field]}") from None
+
+
+def variant(level: Level, *, delay: int | None = None, loss: float | None = None,
+            wind: tuple[float, float] | None = None, injected_loss: float | None = None) -> Level:
+    """The level with some channel or wind fields pinned (ablations, paper Tables III(b)(c) and IV).
+
+    The variant keeps its level's ``family``, which keys the physical draws of every episode, so episode i of a
+    variant has the cable, mass, damping, start and mean-wind draw of episode i of its level (paired); its
+    ``name`` spells the changes ("L4:delay=2,loss=0.3"), and records are keyed by that name."""
+    settings = _variant_settings(level)
+    channel, changes = level.channel, {}
+    if delay is not None:
+        if isinstance(delay, bool) or int(delay) != delay or delay < 0:
+            raise ValueError(f"delay must be a whole number of control periods >= 0, got {delay}")
+        channel = dataclasses.replace(channel, delays=(int(delay),))
+        settings["delay"] = str(int(delay))
+    if loss is not None:
+        if not 0.0 <= loss < 1.0:
+            raise ValueError(f"loss must lie in [0, 1), got {loss}")
+        channel = dataclasses.replace(channel, loss_rate=(float(loss), float(loss)))
+        settings["loss"] = f"{loss:g}"
+    if injected_loss is not None:
+        if level.family != "L5":
+            raise ValueError(f"injected_loss applies to the rig proxy L5 only, not {level.family}; use loss=")
+        if not 0.0 <= injected_loss < 1.0:
+            raise ValueError(f"injected_loss must lie in [0, 1), got {injected_loss}")
+        natural = LEVELS["L5"].channel.loss_rate[0]
+        total = 1.0 - (1.0 - natural) * (1.0 - injected_loss)  # independent losses combine
+        channel = dataclasses.replace(channel, loss_rate=(total, total))
+        settings["injected_loss"] = f"{injected_loss:g}"
+    if wind is not None:
+        low, high = (float(w) for w in wind)
+        if not 0.0 <= low <= high:
+            raise ValueError(f"wind band must satisfy 0 <= LOW <= HIGH (m/s), got {low:g}-{high:g}")
+        changes.update(wind_speed=(low, high), gusts=level.gusts or high > 0)
+        settings["wind"] = f"{low:g}-{high:g}"
+    if "loss" in settings and "injected_loss" in settings:
+        raise ValueError("give either loss= or injected_loss=, not both")
+    name = level.family + ("" if not settings else ":" + ",".join(f"{k}={settings[k]}" for k in VARIANT_FIELDS
+                                                                   if k in settings))
+    return level.replace(name=name, channel=channel, **changes)
+
+
+def _variant_settings(level: Level) -> dict[str, str]:
+    """The FIELD=VALUE settings spelled in a variant's name (empty for a ladder level)."""
+    _, _, fields = level.name.partition(":")
+    return dict(item.split("=", 1) for item in fields.split(",")) if fields else {}
 
 
 def rig_level(injected_loss: float = 0.0) -> Level:
     """L5 with extra bursty loss injected on top of the rig's natural ~0.03 (independent losses combine)."""
-    if not 0.0 <= injected_loss < 1.0:
-        raise ValueError(f"injected_loss must lie in [0, 1), got {injected_loss}")
-    base = LEVELS["L5"]
-    natural = base.channel.loss_rate[0]
-    total = 1.0 - (1.0 - natural) * (1.0 - injected_loss)
-    return base.replace(channel=dataclasses.replace(base.channel, loss_rate=(total, total)))
+    return variant(LEVELS["L5"], injected_loss=injected_loss) if injected_loss else LEVELS["L5"]
 
 
 def with_channel(level: Level, delay: int | None = None, loss_rate: float | None = None) -> Level:
     """The level with its delay and/or loss rate pinned (paper Table III(b) ablation)."""
-    ch = level.channel
-    if delay is not None:
-        if delay < 0:
-            raise ValueError(f"delay must be >= 0 control periods, got {delay}")
-        ch = dataclasses.replace(ch, delays=(int(delay),))
-    if loss_rate is not None:
-        if not 0.0 <= loss_rate < 1.0:
-            raise ValueError(f"loss_rate must lie in [0, 1), got {loss_rate}")
-        ch = dataclasses.replace(ch, loss_rate=(loss_rate, loss_rate))
-    return level.replace(channel=ch)
+    return variant(level, delay=delay, loss=loss_rate)
 
 
 def with_wind(level: Level, low: float, high: float) -> Level:
     """The level with another mean-wind band (paper Table III(c) ablation)."""
-    if not 0.0 <= low <= high:
-        raise ValueError(f"wind band must satisfy 0 <= low <= high, got ({low}, {high})")
-    return level.replace(wind_speed=(float(low), float(high)), gusts=level.gusts or high > 0)
+    return variant(level, wind=(low, high))

@@ -54,9 +54,10 @@ def _uniform(u: float, band: tuple[float, float]) -> float:
 
 
 def level_number(level: Level) -> int:
-    """The integer that keys a level's episodes: 0–5 for L0–L5, a stable CRC of any other name."""
-    digits = level.name.lstrip("Ll")
-    return int(digits) if digits.isdigit() else zlib.crc32(level.name.encode()) % 100_000 + 1000
+    """The integer that keys a level's episodes: 0–5 for L0–L5 and all their variants (the pairing key is the
+    family, not the variant's name), a stable CRC of any other family."""
+    digits = level.family.lstrip("Ll")
+    return int(digits) if digits.isdigit() else zlib.crc32(level.family.encode()) % 100_000 + 1000
 
 
 def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon: int = 300,
