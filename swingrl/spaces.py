@@ -7,7 +7,11 @@ bare integers. ``STATE_SCALE`` / ``OBS_SCALE`` are the fixed per-entry normalisa
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
+
+from swingrl.sim.config import ActuationLimits
 
 # --- 15-D task state --------------------------------------------------------------------------------------
 SWING_OFFSET = slice(0, 2)  # r = p_pl,xy - p_ee,xy (m)                        row 1, camera + proprioception
@@ -47,12 +51,24 @@ OBS_DIM = 25
 CONTEXT_DIM = 4
 CONTEXT_NAMES = ("cable_length", "payload_mass", "wind_x", "wind_y")
 CONTEXT_SCALE = np.array([0.5, 6.0, 5.0, 5.0])
-ACTION_SCALE = np.array([0.30, 0.30, 0.15])  # m/s, the end-effector velocity limits (see env.ActuationLimits)
+ACTION_SCALE = ActuationLimits().max_speed  # m/s: the default end-effector velocity limits
 OBS_SCALE = np.concatenate([STATE_SCALE, ACTION_SCALE, ACTION_SCALE, CONTEXT_SCALE])
 
 
-def swing_offset_and_rate(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return state[..., SWING_OFFSET], state[..., SWING_RATE]
+# --- what a controller observes -----------------------------------------------------------------------
+class Observation(TypedDict):
+    """One control step's observation of :class:`swingrl.sim.env.HoistEnv` (float64 arrays, SI units).
+
+    A vector env returns the same keys with a leading (num_envs,) axis."""
+
+    proprio: np.ndarray  # (PROPRIO_DIM,) end-effector offset from the target (x, y) and velocity (x, y, z), now
+    packet: np.ndarray  # (STATE_DIM,) the newest received camera frame: the task state at its capture step, noisy
+    observation_age: np.ndarray  # (1,) τ_t, control steps since that frame was captured (eq. 1)
+    capture_step: np.ndarray  # (1,) c_t = t − τ_t
+    context: np.ndarray  # (CONTEXT_DIM,) ξ = [L_eff, m, w_x, w_y]
+
+
+OBSERVATION_KEYS = tuple(Observation.__annotations__)
 
 
 def complete_with_proprio(state: np.ndarray, proprio: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ so an episode is the same on every machine. ``benchmarks/sim_speed.py`` measures
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import mujoco
 import mujoco.batch
@@ -35,74 +35,22 @@ import numpy as np
 from swingrl import spaces
 from swingrl.levels import Level
 from swingrl.sim.end_effector import EndEffector, SlideGantry
-from swingrl.sim.model import GRAVITY, PhysicsOptions, build_model
+from swingrl.sim import task
+from swingrl.sim.config import ActuationLimits, EnvConfig, OutcomeConfig, RewardConfig
+from swingrl.sim.model import GRAVITY, build_model
 from swingrl.sim.scenario import Scenario
+from swingrl.sim.task import FAILURES
 
-FAILURES = ("timeout", "resting_on_pin", "excessive_tilt", "workspace_exit", "simulator_unstable")
-
-
-@dataclass(frozen=True)
-class ActuationLimits:
-    """End-effector limits. Commands beyond the velocity limits are clipped, not rejected."""
-
-    max_speed_xy: float = 0.30  # m/s per horizontal axis
-    max_speed_z: float = 0.15  # m/s
-    max_accel_xy: float = 1.0  # m/s^2 per horizontal axis
-    max_accel_z: float = 0.5  # m/s^2
-    latency_steps: int = 1  # control periods between a command and its execution
-
-    @property
-    def max_speed(self) -> np.ndarray:
-        return np.array([self.max_speed_xy, self.max_speed_xy, self.max_speed_z])
-
-    @property
-    def max_accel(self) -> np.ndarray:
-        return np.array([self.max_accel_xy, self.max_accel_xy, self.max_accel_z])
+__all__ = ["ActuationLimits", "EnvConfig", "FAILURES", "HoistCore", "JointState", "OutcomeConfig", "RewardConfig",
+           "validate_actions"]
 
 
-@dataclass(frozen=True)
-class OutcomeConfig:
-    """Seating and failure thresholds."""
+class JointState(NamedTuple):
+    """One simulation's MuJoCo joint state (copies: changing them changes nothing in the simulation)."""
 
-    seat_height_tolerance: float = 0.004  # m, payload within this of its seated height …
-    seat_max_tilt: float = 0.05  # rad, … and this level
-    entry_depth: float = 0.001  # m, a pin has entered once its top is this far inside the socket mouth
-    entry_tolerance: float = 0.001  # m, slack on "within clearance" for contact penetration
-    rest_on_pin_steps: int = 20  # control steps of unentered pin contact that count as resting on a pin
-    max_tilt: float = 0.35  # rad (20°)
-    workspace_radius: float = 0.60  # m, payload or end-effector farther than this from the target
-    min_cable_height: float = 0.5  # fraction of L; end-effector closer above the payload top means slack cables
-    max_speed: float = 20.0  # m/s, any generalised velocity beyond this is a simulator blow-up
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Bounded shaping (swing, alignment) and terminal terms; no success bonus after premature contact."""
-
-    alignment: float = 0.05  # max reward per step for payload xy error 0 (linear to 0 at alignment_scale)
-    alignment_scale: float = 0.05  # m
-    swing: float = 0.05  # max penalty per step for swing angle >= swing_scale
-    swing_scale: float = 0.0873  # rad (5°)
-    success: float = 10.0  # strict success
-    failure: float = -5.0  # any failure but timeout
-    timeout: float = -5.0
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    control_dt: float = 0.1  # s, 10 Hz
-    episode_steps: int = 300  # 30 s timeout
-    physics: PhysicsOptions = field(default_factory=PhysicsOptions)
-    limits: ActuationLimits = field(default_factory=ActuationLimits)
-    outcome: OutcomeConfig = field(default_factory=OutcomeConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-
-    @property
-    def substeps(self) -> int:
-        n = int(round(self.control_dt / self.physics.timestep))
-        if n < 1 or abs(n * self.physics.timestep - self.control_dt) > 1e-9:
-            raise ValueError(f"control_dt {self.control_dt} is not a multiple of timestep {self.physics.timestep}")
-        return n
+    qpos: np.ndarray
+    qvel: np.ndarray
+    act: np.ndarray
 
 
 class HoistCore:
@@ -128,11 +76,13 @@ class HoistCore:
         self.context = np.zeros((n, spaces.CONTEXT_DIM))  # ξ = [L, m, w_x, w_y] at each simulation's current step
         self.entry_limit = np.zeros(n)  # clearance + entry tolerance (m)
         self.min_cable_room = np.zeros(n)  # end-effector closer than this above the payload: slack cables (m)
-        self._half_mass, self._mgl = np.zeros(n), np.zeros(n)  # ½m and mgL, for the swing energy
+        self.episode_index = np.zeros(n, dtype=np.int64)  # the scenario key of each simulation's episode …
+        self.seed = np.zeros(n, dtype=np.int64)  # … and its benchmark seed
         # Episode progress.
         self.t = np.zeros(n, dtype=np.int64)
         self.done = np.ones(n, dtype=bool)
         self.queue = np.zeros((n, max(config.limits.latency_steps, 0), 3))  # commands not yet executed
+        self.command = np.zeros((n, 3))  # the last command received, clipped to the speed limits
         self.v_cmd = np.zeros((n, 3))  # executed (rate-limited) velocity command
         self.frames = np.zeros((n, T + 1, spaces.STATE_DIM))  # captured camera frames (with noise)
         self.capture = np.zeros(n, dtype=np.int64)  # c_t of the newest received frame
@@ -142,18 +92,17 @@ class HoistCore:
         self.state = np.zeros((n, spaces.STATE_DIM))  # true task state
         self.cable_room = np.zeros(n)  # end-effector plate bottom above the payload top (m)
         self.swing_angle, self.swing_energy = np.zeros(n), np.zeros(n)
+        self.potential = np.zeros(n)  # Φ of the reward shaping (task.potential)
         self.reward = np.zeros(n)
         self.seated, self.strict = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         self.terminated, self.truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         self.failure = np.full(n, None, dtype=object)
         self._all_ids = np.arange(n)
         self._max_speed, self._min_speed = config.limits.max_speed, -config.limits.max_speed
-        self._max_dv = config.limits.max_accel * config.control_dt
+        self._max_dv = config.limits.max_change(config.control_dt)
         self._min_dv = -self._max_dv
         # A simulation that MuJoCo stops mid-rollout (its warning counters rose) advanced less than a period.
         self._min_elapsed = config.control_dt - 0.5 * config.physics.timestep
-        rw = config.reward
-        self._terminal_reward = {None: 0.0, **{f: rw.failure for f in FAILURES}, "timeout": rw.timeout}
 
     # ------------------------------------------------------------------ reset
     def reset(self, ids, scenarios: list[Scenario]) -> None:
@@ -180,13 +129,16 @@ class HoistCore:
             self.context[i] = [length, mass, *scen.wind_xy[0]]
             self.entry_limit[i] = scen.physical.clearance + oc.entry_tolerance
             self.min_cable_room[i] = oc.min_cable_height * length
-            self._half_mass[i], self._mgl[i] = 0.5 * mass, mass * GRAVITY * length
+            self.episode_index[i], self.seed[i] = scen.episode, scen.seed
             state, self.cable_room[i] = self._task_state(i)
             self.state[i] = state
             self.swing_angle[i], self.swing_energy[i] = self._swing_metrics(i, state)
+            self.potential[i] = task.potential(self.config.reward, math.hypot(*state[spaces.PAYLOAD_OFFSET]),
+                                               self.swing_angle[i])
         self.t[ids] = 0
         self.done[ids] = False
         self.queue[ids] = 0.0
+        self.command[ids] = 0.0
         self.v_cmd[ids] = 0.0
         self.capture[ids] = 0
         self.premature_contact[ids] = False
@@ -233,6 +185,7 @@ class HoistCore:
         if np.count_nonzero(self.done[sel]):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         commanded = np.minimum(np.maximum(actions, self._min_speed), self._max_speed)
+        self.command[sel] = commanded
         queue = self.queue
         if queue.shape[1]:  # actuation latency: the command leaving the queue is executed now
             applied = queue[sel, 0].copy()
@@ -272,11 +225,11 @@ class HoistCore:
         self.capture[sel] = self.capture_table[ids, t]
 
     def _evaluate(self, i: int, t: int, sensordata: np.ndarray, unstable: bool) -> None:
-        """Simulation i after its rollout to step t: task state, pins, outcome and reward.
+        """Simulation i after its rollout to step t: measure, then apply the task's rules (``swingrl.sim.task``).
 
         ``sensordata`` is its (substeps, nsensordata) record; ``unstable`` says MuJoCo stopped or failed it.
         """
-        oc, rw, a = self.config.outcome, self.config.reward, self._adr
+        oc, a = self.config.outcome, self._adr
         unstable = unstable or not np.abs(self._qvel[i]).max() <= oc.max_speed  # a NaN speed fails too
         if unstable:  # keep the last good state, so no NaN reaches metrics; finite speeds keep qpos finite
             state, cable_room = self.state[i].tolist(), float(self.cable_room[i])
@@ -285,58 +238,33 @@ class HoistCore:
             self.state[i], self.cable_room[i] = state, cable_room
         tilt = state[spaces.TILT.start]
 
-        # Pins, in every substep (sensor layout: 4 contact flags, then 4 relative positions). Most steps are
-        # far above the pins with no contact, so the entry test runs only on contact or near the seat.
-        low = state[spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
-        seated, rest = False, 0
-        if not unstable:
-            contact = sensordata[:, a.contact] > 0  # (K, 4)
-            if low or np.count_nonzero(contact):
-                rel = sensordata[:, a.socket_rel].reshape(-1, 4, 3)
-                limit = self.entry_limit[i]
-                entered = (rel[..., 2] < -oc.entry_depth) & (np.abs(rel[..., 0]) <= limit) & (np.abs(rel[..., 1]) <= limit)
-                touching_unentered = contact & ~entered
-                if np.count_nonzero(touching_unentered):
-                    self.premature_contact[i] = True
-                rest = int(self.rest_count[i]) + 1 if np.count_nonzero(touching_unentered[-1]) else 0
-                seated = low and bool(entered[-1].all()) and tilt <= oc.seat_max_tilt
-        self.rest_count[i] = rest
+        if unstable:
+            evidence = task.PinEvidence(False, 0, False)
+        else:  # sensor layout: 4 contact flags, then 4 relative positions, in every substep
+            low = state[spaces.HEIGHT_ERROR.start] <= oc.seat_height_tolerance
+            evidence = task.pins(oc, sensordata[:, a.contact], sensordata[:, a.socket_rel], self.entry_limit[i],
+                                 low, tilt, int(self.rest_count[i]))
+            if evidence.touched_unentered:
+                self.premature_contact[i] = True
+        self.rest_count[i] = evidence.rest_steps
 
         theta, energy = self._swing_metrics(i, state)
-        payload_dist = math.hypot(*state[spaces.PAYLOAD_OFFSET])
-        ee_dist = math.hypot(*state[spaces.EE_OFFSET])
-        if unstable:
-            failure = "simulator_unstable"
-        elif seated:
-            failure = None
-        elif tilt > oc.max_tilt:
-            failure = "excessive_tilt"
-        elif max(payload_dist, ee_dist) > oc.workspace_radius or cable_room < self.min_cable_room[i]:
-            failure = "workspace_exit"
-        elif rest >= oc.rest_on_pin_steps:
-            failure = "resting_on_pin"
-        elif t >= self.horizon:
-            failure = "timeout"
-        else:
-            failure = None
-        strict = seated and not self.premature_contact[i]
-        reward = (rw.alignment * (1.0 - min(payload_dist / rw.alignment_scale, 1.0))
-                  - rw.swing * min(theta / rw.swing_scale, 1.0)
-                  + (rw.success if strict else 0.0) + self._terminal_reward[failure])
-
-        self.swing_angle[i], self.swing_energy[i], self.reward[i] = theta, energy, reward
-        truncated = failure == "timeout"
-        terminated = seated or (failure is not None and not truncated)
-        self.seated[i], self.strict[i], self.failure[i] = seated, strict, failure
-        self.terminated[i], self.truncated[i], self.done[i] = terminated, truncated, terminated or truncated
+        payload_distance = math.hypot(*state[spaces.PAYLOAD_OFFSET])
+        failure = task.failure_of(oc, unstable=unstable, seated=evidence.seated, tilt=tilt,
+                                  payload_distance=payload_distance, ee_distance=math.hypot(*state[spaces.EE_OFFSET]),
+                                  cable_room=cable_room, min_cable_room=self.min_cable_room[i],
+                                  rest_steps=evidence.rest_steps, step=t, horizon=self.horizon)
+        result = task.outcome(evidence.seated, bool(self.premature_contact[i]), failure)
+        potential = task.potential(self.config.reward, payload_distance, theta)
+        self.reward[i] = task.reward(self.config.reward, float(self.potential[i]), potential, result)
+        self.swing_angle[i], self.swing_energy[i], self.potential[i] = theta, energy, potential
+        self.seated[i], self.strict[i], self.failure[i] = result.seated, result.strict, result.failure
+        self.terminated[i], self.truncated[i] = result.terminated, result.truncated
+        self.done[i] = result.terminated or result.truncated
 
     def _swing_metrics(self, i: int, state: list[float]) -> tuple[float, float]:
-        """Swing angle θ = arcsin(|r|/L) (rad) and swing energy ½m|ṙ|² + mgL(1 - cos θ) (J)."""
-        r_x, r_y = state[spaces.SWING_OFFSET]
-        r_dot_x, r_dot_y = state[spaces.SWING_RATE]
-        theta = math.asin(min(math.hypot(r_x, r_y) / self.context[i, 0], 1.0))
-        energy = self._half_mass[i] * (r_dot_x * r_dot_x + r_dot_y * r_dot_y) + self._mgl[i] * (1.0 - math.cos(theta))
-        return theta, float(energy)
+        return task.swing_metrics(state[spaces.SWING_OFFSET], state[spaces.SWING_RATE], float(self.context[i, 0]),
+                                  float(self.context[i, 1]), GRAVITY)
 
     # ------------------------------------------------------------------ observations
     def observation(self, ids=None) -> dict:
@@ -350,6 +278,37 @@ class HoistCore:
             "capture_step": capture.astype(np.float64)[:, None],
             "context": self.context[sel].copy(),
         }
+
+    def info(self, ids=None) -> dict[str, np.ndarray]:
+        """The ``info`` of both envs, one entry per simulation (the single env unpacks element 0).
+
+        Privileged quantities (the true ``state``, swing angle and energy) are for metrics and critics, never
+        for a controller; ``command`` is the last received command clipped to the speed limits."""
+        ids, sel = self._select(ids)
+        return {
+            "episode_index": self.episode_index[sel].copy(), "seed": self.seed[sel].copy(),
+            "step": self.t[sel].copy(), "state": self.state[sel].copy(),
+            "swing_angle": self.swing_angle[sel].copy(), "swing_energy": self.swing_energy[sel].copy(),
+            "observation_age": self.t[sel] - self.capture[sel],
+            "premature_contact": self.premature_contact[sel].copy(), "command": self.command[sel].copy(),
+        }
+
+    def outcome_info(self, ids=None) -> dict[str, np.ndarray]:
+        """How each simulation's episode ended (meaningful once it has): broad/strict success and the failure."""
+        ids, sel = self._select(ids)
+        return {"success_broad": self.seated[sel].copy(), "success_strict": self.strict[sel].copy(),
+                "failure": self.failure[sel].copy()}
+
+    # ------------------------------------------------------------------ read-only view (benchmarks, tests)
+    def joint_state(self, i: int) -> JointState:
+        """Simulation i's qpos, qvel and act (copies)."""
+        return JointState(self._qpos[i].copy(), self._qvel[i].copy(), self._act[i].copy())
+
+    def set_joint_state(self, i: int, qpos=None, qvel=None, act=None) -> None:
+        """Overwrite simulation i's joint state (tests and studies only, e.g. a corrupted state)."""
+        for target, value in ((self._qpos, qpos), (self._qvel, qvel), (self._act, act)):
+            if value is not None:
+                target[i] = value
 
     # ------------------------------------------------------------------ state extraction
     def _task_state(self, i: int) -> tuple[list[float], float]:

@@ -6,13 +6,16 @@ Observation (a ``Dict``; what a real controller has):
   ``observation_age`` (1)  τ_t, control steps since that frame was captured (eq. 1)
   ``capture_step`` (1)     c_t = t - τ_t
   ``context`` (4)          ξ = [L_eff, m, w_x, w_y] (known in simulation, measured on the rig)
-Action: end-effector Cartesian velocity command (m/s), clipped to ``ActuationLimits``; NaN/inf or a wrong
-shape raises ``ValueError``. ``info`` carries the privileged true ``state`` (15-D), ``swing_angle`` (rad),
-``swing_energy`` (J), ``observation_age``; at episode end also ``success_broad``, ``success_strict`` and
-``failure`` (None or one of ``core.FAILURES``).
+(the keys of :class:`swingrl.spaces.Observation`). Action: end-effector Cartesian velocity command (m/s), clipped
+to ``EnvConfig.limits``; NaN/inf or a wrong shape raises ``ValueError``. ``info`` (built by
+:meth:`HoistCore.info`, the same keys in the vector env) carries ``episode_index``, ``seed``, ``step``, the
+privileged true ``state`` (15-D), ``swing_angle`` (rad), ``swing_energy`` (J), ``observation_age``,
+``premature_contact`` and the clipped ``command``; at episode end also ``success_broad``, ``success_strict``
+and ``failure`` (None or one of ``swingrl.sim.task.FAILURES``).
 
 ``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
-of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index from the env's generator;
+of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index (``swingrl.eval.episodes.FRESH``) from the env's
+generator;
 ``reset(options={"scenario": sc})`` plays a hand-made :class:`~swingrl.sim.scenario.Scenario` (tests, studies).
 """
 
@@ -23,11 +26,10 @@ import numpy as np
 from gymnasium import spaces as gym_spaces
 
 from swingrl import spaces
+from swingrl.eval.episodes import FRESH
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig, HoistCore
-
-FRESH_EPISODE_BASE = 1_000_000  # fresh episodes never collide with the paired benchmark set
 
 
 def observation_space() -> gym_spaces.Dict:
@@ -73,7 +75,7 @@ class HoistEnv(gym.Env):
         if "episode" in options:
             episode = int(options.pop("episode"))
         else:
-            episode = FRESH_EPISODE_BASE + int(self.np_random.integers(2**31))
+            episode = int(FRESH.draw(self.np_random))
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episode', 'scenario'")
         if scenario is None:
@@ -85,7 +87,6 @@ class HoistEnv(gym.Env):
             episode = scenario.episode
         self.scenario = scenario
         self.core.reset([0], [self.scenario])
-        self._info_base = {"episode": episode, "seed": self.benchmark_seed}
         return self._obs(), self._info()
 
     def step(self, action):
@@ -98,18 +99,14 @@ class HoistEnv(gym.Env):
         terminated, truncated = bool(core.terminated[0]), bool(core.truncated[0])
         info = self._info()
         if terminated or truncated:
-            info.update(success_broad=bool(core.seated[0]), success_strict=bool(core.strict[0]),
-                        failure=core.failure[0])
+            info.update(_first(core.outcome_info()))
         return self._obs(), float(core.reward[0]), terminated, truncated, info
 
-    def _obs(self) -> dict:
+    def _obs(self) -> spaces.Observation:
         return {k: v[0] for k, v in self.core.observation().items()}
 
     def _info(self) -> dict:
-        core = self.core
-        return dict(self._info_base, state=core.state[0].copy(), swing_angle=float(core.swing_angle[0]),
-                    swing_energy=float(core.swing_energy[0]), observation_age=int(core.t[0] - core.capture[0]),
-                    step=int(core.t[0]), premature_contact=bool(core.premature_contact[0]))
+        return _first(self.core.info())
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -132,3 +129,8 @@ class HoistEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _first(batched: dict[str, np.ndarray]) -> dict:
+    """Simulation 0 of a core ``info`` dict: Python scalars for per-simulation scalars, arrays for vectors."""
+    return {k: (v[0] if v.dtype == object or v.ndim > 1 else v[0].item()) for k, v in batched.items()}

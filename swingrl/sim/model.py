@@ -26,6 +26,11 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from swingrl.levels import NOMINAL_CABLE_LENGTH, NOMINAL_PAYLOAD_MASS
+from swingrl.sim.config import PhysicsOptions
+
+__all__ = ["AIR_DENSITY", "GRAVITY", "Geometry", "PhysicalParams", "PhysicsOptions", "build_model", "build_spec"]
+
 GRAVITY = 9.81  # m/s^2
 AIR_DENSITY = 1.204  # kg/m^3, 20 °C
 
@@ -70,26 +75,11 @@ class Geometry:
 
 
 @dataclass(frozen=True)
-class PhysicsOptions:
-    """Integrator settings, chosen by ``benchmarks/sim_speed.py`` (see README, "Physics settings")."""
-
-    timestep: float = 0.004  # s
-    solver: str = "PGS"  # mjtSolver name without prefix: PGS, CG or Newton
-    iterations: int = 30
-    ls_iterations: int = 10
-    integrator: str = "Euler"
-    cone: str = "pyramidal"
-    equality_timeconst: float = 0.008  # s; loop closure time constant (>= 2 timesteps)
-    equality_impedance: float = 0.999  # near-rigid loop closure so the cables do not stretch visibly
-    contact_timeconst: float = 0.008  # s
-
-
-@dataclass(frozen=True)
 class PhysicalParams:
     """Per-episode physical parameters (drawn by the scenario, fixed within an episode)."""
 
-    cable_length: float = 0.50  # m
-    payload_mass: float = 6.15  # kg
+    cable_length: float = NOMINAL_CABLE_LENGTH  # m
+    payload_mass: float = NOMINAL_PAYLOAD_MASS  # kg
     cable_links: int = 4
     clearance: float = 0.015  # m, socket half-width minus pin radius
     damping_scale: float = 1.0  # multiplies CABLE_JOINT_DAMPING
@@ -105,7 +95,7 @@ STIFF_CABLE_STIFFNESS = 5.0  # N·m/rad bending springs of the L0 "stiff" chain 
 EE_MASS = 2.0  # kg, gravity-compensated
 EE_SERVO_KP = 5.0e4  # N/m, intvelocity position servo (static sag under a 7 kg payload ≈ 1.4 mm)
 EE_TRAVEL = 1.5  # m, actuator activation range about the nominal pose
-PAYLOAD_FRICTION = 0.6
+PAYLOAD_FRICTION = (0.6, 0.005, 0.0001)  # sliding, torsional, rolling: the floor and every payload geom
 
 
 def _socket_plate_boxes(geom: Geometry, clearance: float) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -138,15 +128,38 @@ def _box_inertia(mass: float, size: tuple[float, float, float]) -> list[float]:
 
 def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjSpec:
     """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0."""
+    _check_params(params)
+    spec = mujoco.MjSpec()
+    spec.modelname = "swingrl_hoist"
+    _set_options(spec, options)
+    contact_solref = [options.contact_timeconst, 1.0]
+    g = params.geometry
+    _add_floor_and_pins(spec, g, contact_solref)
+    # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
+    payload_z0 = g.seated_center_z() + g.start_height
+    ee_z0 = g.hanging_ee_z(payload_z0, params.cable_length)
+    ee = _add_end_effector(spec, g, ee_z0)
+    _add_cables(ee, params)
+    _add_payload(spec, params, payload_z0, contact_solref, options)
+    _add_pin_sensors(spec)
+    # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
+    # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
+    spec.add_key(name="home", qpos=list(_nominal_qpos(spec, params, ee_z0)), act=[0.0, 0.0, ee_z0])
+    spec.worldbody.add_camera(name="side", pos=[1.4, -1.4, 1.05],
+                              xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
+    return spec
+
+
+def _check_params(params: PhysicalParams) -> None:
     if params.cable_links < 1:
         raise ValueError(f"cable_links must be >= 1, got {params.cable_links}")
     if not (0.05 <= params.cable_length <= 5.0):
         raise ValueError(f"cable_length {params.cable_length} m is outside the supported 0.05–5 m")
     if params.payload_mass <= 0:
         raise ValueError(f"payload_mass must be positive, got {params.payload_mass}")
-    g = params.geometry
-    spec = mujoco.MjSpec()
-    spec.modelname = "swingrl_hoist"
+
+
+def _set_options(spec: mujoco.MjSpec, options: PhysicsOptions) -> None:
     opt = spec.option
     opt.timestep = options.timestep
     opt.solver = getattr(mujoco.mjtSolver, f"mjSOL_{options.solver.upper()}")
@@ -160,24 +173,24 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
-    contact_solref = [options.contact_timeconst, 1.0]
 
+
+def _add_floor_and_pins(spec: mujoco.MjSpec, g: Geometry, contact_solref: list[float]) -> None:
     world = spec.worldbody
     world.add_light(pos=[0.5, -0.8, 2.5], dir=[-0.3, 0.5, -1.0], diffuse=[0.8, 0.8, 0.8])
     world.add_light(pos=[-1.0, 1.0, 2.0], dir=[0.5, -0.5, -1.0], diffuse=[0.4, 0.4, 0.4], castshadow=False)
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2.0, 2.0, 0.05],
-                   rgba=[0.55, 0.58, 0.62, 1.0], friction=[PAYLOAD_FRICTION, 0.005, 0.0001], solref=contact_solref)
+                   rgba=[0.55, 0.58, 0.62, 1.0], friction=list(PAYLOAD_FRICTION), solref=contact_solref)
     for k, (x, y) in enumerate(g.pin_xy):
         world.add_geom(name=f"pin{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                        size=[g.pin_radius, 0.5 * g.pin_height, 0.0], pos=[x, y, 0.5 * g.pin_height],
                        rgba=[0.45, 0.25, 0.15, 1.0], solref=contact_solref)
         world.add_site(name=f"pin{k}_top", pos=[x, y, g.pin_height], size=[0.002, 0, 0])
 
-    # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
-    payload_z0 = g.seated_center_z() + g.start_height
-    ee_z0 = g.hanging_ee_z(payload_z0, params.cable_length)
 
-    ee = world.add_body(name="end_effector", pos=[0.0, 0.0, ee_z0], gravcomp=1.0)
+def _add_end_effector(spec: mujoco.MjSpec, g: Geometry, ee_z0: float):
+    """The gravity-compensated plate on three slides, each driven by an ``intvelocity`` servo."""
+    ee = spec.worldbody.add_body(name="end_effector", pos=[0.0, 0.0, ee_z0], gravcomp=1.0)
     ee.explicitinertial = True
     ee.mass = EE_MASS
     ee.inertia = _box_inertia(EE_MASS, g.ee_size)
@@ -192,7 +205,12 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
         act.actlimited = True
         act.actrange = [ref - EE_TRAVEL, ref + EE_TRAVEL]
     ee.add_site(name="ee_center", pos=[0, 0, 0], size=[0.003, 0, 0])
+    return ee
 
+
+def _add_cables(ee, params: PhysicalParams) -> None:
+    """Four chains of capsule links under the plate corners, two bending hinges per joint."""
+    g = params.geometry
     link_len = params.cable_length / params.cable_links
     link_mass = CABLE_MASS * params.link_mass_scale / params.cable_links
     damping = CABLE_JOINT_DAMPING * params.damping_scale
@@ -211,7 +229,12 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
             parent, pos = link, [0.0, 0.0, -link_len]
         parent.add_site(name=f"cable{c}_tip", pos=pos, size=[0.002, 0, 0])
 
-    payload = world.add_body(name="payload", pos=[0.0, 0.0, payload_z0])
+
+def _add_payload(spec: mujoco.MjSpec, params: PhysicalParams, payload_z0: float, contact_solref: list[float],
+                 options: PhysicsOptions) -> None:
+    """The free payload block with its socket plate, and the four cable ties (``connect`` equalities)."""
+    g = params.geometry
+    payload = spec.worldbody.add_body(name="payload", pos=[0.0, 0.0, payload_z0])
     payload.add_freejoint(name="payload_free")
     payload.explicitinertial = True
     payload.mass = params.payload_mass
@@ -220,13 +243,12 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
     block_h = 0.5 * (g.payload_size[2] - g.socket_depth)
     payload.add_geom(name="payload_block", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, block_h],
                      pos=[0, 0, hz - block_h], mass=0.0, rgba=[0.75, 0.65, 0.35, 1.0],
-                     friction=[PAYLOAD_FRICTION, 0.005, 0.0001], solref=contact_solref)
+                     friction=list(PAYLOAD_FRICTION), solref=contact_solref)
     plate_z = -hz + 0.5 * g.socket_depth
     for i, (c, half) in enumerate(_socket_plate_boxes(g, params.clearance)):
         payload.add_geom(name=f"payload_plate{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                          size=[half[0], half[1], 0.5 * g.socket_depth], pos=[c[0], c[1], plate_z], mass=0.0,
-                         rgba=[0.70, 0.60, 0.30, 1.0], friction=[PAYLOAD_FRICTION, 0.005, 0.0001],
-                         solref=contact_solref)
+                         rgba=[0.70, 0.60, 0.30, 1.0], friction=list(PAYLOAD_FRICTION), solref=contact_solref)
     for k, (x, y) in enumerate(g.pin_xy):
         payload.add_site(name=f"socket{k}_mouth", pos=[x, y, -hz], size=[0.002, 0, 0])
     for c, (ax, ay) in enumerate(g.anchor_xy):
@@ -237,8 +259,10 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
         eq.solimp = [options.equality_impedance, options.equality_impedance, 0.001, 0.5, 2.0]
     payload.add_site(name="payload_center", pos=[0, 0, 0], size=[0.003, 0, 0])
 
-    # Per-substep evidence for strict success: pin-payload contact and where each socket mouth is
-    # relative to its pin top. Recorded by the rollout in every substep (see env.PhysicsStepper).
+
+def _add_pin_sensors(spec: mujoco.MjSpec) -> None:
+    """Per-substep evidence for strict success: pin-payload contact and where each socket mouth is relative to
+    its pin top. ``HoistCore.step`` records them in every substep of the rollout."""
     for k in range(4):
         spec.add_sensor(name=f"pin{k}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
                         objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"pin{k}",
@@ -247,12 +271,6 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
         spec.add_sensor(name=f"socket{k}_rel", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"socket{k}_mouth",
                         reftype=mujoco.mjtObj.mjOBJ_SITE, refname=f"pin{k}_top")
-
-    # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
-    # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
-    spec.add_key(name="home", qpos=list(_nominal_qpos(spec, params, ee_z0)), act=[0.0, 0.0, ee_z0])
-    world.add_camera(name="side", pos=[1.4, -1.4, 1.05], xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
-    return spec
 
 
 def _nominal_qpos(spec: mujoco.MjSpec, params: PhysicalParams, ee_z0: float) -> np.ndarray:

@@ -16,11 +16,20 @@ import numpy as np
 
 from swingrl.levels import Level, get_level
 from swingrl.sim.channel import ChannelParams, ChannelRealisation, realise
+from swingrl.sim.config import EnvConfig
 from swingrl.sim.model import PhysicalParams
 from swingrl.sim.wind import WindParams, sample_wind, wind_series
 
 BENCHMARK_SEED = 0
-PAIRED_EPISODES = 256  # episodes 0 … 255 of each level are the fixed paired set
+PAIRED_EPISODES = 256  # episodes 0 … 255 of each level are the fixed paired set (swingrl.eval.episodes.BENCHMARK)
+STREAMS = ("physics", "wind", "start", "channel")  # the independent generators of an episode, in spawn order
+_DEFAULT = EnvConfig()
+
+
+def _streams(seed: int, level: Level, episode: int) -> dict[str, np.random.Generator]:
+    """The named random streams of one episode key, each an independent child of its seed sequence."""
+    root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, level_number(level), int(episode)])
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, root.spawn(len(STREAMS)))}
 
 
 @dataclass(frozen=True)
@@ -43,11 +52,6 @@ class Scenario:
     wind_xy: np.ndarray  # (horizon + 1, 2) wind at each control step, m/s
     channel_draws: ChannelRealisation
 
-    @property
-    def context(self) -> np.ndarray:
-        """ξ without wind: [L_eff, m]; the wind entries are read per step from ``wind_xy``."""
-        return np.array([self.physical.cable_length, self.physical.payload_mass])
-
 
 def _uniform(u: float, band: tuple[float, float]) -> float:
     return float(band[0] + (band[1] - band[0]) * u)
@@ -60,14 +64,15 @@ def level_number(level: Level) -> int:
     return int(digits) if digits.isdigit() else zlib.crc32(level.family.encode()) % 100_000 + 1000
 
 
-def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon: int = 300,
-           control_dt: float = 0.1) -> Scenario:
-    """The scenario of episode ``episode`` of ``level`` under benchmark seed ``seed``."""
+def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon: int = _DEFAULT.episode_steps,
+           control_dt: float = _DEFAULT.control_dt) -> Scenario:
+    """The scenario of episode ``episode`` of ``level`` under benchmark seed ``seed``, for ``horizon`` steps of
+    ``control_dt`` (pass the env's ``EnvConfig.episode_steps`` and ``control_dt``)."""
     level = get_level(level)
     if int(episode) < 0:
         raise ValueError(f"episode index must be >= 0, got {episode}")
-    root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, level_number(level), int(episode)])
-    phys_rng, wind_rng, start_rng, channel_rng = (np.random.default_rng(s) for s in root.spawn(4))
+    streams = _streams(seed, level, episode)
+    phys_rng, wind_rng, start_rng, channel_rng = (streams[name] for name in STREAMS)
 
     u = phys_rng.random(4)
     physical = PhysicalParams(
@@ -108,7 +113,8 @@ def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon
 
 
 def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind: WindParams | None = None,
-             channel: ChannelParams | None = None, start: StartPose | None = None, control_dt: float = 0.1) -> Scenario:
+             channel: ChannelParams | None = None, start: StartPose | None = None,
+             control_dt: float = _DEFAULT.control_dt) -> Scenario:
     """A copy of ``scenario`` with some parts replaced; the wind series and channel draws follow the new parts.
 
     For tests and controlled studies (a pendulum released from a set angle, a steady wind, a fixed delay).
@@ -116,8 +122,7 @@ def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind
     horizon = scenario.wind_xy.shape[0] - 1
     wind = wind or scenario.wind
     channel = channel or scenario.channel
-    root = np.random.SeedSequence([scenario.seed & 0xFFFFFFFF, level_number(scenario.level), scenario.episode])
-    channel_rng = np.random.default_rng(root.spawn(4)[3])
+    channel_rng = _streams(scenario.seed, scenario.level, scenario.episode)["channel"]
     channel_rng.random(2)  # the same stream position as in sample()
     return dataclasses.replace(
         scenario, physical=physical or scenario.physical, wind=wind, channel=channel, start=start or scenario.start,

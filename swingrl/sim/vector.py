@@ -16,7 +16,8 @@ from gymnasium.vector.utils import batch_space
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig, HoistCore
-from swingrl.sim.env import FRESH_EPISODE_BASE, action_space, observation_space
+from swingrl.eval.episodes import FRESH
+from swingrl.sim.env import action_space, observation_space
 
 
 class HoistVectorEnv(VectorEnv):
@@ -49,7 +50,7 @@ class HoistVectorEnv(VectorEnv):
                                    control_dt=self.config.control_dt)
 
     def _fresh_episodes(self, n: int) -> np.ndarray:
-        return FRESH_EPISODE_BASE + self._rng.integers(2**31, size=n)
+        return FRESH.draw(self._rng, size=n)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``options={"episodes": [...]}`` plays those episode indices (one per sub-env); else fresh ones."""
@@ -79,10 +80,7 @@ class HoistVectorEnv(VectorEnv):
         if np.any(ended):
             done_ids = np.flatnonzero(ended)
             infos["final_obs"] = core.observation()
-            infos["final_info"] = {
-                "success_broad": core.seated.copy(), "success_strict": core.strict.copy(),
-                "failure": core.failure.copy(), "episode": self.episodes.copy(),
-            }
+            infos["final_info"] = {**core.info(), **core.outcome_info()}
             infos["_final_info"] = ended.copy()
             infos["_final_obs"] = ended.copy()
             fresh = self._fresh_episodes(len(done_ids))
@@ -91,7 +89,4 @@ class HoistVectorEnv(VectorEnv):
         return core.observation(), reward, terminated, truncated, infos
 
     def _infos(self) -> dict:
-        core = self.core
-        return {"state": core.state.copy(), "swing_angle": core.swing_angle.copy(),
-                "swing_energy": core.swing_energy.copy(), "observation_age": core.t - core.capture,
-                "episode": self.episodes.copy()}
+        return self.core.info()
