@@ -12,11 +12,13 @@ from swingrl import spaces
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.agents.mpc import MPC, MPCConfig
-from swingrl.agents.prior import AntiSwingPrior, GateConfig, apply_gate
+from swingrl.agents.prior import AntiSwingPrior, Gate, GateConfig
 from swingrl.levels import get_level, with_channel
+from swingrl.sim.config import EnvConfig
 from swingrl.sim.env import HoistEnv
 
 GATE = GateConfig()
+G = Gate.for_env(EnvConfig(), GATE)  # the gate of the default env
 
 
 def task_state(payload=(0.0, 0.0), payload_vel=(0.0, 0.0), ee=(0.0, 0.0), ee_vel=(0.0, 0.0, 0.0),
@@ -65,21 +67,21 @@ def test_controllers_recover_a_start_offset(method):
 def test_gate_saturates_and_never_ascends():
     state, action = task_state(), np.zeros(3)
     for _ in range(10):
-        action = apply_gate(GATE, np.array([5.0, -5.0, 1.0]), state, action)
-        assert np.all(np.abs(action[:2]) <= GATE.max_speed_xy) and action[2] == 0.0
-    assert np.allclose(action[:2], [GATE.max_speed_xy, -GATE.max_speed_xy])
+        action = G(np.array([5.0, -5.0, 1.0]), state, action)
+        assert np.all(np.abs(action[:2]) <= G.max_speed_xy) and action[2] == 0.0
+    assert np.allclose(action[:2], [G.max_speed_xy, -G.max_speed_xy])
     for _ in range(10):
-        action = apply_gate(GATE, np.array([0.0, 0.0, -5.0]), state, action)
+        action = G(np.array([0.0, 0.0, -5.0]), state, action)
         assert -GATE.max_descent <= action[2] <= 0.0
     assert action[2] == pytest.approx(-GATE.max_descent)
 
 
 def test_gate_change_per_step_is_bounded():
     rng = np.random.default_rng(0)
-    step = np.array([GATE.max_step_xy, GATE.max_step_xy, GATE.max_step_z])
+    step = np.array(G.max_step)
     for _ in range(200):
-        prev = apply_gate(GATE, rng.uniform(-0.5, 0.5, 3), task_state(height=0.2), np.zeros(3))
-        action = apply_gate(GATE, rng.uniform(-0.5, 0.5, 3), task_state(height=rng.uniform(0, 0.2)), prev)
+        prev = G(rng.uniform(-0.5, 0.5, 3), task_state(height=0.2), np.zeros(3))
+        action = G(rng.uniform(-0.5, 0.5, 3), task_state(height=rng.uniform(0, 0.2)), prev)
         assert np.all(np.abs(action - prev) <= step + 1e-12)
 
 
@@ -88,15 +90,15 @@ def test_descent_is_held_above_the_pins_until_aligned():
     descend = np.array([0.0, 0.0, -GATE.descent_speed])
     for error in (GATE.align_tolerance * 1.01, 0.01, 0.05):
         misaligned = task_state(payload=(error, 0.0), ee=(error, 0.0), height=near_pins)
-        assert apply_gate(GATE, descend, misaligned, np.zeros(3))[2] == 0.0
+        assert G(descend, misaligned, np.zeros(3))[2] == 0.0
     moving = task_state(payload_vel=(GATE.speed_tolerance * 1.01, 0.0), height=near_pins)
-    assert apply_gate(GATE, descend, moving, np.zeros(3))[2] == 0.0
+    assert G(descend, moving, np.zeros(3))[2] == 0.0
     aligned = task_state(payload=(0.5 * GATE.align_full, 0.0), height=near_pins)
-    assert apply_gate(GATE, descend, aligned, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+    assert G(descend, aligned, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
     high_up = task_state(payload=(0.05, 0.0), height=GATE.pin_top_height + GATE.approach_height + 0.01)
-    assert apply_gate(GATE, descend, high_up, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+    assert G(descend, high_up, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
     inserted = task_state(payload=(0.01, 0.0), height=GATE.pin_top_height - 2 * GATE.inserted_depth)
-    assert apply_gate(GATE, descend, inserted, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
+    assert G(descend, inserted, np.zeros(3))[2] == pytest.approx(-GATE.descent_speed)
 
 
 def test_prior_gate_is_pure_and_a_residual_cannot_bypass_it():
@@ -133,8 +135,8 @@ def one_step_optimum(config: MPCConfig, mpc: MPC, x0: np.ndarray, pending: float
     x1 = a @ x0 + b * pending
     u = -(b @ q @ a @ x1 - config.input_change_weight * pending) / (
         b @ q @ b + config.input_weight + config.input_change_weight)
-    lo = max(-config.gate.max_speed_xy, pending - config.gate.max_step_xy)
-    hi = min(config.gate.max_speed_xy, pending + config.gate.max_step_xy)
+    lo = max(-mpc.G.max_speed_xy, pending - mpc.G.max_step[0])
+    hi = min(mpc.G.max_speed_xy, pending + mpc.G.max_step[0])
     return float(u), float(np.clip(u, lo, hi))
 
 
@@ -154,7 +156,7 @@ def test_mpc_one_step_matches_closed_form(swing, pending, active):
     free, clipped = one_step_optimum(config, mpc, x0, pending)
     assert plan[0, 0] == pytest.approx(clipped, abs=1e-4)  # OSQP stops at a 1e-6 dual residual; Hessian ≈ 0.02
     assert plan[0, 1] == pytest.approx(0.0, abs=1e-4)  # the y axis is at rest on target
-    speed, change = config.gate.max_speed_xy, config.gate.max_step_xy
+    speed, change = mpc.G.max_speed_xy, mpc.G.max_step[0]
     if active is None:
         assert free == pytest.approx(clipped)
     else:
@@ -164,7 +166,7 @@ def test_mpc_one_step_matches_closed_form(swing, pending, active):
 
 def test_mpc_plan_respects_its_constraints():
     mpc, rng = MPC(), np.random.default_rng(1)
-    speed, change = mpc.config.gate.max_speed_xy, mpc.config.gate.max_step_xy
+    speed, change = mpc.G.max_speed_xy, mpc.G.max_step[0]
     mpc.reset({})
     for _ in range(20):
         mpc.prev_action = np.array([*rng.uniform(-speed, speed, 2), 0.0])

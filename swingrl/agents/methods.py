@@ -3,7 +3,9 @@
 A method is registered once with :func:`register`; the evaluation harness and the CLI only ever call
 :func:`make_agent`, so a learned method (``residual-rl``, ``swingrl``, ``swingrl-no-wm``, ``prior-wm``) plugs in
 by registering a factory that loads its checkpoint. Classical controllers are tuned once and identical on every
-level; the level is passed so that learned methods can pick level-dependent pieces.
+level; the level is passed so that learned methods can pick level-dependent pieces. Every factory receives the
+:class:`EnvConfig` of the env the agent will run in, and builds every piece for its control period and
+actuation limits (a learned piece trained for another period refuses to load).
 """
 
 from __future__ import annotations
@@ -18,15 +20,16 @@ from swingrl.agents.mpc import MPC
 from swingrl.agents.pid import PID
 from swingrl.agents.prior import AntiSwingPrior
 from swingrl.levels import Level, get_level
+from swingrl.sim.config import EnvConfig
 
-Factory = Callable[[Level, Path | None], Agent]
+Factory = Callable[[Level, Path | None, EnvConfig], Agent]  # (level, checkpoint or None, env config) -> Agent
 SHIPPED_CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"  # the repository's checkpoints/
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
-    build: Factory  # (level, checkpoint directory or None) -> Agent
+    build: Factory  # (level, checkpoint directory or None, env config) -> Agent
     needs_checkpoint: bool
     description: str
     default_checkpoint: Path | None = None  # used when no checkpoint is given
@@ -52,8 +55,11 @@ def method_names() -> tuple[str, ...]:
     return tuple(METHODS)
 
 
-def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | None = None) -> Agent:
-    """A fresh agent of method ``name`` for ``level``; learned methods need their ``checkpoint`` directory."""
+def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | None = None,
+               env_config: EnvConfig | None = None) -> Agent:
+    """A fresh agent of method ``name`` for ``level`` and an env built with ``env_config`` (default: EnvConfig()).
+
+    Learned methods need their ``checkpoint`` directory (default: the shipped one)."""
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(METHODS)}")
     method = METHODS[name]
@@ -64,27 +70,28 @@ def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | No
         checkpoint = method.default_checkpoint
     if not method.needs_checkpoint and checkpoint is not None:
         raise ValueError(f"method {name!r} has no learned parts; it takes no checkpoint")
-    return method.build(get_level(level), None if checkpoint is None else Path(checkpoint))
+    return method.build(get_level(level), None if checkpoint is None else Path(checkpoint), env_config or EnvConfig())
 
 
 @register("pid", "hold-last estimator + PID on the payload position error")
-def _pid(level: Level, checkpoint: Path | None) -> Agent:
-    return Agent(HoldLast(), PID())
+def _pid(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return Agent(HoldLast(), PID(env=env))
 
 
 @register("mpc", "hold-last estimator + MPC on the nominal pendulum model")
-def _mpc(level: Level, checkpoint: Path | None) -> Agent:
-    return Agent(HoldLast(), MPC())
+def _mpc(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return Agent(HoldLast(), MPC(env=env))
 
 
 @register("prior", "hold-last estimator + anti-swing prior, no residual")
-def _prior(level: Level, checkpoint: Path | None) -> Agent:
-    return Agent(HoldLast(), AntiSwingPrior())
+def _prior(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return Agent(HoldLast(), AntiSwingPrior(env=env))
 
 
 @register("prior-wm", "world-model estimator + anti-swing prior, no residual (the paper's w/o residual row)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "wm_l4")
-def _prior_wm(level: Level, checkpoint: Path | None) -> Agent:
+def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     from swingrl.agents.world_model import WorldModelEstimator, load_artifact  # torch only when asked for
 
-    return Agent(WorldModelEstimator(load_artifact(checkpoint)[0]), AntiSwingPrior())
+    return Agent(WorldModelEstimator(load_artifact(checkpoint)[0], control_dt=env.control_dt),
+                 AntiSwingPrior(env=env))

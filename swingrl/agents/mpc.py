@@ -20,8 +20,9 @@ import scipy.linalg
 import scipy.sparse as sparse
 
 from swingrl import spaces
-from swingrl.agents.prior import CONTROL_DT, GateConfig, GatedController, payload_velocity
+from swingrl.agents.prior import GateConfig, GatedController, payload_velocity
 from swingrl.levels import NOMINAL_CABLE_LENGTH
+from swingrl.sim.config import EnvConfig
 from swingrl.sim.model import GRAVITY
 
 # A solution that hit the iteration limit or is slightly inaccurate is still a feasible-enough plan; G
@@ -62,11 +63,11 @@ class MPCConfig:
 class MPC(GatedController):
     """Receding horizon: solve the plan every step from ŝ_t, execute its first command through G."""
 
-    def __init__(self, config: MPCConfig = MPCConfig(), control_dt: float = CONTROL_DT):
-        super().__init__(config.gate, control_dt)
+    def __init__(self, config: MPCConfig = MPCConfig(), env: EnvConfig = EnvConfig()):
+        super().__init__(config.gate, env)
         self.config = config
         n = config.horizon
-        self.A, self.B = pendulum_axis_model(config.cable_length, control_dt)
+        self.A, self.B = pendulum_axis_model(config.cable_length, self.control_dt)
         # Condensed prediction per axis: X = Φ x_1 + Γ U, rows k = 1..N of the predicted states.
         powers = [np.linalg.matrix_power(self.A, k) for k in range(n + 1)]
         self._phi = np.vstack([powers[k + 1] for k in range(n)])  # (3N, 3)
@@ -85,7 +86,7 @@ class MPC(GatedController):
         eye2 = np.eye(2)
         self._hessian = sparse.csc_matrix(np.triu(np.kron(eye2, hessian)))
         self._constraints = sparse.csc_matrix(np.vstack([np.eye(2 * n), np.kron(eye2, difference)]))
-        speed, change = config.gate.max_speed_xy, config.gate.max_step_xy
+        speed, change = self.G.max_speed_xy, self.G.max_step[0]  # G's horizontal bounds
         self._bound = np.concatenate([np.full(2 * n, speed), np.full(2 * n, change)])
         self._solver = self._new_solver()
 

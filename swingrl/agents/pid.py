@@ -3,15 +3,18 @@
 u_xy = K_p e + K_i ∫e dt + K_d ė with e = p* - p̂_pl and ė = -v̂_pl; the vertical channel and the output
 stage are the shared gate G (descend at v0, hold above the pins until aligned). Without swing feedback the
 pendulum mode is left undamped, which is why this is the weak baseline once the start is perturbed.
+
+This is the prior's law (eq. prior) with K_s = 0, K_e = K_p and K_v = -K_d, so :class:`PID` *is* an
+:class:`~swingrl.agents.prior.AntiSwingPrior` with those gains: the integral, reset and commit code is the
+prior's own.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from swingrl.agents.prior import CONTROL_DT, GateConfig, GatedController, integrate, payload_error, payload_velocity
+from swingrl.agents.prior import AntiSwingPrior, GateConfig, PriorConfig
+from swingrl.sim.config import EnvConfig
 
 
 @dataclass(frozen=True)
@@ -30,22 +33,13 @@ class PIDConfig:
     integral_limit: float = 0.05  # m·s
     gate: GateConfig = field(default_factory=GateConfig)
 
+    def as_prior(self) -> PriorConfig:
+        """The same law as prior gains: K_e = K_p, K_i, K_s = 0 (no swing feedback), K_v = -K_d."""
+        return PriorConfig(k_e=self.k_p, k_i=self.k_i, k_s=0.0, k_v=-self.k_d, integral_limit=self.integral_limit,
+                           gate=self.gate)
 
-class PID(GatedController):
-    def __init__(self, config: PIDConfig = PIDConfig(), control_dt: float = CONTROL_DT):
-        super().__init__(config.gate, control_dt)
-        self.config = config
-        self.integral = np.zeros(2)
 
-    def reset(self, obs: dict) -> None:
-        super().reset(obs)
-        self.integral = np.zeros(2)
-
-    def target(self, state: np.ndarray, obs: dict) -> np.ndarray:
-        c = self.config
-        u_xy = c.k_p * payload_error(state) + c.k_i * self.integral - c.k_d * payload_velocity(state)
-        return np.array([*u_xy, -self.gate_config.descent_speed])
-
-    def commit(self, action: np.ndarray, state: np.ndarray) -> None:
-        self.integral = integrate(self.integral, payload_error(state), self.control_dt, self.config.integral_limit)
-        super().commit(action, state)
+class PID(AntiSwingPrior):
+    def __init__(self, config: PIDConfig = PIDConfig(), env: EnvConfig = EnvConfig()):
+        super().__init__(config.as_prior(), env)
+        self.pid_config = config

@@ -4,6 +4,11 @@ G turns a velocity target into the executed command (paper eq. merge): horizonta
 vertical target that can only descend and is attenuated by alignment and height (the descent rule), and a
 bounded change per step. It is a pure function of (target, ŝ_t, previous command), so a controller can
 evaluate it on u_base and on u_base + a_res from the same state; only ``commit`` advances that state.
+
+G's speed and change limits are not numbers of its own: :meth:`Gate.for_env` derives them from the env's
+``ActuationLimits`` and control period, and every controller is built for an :class:`EnvConfig` (the one
+``make_agent`` passes), so a controller integrates over the env's period and never commands what the
+actuator cannot follow.
 """
 
 from __future__ import annotations
@@ -13,15 +18,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swingrl import spaces
-from swingrl.sim.core import EnvConfig
+from swingrl.sim.config import EnvConfig
 from swingrl.sim.model import Geometry
-
-CONTROL_DT = EnvConfig().control_dt  # s, the period every controller integrates over
 
 
 @dataclass(frozen=True)
 class GateConfig:
-    """G's limits and the descent rule. Heights are the payload's underside above the floor (``HEIGHT_ERROR``).
+    """G's descent rule. Heights are the payload's underside above the floor (``HEIGHT_ERROR``).
 
     Descent runs at full speed until ``approach_height`` above the pin tops, slows to a hold at
     ``hover_height`` above them, and continues through the pin zone only while the payload is aligned within
@@ -29,10 +32,7 @@ class GateConfig:
     pins are ``inserted_depth`` inside the sockets nothing holds it any more.
     """
 
-    max_speed_xy: float = 0.30  # m/s per horizontal axis (the actuator limit)
     descent_speed: float = 0.04  # m/s, v0: the nominal descent target is -v0
-    max_step_xy: float = 0.10  # m/s per control step (the rig's 1 m/s² at 10 Hz)
-    max_step_z: float = 0.05  # m/s per control step (0.5 m/s²)
     pin_top_height: float = Geometry().pin_height  # m
     hover_height: float = 0.015  # m above the pin tops: hold here until aligned
     approach_height: float = 0.045  # m above the pin tops: slow down below this unless aligned
@@ -74,17 +74,32 @@ def descent_factor(cfg: GateConfig, state: np.ndarray) -> float:
     return max(clear_above, aligned)
 
 
-def apply_gate(cfg: GateConfig, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
-    """G(target): saturate, gate the descent, then bound the change from the previous command.
+@dataclass(frozen=True)
+class Gate:
+    """G: the descent rule plus the speed and per-step change limits of the env it runs in."""
 
-    The vertical target is clipped to [-max_descent, 0] before the descent factor, so no residual can reverse
-    the descent or bypass the gate; the bounded change keeps the command within what the actuator follows.
-    """
-    target = np.asarray(target, dtype=float)
-    xy = np.clip(target[:2], -cfg.max_speed_xy, cfg.max_speed_xy)
-    z = descent_factor(cfg, state) * float(np.clip(target[2], -cfg.max_descent, 0.0))
-    step = np.array([cfg.max_step_xy, cfg.max_step_xy, cfg.max_step_z])
-    return prev_action + np.clip(np.array([*xy, z]) - prev_action, -step, step)
+    rule: GateConfig
+    max_speed_xy: float  # m/s per horizontal axis: the actuator's speed limit
+    max_step: tuple[float, float, float]  # m/s per control step: the actuator's acceleration limits × period
+
+    @classmethod
+    def for_env(cls, env: EnvConfig = EnvConfig(), rule: GateConfig = GateConfig()) -> "Gate":
+        limits = env.limits
+        return cls(rule, limits.max_speed_xy, tuple(float(x) for x in limits.max_change(env.control_dt)))
+
+    def __call__(self, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
+        """G(target): saturate, gate the descent, then bound the change from the previous command.
+
+        The vertical target is clipped to [-max_descent, 0] before the descent factor, so no residual can
+        reverse the descent or bypass the gate; the bounded change keeps the command within what the actuator
+        follows.
+        """
+        cfg = self.rule
+        target = np.asarray(target, dtype=float)
+        xy = np.clip(target[:2], -self.max_speed_xy, self.max_speed_xy)
+        z = descent_factor(cfg, state) * float(np.clip(target[2], -cfg.max_descent, 0.0))
+        step = np.array(self.max_step)
+        return prev_action + np.clip(np.array([*xy, z]) - prev_action, -step, step)
 
 
 def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) -> np.ndarray:
@@ -95,17 +110,21 @@ def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) 
 
 
 class GatedController:
-    """A velocity target law followed by G; subclasses write ``target`` and extend ``reset``/``commit``."""
+    """A velocity target law followed by G; subclasses write ``target`` and extend ``reset``/``commit``.
 
-    def __init__(self, gate: GateConfig, control_dt: float = CONTROL_DT):
-        self.gate_config, self.control_dt = gate, control_dt
+    ``env`` is the configuration of the env the controller runs in: its control period and actuation limits."""
+
+    def __init__(self, rule: GateConfig, env: EnvConfig = EnvConfig()):
+        self.env_config, self.control_dt = env, env.control_dt
+        self.G = Gate.for_env(env, rule)  # the paper's G, for this env
+        self.gate_config = rule
         self.prev_action = np.zeros(3)
 
     def reset(self, obs: dict) -> None:
         self.prev_action = np.zeros(3)
 
     def gate(self, target: np.ndarray, state: np.ndarray) -> np.ndarray:
-        return apply_gate(self.gate_config, target, state, self.prev_action)
+        return self.G(target, state, self.prev_action)
 
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
         self.prev_action = np.array(action, dtype=float)
@@ -142,8 +161,8 @@ class AntiSwingPrior(GatedController):
     mean r̄_ctrl absorbs quasi-static offsets such as the wind equilibrium.
     """
 
-    def __init__(self, config: PriorConfig = PriorConfig(), control_dt: float = CONTROL_DT):
-        super().__init__(config.gate, control_dt)
+    def __init__(self, config: PriorConfig = PriorConfig(), env: EnvConfig = EnvConfig()):
+        super().__init__(config.gate, env)
         self.config = config
         self.integral = np.zeros(2)
         self.ee_reference = np.zeros(2)

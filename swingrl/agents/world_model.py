@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from swingrl import spaces
+from swingrl.sim.config import DEFAULT_CONTROL_DT
 
 ARTIFACT_FORMAT = "swingrl-world-model"
 ARTIFACT_VERSION = 1
@@ -46,7 +47,7 @@ INPUT_DIM = spaces.STATE_DIM + 2 * COMMAND_DIM + spaces.CONTEXT_DIM + 2  # + ste
 @dataclass(frozen=True)
 class WorldModelConfig:
     hidden_size: int = 96
-    control_dt: float = 0.1  # s, one control period: the time step of the kinematic part of the increment
+    control_dt: float = DEFAULT_CONTROL_DT  # s, the env's control period: the time step of the kinematic part
     min_log_sigma: float = -6.0  # bounds on log σ (normalised units) keep the NLL finite
     max_log_sigma: float = 2.0
 
@@ -201,7 +202,11 @@ class WorldModelEstimator:
     a frame older than the anchor can never arrive later.
     """
 
-    def __init__(self, model: WorldModel):
+    def __init__(self, model: WorldModel, control_dt: float | None = None):
+        """``control_dt``: the period of the env it will run in; a model trained for another one is refused."""
+        if control_dt is not None and abs(control_dt - model.config.control_dt) > 1e-12:
+            raise ValueError(f"the world model was trained for a control period of {model.config.control_dt} s, "
+                             f"but the env steps every {control_dt} s; retrain it for that period")
         self.model = model
         self._net = NumpyWorldModel(model)
         self._proprio: list[np.ndarray] = []
