@@ -87,6 +87,22 @@ def complete_with_proprio(state: np.ndarray, proprio: np.ndarray) -> np.ndarray:
     return out
 
 
+def kinematic_matrix(control_dt: float) -> np.ndarray:
+    """K (15×15) with K·s = the increment of constant-velocity motion over one control period (positions only)."""
+    k = np.zeros((STATE_DIM, STATE_DIM))
+
+    def integrate(position: slice, velocity: slice) -> None:  # pairs entries up to the shorter slice
+        for p, v in zip(range(position.start, position.stop), range(velocity.start, velocity.stop)):
+            k[p, v] += control_dt
+
+    integrate(SWING_OFFSET, SWING_RATE)
+    integrate(HEIGHT_ERROR, PAYLOAD_VZ)
+    integrate(PAYLOAD_OFFSET, SWING_RATE)  # payload velocity = ṙ + v_ee
+    integrate(PAYLOAD_OFFSET, EE_VELOCITY)
+    integrate(EE_OFFSET, EE_VELOCITY)
+    return k
+
+
 def actor_observation(state_estimate, base_action, prev_residual, context) -> np.ndarray:
     """Assemble o_t (25-D, SI units); normalise with ``OBS_SCALE`` where a network reads it."""
     return np.concatenate([state_estimate, base_action, prev_residual, context], axis=-1)

@@ -14,6 +14,7 @@ from swingrl.agents.methods import make_agent, method_names
 from swingrl.agents.mpc import MPC, MPCConfig
 from swingrl.agents.prior import AntiSwingPrior, Gate, GateConfig
 from swingrl.levels import get_level, with_channel
+from swingrl.rollout import play
 from swingrl.sim.config import EnvConfig
 from swingrl.sim.env import HoistEnv
 
@@ -32,17 +33,11 @@ def task_state(payload=(0.0, 0.0), payload_vel=(0.0, 0.0), ee=(0.0, 0.0), ee_vel
     return s
 
 
-def run_episodes(method: str, level, episodes) -> list[dict]:
-    env, agent = HoistEnv(level), make_agent(method, level)
-    outcomes = []
-    for episode in episodes:
-        obs, _ = env.reset(seed=0, options={"episode": episode})
-        agent.reset(obs)
-        terminated = truncated = False
-        while not (terminated or truncated):
-            obs, _, terminated, truncated, info = env.step(agent.act(obs))
-        outcomes.append(info)
-    return outcomes
+def run_episodes(method: str, level, episodes, env_config: EnvConfig | None = None) -> list[dict]:
+    """The final info of each episode played by a fresh agent of ``method``."""
+    env = HoistEnv(level, config=env_config)
+    agent = make_agent(method, level, env_config=env.config)
+    return [play(env, agent, episode, seed=0).infos[-1] for episode in episodes]
 
 
 # --- closed loop ----------------------------------------------------------------------------------------

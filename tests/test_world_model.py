@@ -10,12 +10,12 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.agents.wm_train import (
+from swingrl.rl.wm_train import (
     CollectConfig, RecordedEpisode, UpdateConfig, WorldModelTrainer, branch_rollout, chain_recurrent_states,
     collect_episodes, make_batch, relative_survival, tail_weights,
 )
 from swingrl.agents.world_model import (
-    WEIGHTS_FILE, NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
+    NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
     complete_with_proprio_torch, load_artifact, save_artifact,
 )
 from swingrl.eval.wm_eval import replay
@@ -202,31 +202,37 @@ def test_save_load_round_trip_gives_identical_predictions(tmp_path):
 def test_foreign_or_corrupt_artifacts_give_clear_errors(tmp_path):
     good = tmp_path / "wm"
     save_artifact(good, random_model(), {}, {})
-    weights = (good / WEIGHTS_FILE).read_bytes()
+    weights_file = good / "model.pt"
+    weights = weights_file.read_bytes()
 
     damaged = {"garbage": b"definitely not a torch file", "truncated": weights[: len(weights) // 2],
                "one flipped byte": weights[:-100] + bytes([weights[-100] ^ 0xFF]) + weights[-99:]}
     for content in damaged.values():
-        (good / WEIGHTS_FILE).write_bytes(content)
+        weights_file.write_bytes(content)
         with pytest.raises(ValueError, match="damaged or was replaced"):
             load_artifact(good)
-    torch.save(WorldModel(SMALL).state_dict(), good / WEIGHTS_FILE)  # a valid file, but not this artifact's
+    torch.save(WorldModel(SMALL).state_dict(), weights_file)  # a valid file, but not this artifact's
     with pytest.raises(ValueError, match="damaged or was replaced"):
         load_artifact(good)
-    (good / WEIGHTS_FILE).write_bytes(weights)
+    weights_file.write_bytes(weights)
     load_artifact(good)
 
-    config = json.loads((good / "config.json").read_text())
-    (good / "config.json").write_text(json.dumps({**config, "model": {**config["model"], "hidden_size": 8}}))
-    with pytest.raises(ValueError, match="does not fit"):
+    index = json.loads((good / "artifact.json").read_text())
+    config = index["config"]
+    (good / "artifact.json").write_text(json.dumps({**index, "config": {**config, "model": {**config["model"],
+                                                                                          "hidden_size": 8}}}))
+    with pytest.raises(ValueError, match="do not fit"):
         load_artifact(good)
-    (good / "config.json").write_text(json.dumps({**config, "format": "some-other-model"}))
-    with pytest.raises(ValueError, match="is not a swingrl-world-model"):
+    (good / "artifact.json").write_text(json.dumps({**index, "kind": "policy"}))
+    with pytest.raises(ValueError, match="not a 'world-model' one"):
         load_artifact(good)
-    (good / "config.json").write_text("{ not json")
+    (good / "artifact.json").write_text(json.dumps({**index, "format": "some-other-model"}))
+    with pytest.raises(ValueError, match="is not a swingrl-artifact"):
+        load_artifact(good)
+    (good / "artifact.json").write_text("{ not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_artifact(good)
-    (good / "config.json").write_text(json.dumps(config))
+    (good / "artifact.json").write_text(json.dumps(index))
     (good / "normalisation.json").write_text(json.dumps({"state_scale": [1.0, 2.0]}))
     with pytest.raises(ValueError, match="state_scale"):
         load_artifact(good)

@@ -24,3 +24,23 @@ class HoldLast:
 
     def record_command(self, action: np.ndarray) -> None:
         """Hold-last ignores the executed commands (it does not propagate the packet)."""
+
+
+class ConstantVelocity:
+    """The newest packet's payload moved at its captured velocity for τ control periods, then completed.
+
+    A reference for the world model (``swingrl eval-wm``): it uses the packet's own velocities, not the commands."""
+
+    def __init__(self, control_dt: float):
+        self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(control_dt)
+
+    def reset(self, obs: dict) -> None:
+        """Stateless: the estimate depends on the current observation only."""
+
+    def estimate(self, obs: dict) -> np.ndarray:
+        age = int(obs["observation_age"][0])
+        moved = np.linalg.matrix_power(self.transition, age) @ obs["packet"]
+        return spaces.complete_with_proprio(moved, obs["proprio"])
+
+    def record_command(self, action: np.ndarray) -> None:
+        """Constant-velocity extrapolation ignores the commands."""

@@ -12,15 +12,12 @@ knows where its end effector was, so only the payload is predicted.
 :class:`WorldModelEstimator` runs the recurrence exactly as the paper describes: the recurrent state follows
 capture time up to the newest received packet (lost frames bridged by the model's own predictions); from that
 anchor it rolls forward under the executed commands to the current step, and that rollout is discarded when
-the next packet arrives. Training lives in :mod:`swingrl.agents.wm_train`; the torch module serves training,
+the next packet arrives. Training lives in :mod:`swingrl.rl.wm_train`; the torch module serves training,
 and a NumPy copy of its weights serves the per-step estimate (a few tens of microseconds per step).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import pickle
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,15 +25,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from swingrl import spaces
+from swingrl import artifacts, spaces
+from swingrl.spaces import kinematic_matrix  # noqa: F401  (re-exported: the kinematic part of the increment)
 from swingrl.sim.config import DEFAULT_CONTROL_DT
 
-ARTIFACT_FORMAT = "swingrl-world-model"
-ARTIFACT_VERSION = 1
-WEIGHTS_FILE = "weights.pt"
-NORMALISATION_FILE = "normalisation.json"
-CONFIG_FILE = "config.json"
-METADATA_FILE = "metadata.json"
+ARTIFACT_KIND = "world-model"  # swingrl.artifacts kind
+WEIGHTS_NAME = "model"  # the one network of the artifact (file model.pt)
 
 PREDICTED = spaces.CAMERA  # the entries the model predicts; the rest come from proprioception
 PREDICTED_DIM = PREDICTED.stop - PREDICTED.start
@@ -71,22 +65,6 @@ class Normalisation:
             raise ValueError(f"normalisation steps_scale must be positive, got {self.steps_scale}")
 
 
-def kinematic_matrix(control_dt: float) -> np.ndarray:
-    """K (15×15) with K·s = the increment of constant-velocity motion over one period (positions only)."""
-    k = np.zeros((spaces.STATE_DIM, spaces.STATE_DIM))
-
-    def integrate(position: slice, velocity: slice) -> None:  # pairs entries up to the shorter slice
-        for p, v in zip(range(position.start, position.stop), range(velocity.start, velocity.stop)):
-            k[p, v] += control_dt
-
-    integrate(spaces.SWING_OFFSET, spaces.SWING_RATE)
-    integrate(spaces.HEIGHT_ERROR, spaces.PAYLOAD_VZ)
-    integrate(spaces.PAYLOAD_OFFSET, spaces.SWING_RATE)  # payload velocity = ṙ + v_ee
-    integrate(spaces.PAYLOAD_OFFSET, spaces.EE_VELOCITY)
-    integrate(spaces.EE_OFFSET, spaces.EE_VELOCITY)
-    return k
-
-
 def complete_with_proprio_torch(state: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
     """``spaces.complete_with_proprio`` on tensors, differentiable (the training twin of the NumPy one)."""
     out = state.clone()
@@ -113,7 +91,7 @@ class WorldModel(nn.Module):
         self.register_buffer("state_scale", torch.tensor(n.state_scale, dtype=torch.float32), persistent=False)
         self.register_buffer("command_scale", torch.tensor(n.command_scale, dtype=torch.float32), persistent=False)
         self.register_buffer("context_scale", torch.tensor(n.context_scale, dtype=torch.float32), persistent=False)
-        self.register_buffer("kinematics", torch.tensor(kinematic_matrix(config.control_dt), dtype=torch.float32),
+        self.register_buffer("kinematics", torch.tensor(spaces.kinematic_matrix(config.control_dt), dtype=torch.float32),
                              persistent=False)
         self.weights_version = 0  # bumped by every optimiser step so estimators know to refresh their copy
 
@@ -162,7 +140,7 @@ class NumpyWorldModel:
         self.command_scale = np.asarray(n.command_scale)
         self.context_scale = np.asarray(n.context_scale)
         self.steps_scale = n.steps_scale
-        self.transition = np.eye(spaces.STATE_DIM) + kinematic_matrix(model.config.control_dt)
+        self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(model.config.control_dt)
         self.weights_version = model.weights_version
 
     def initial_recurrent_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -268,64 +246,27 @@ class WorldModelEstimator:
 
 # ---------------------------------------------------------------------------------------------------- artifacts
 def save_artifact(directory: str | Path, model: WorldModel, training_config: dict, metadata: dict) -> Path:
-    """Write the artifact directory: weights, normalisation, config (model + training), metadata."""
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.save(model.state_dict(), out / WEIGHTS_FILE)
-    (out / NORMALISATION_FILE).write_text(json.dumps(asdict(model.normalisation), indent=2) + "\n")
-    config = {"format": ARTIFACT_FORMAT, "version": ARTIFACT_VERSION, "model": asdict(model.config),
-              "weights_sha256": _sha256(out / WEIGHTS_FILE), "training": training_config}
-    (out / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
-    (out / METADATA_FILE).write_text(json.dumps({"format": ARTIFACT_FORMAT, **metadata}, indent=2) + "\n")
-    return out
+    """Write a ``"world-model"`` artifact (``swingrl.artifacts``): the weights, the model and training config,
+    the normalisation and the metadata (provenance added)."""
+    config = {"model": asdict(model.config), "training": training_config}
+    return artifacts.save(directory, ARTIFACT_KIND, {WEIGHTS_NAME: model.state_dict()}, config, metadata,
+                          asdict(model.normalisation))
 
 
 def load_artifact(directory: str | Path) -> tuple[WorldModel, dict]:
-    """(model, config dict) from an artifact directory; anything foreign or damaged is a ValueError."""
-    path = Path(directory)
-    if not path.is_dir():
-        raise FileNotFoundError(f"world-model artifact {path} is not a directory")
-    config = _read_json(path / CONFIG_FILE)
-    if config.get("format") != ARTIFACT_FORMAT or config.get("version") != ARTIFACT_VERSION:
-        raise ValueError(f"{path / CONFIG_FILE} is not a {ARTIFACT_FORMAT} v{ARTIFACT_VERSION} config "
-                         f"(format={config.get('format')!r}, version={config.get('version')!r})")
+    """(model in eval mode, config dict with "model" and "training") from a world-model artifact directory;
+    anything foreign or damaged is a ValueError (a missing file: FileNotFoundError)."""
+    artifact = artifacts.load(directory, ARTIFACT_KIND)
     try:
-        model_config = WorldModelConfig(**config["model"])
+        model_config = WorldModelConfig(**artifact.config["model"])
         normalisation = Normalisation(**{k: tuple(v) if isinstance(v, list) else v
-                                         for k, v in _read_json(path / NORMALISATION_FILE).items()})
+                                         for k, v in (artifact.normalisation or {}).items()})
         model = WorldModel(model_config, normalisation)
     except (KeyError, TypeError) as err:
-        raise ValueError(f"{path}: config or normalisation has unexpected fields: {err}") from None
-    weights = path / WEIGHTS_FILE
-    if not weights.is_file():
-        raise FileNotFoundError(f"{weights} is missing")
-    if _sha256(weights) != config.get("weights_sha256"):  # also catches damage a torch.load would not notice
-        raise ValueError(f"{weights} does not match the SHA-256 recorded in {CONFIG_FILE}: the file is damaged "
-                         f"or was replaced")
+        raise ValueError(f"{directory}: config or normalisation has unexpected fields: {err}") from None
     try:
-        state_dict = torch.load(weights, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError) as err:
-        raise ValueError(f"{weights} is not a readable torch state dict ({type(err).__name__})") from None
-    try:
-        model.load_state_dict(state_dict)
-    except RuntimeError as err:  # e.g. config.json edited to another hidden size
-        raise ValueError(f"{weights} does not fit the world model configured in {CONFIG_FILE}: {err}") from None
+        model.load_state_dict(artifact.weights[WEIGHTS_NAME])
+    except (KeyError, RuntimeError) as err:  # e.g. the config edited to another hidden size
+        raise ValueError(f"the weights in {directory} do not fit the world model configured there: {err}") from None
     model.eval()
-    return model, config
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} is missing; a world-model artifact holds {WEIGHTS_FILE}, "
-                                f"{NORMALISATION_FILE}, {CONFIG_FILE} and {METADATA_FILE}")
-    try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path} is not valid JSON: {err}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path} must hold a JSON object")
-    return data
+    return model, artifact.config

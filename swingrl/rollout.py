@@ -1,0 +1,181 @@
+"""The one episode loop: ``play(env, agent, episode, seed) -> EpisodeLog``, and the views every consumer takes.
+
+Evaluation, world-model data collection, tests and (next) the RL trainer all step an agent through an episode
+the same way: reset the env to an episode key, reset the agent on the first observation, then ``act`` →
+``step`` until the episode terminates or is truncated. :func:`play` is that loop; what each consumer keeps is a
+view of the :class:`EpisodeLog` it returns:
+
+* :meth:`EpisodeLog.record` — the evaluation record (``swingrl.eval.metrics.EpisodeRecord``): the outcome
+  keys of the final ``info`` (``success_strict``, ``success_broad``, ``failure``), ``steps`` = T, and
+  ``swing_angle_sum`` / ``swing_energy_sum`` = ``math.fsum`` of ``info["swing_angle"]`` /
+  ``info["swing_energy"]`` over the post-step infos 1 … T (the reset info is not counted), exactly what
+  ``eval.evaluate.run_episode`` computes;
+* :meth:`EpisodeLog.trace` — the per-step swing angle and energy, reset state first (``EpisodeTrace``);
+* :meth:`EpisodeLog.recorded_episode` — the world model's training data (:class:`RecordedEpisode`): what the
+  estimator saw, the commands as the env executed them (clipped to its limits) and the privileged state.
+
+Cost: the log holds references to what the env and the agent return anyway (observations and infos are fresh
+dicts of fresh arrays every step, ``agent.last`` a fresh ``AgentStep``), so playing through :func:`play`
+adds a few list appends per step and no copies.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from swingrl import spaces
+
+
+class Policy(Protocol):
+    """What :func:`play` steps: an :class:`swingrl.agents.base.Agent` or anything with the same two methods.
+
+    An optional ``observe_privileged(info)`` is called with each step's ``info`` before ``act`` (scripted test
+    and demo policies that read the true state; no method of the benchmark has it)."""
+
+    def reset(self, obs: spaces.Observation) -> None: ...
+
+    def act(self, obs: spaces.Observation) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class RecordedEpisode:
+    """One rollout, steps 0 … T, as the world model trains on it: what the estimator saw, the commands executed
+    and the true state."""
+
+    packet: np.ndarray  # (T+1, 15) newest received packet at each step
+    capture_step: np.ndarray  # (T+1,) capture step of that packet
+    proprio: np.ndarray  # (T+1, 5)
+    context: np.ndarray  # (T+1, 4) ξ at each step
+    command: np.ndarray  # (T+1, 3) command issued at each step, clipped to the limits (zero at the last step)
+    true_state: np.ndarray  # (T+1, 15) privileged, for supervision and metrics only
+
+    @property
+    def length(self) -> int:
+        """T: the number of control steps taken."""
+        return len(self.packet) - 1
+
+    @property
+    def observation_age(self) -> np.ndarray:
+        return np.arange(self.length + 1) - self.capture_step
+
+    def measurements(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frames (T+1, 15), received (T+1,)): the packet of every capture step that arrived in the episode."""
+        frames = np.zeros_like(self.packet)
+        received = np.zeros(self.length + 1, dtype=bool)
+        frames[self.capture_step] = self.packet
+        received[self.capture_step] = True
+        return frames, received
+
+    def observation(self, step: int) -> spaces.Observation:
+        """The HoistEnv observation of ``step`` (for replaying estimators)."""
+        return {"proprio": self.proprio[step], "packet": self.packet[step],
+                "observation_age": np.array([float(step - self.capture_step[step])]),
+                "capture_step": np.array([float(self.capture_step[step])]), "context": self.context[step]}
+
+
+@dataclass
+class EpisodeLog:
+    """Everything one played episode produced. Index t of ``observations``/``infos`` is step t (0 = reset);
+    index t of ``actions``/``rewards``/``agent_steps`` is the control step from t to t + 1."""
+
+    level: str
+    episode: int
+    seed: int
+    control_dt: float
+    observations: list[spaces.Observation] = field(default_factory=list)  # T+1
+    infos: list[dict] = field(default_factory=list)  # T+1; the last one carries the outcome keys
+    actions: list[np.ndarray] = field(default_factory=list)  # T, as the agent returned them (before clipping)
+    agent_steps: list = field(default_factory=list)  # T, ``agent.last`` (AgentStep) or None for other policies
+    rewards: list[float] = field(default_factory=list)  # T
+    terminated: bool = False
+    truncated: bool = False
+
+    @property
+    def length(self) -> int:
+        """T: control steps taken."""
+        return len(self.rewards)
+
+    @property
+    def outcome(self) -> dict:
+        """``success_strict``, ``success_broad`` and ``failure`` of the final step."""
+        final = self.infos[-1]
+        return {k: final[k] for k in ("success_strict", "success_broad", "failure")}
+
+    def column(self, key: str) -> np.ndarray:
+        """``info[key]`` of steps 0 … T stacked (e.g. "state" → (T+1, 15), "swing_angle" → (T+1,))."""
+        return np.array([info[key] for info in self.infos])
+
+    def returns(self, discount: float = 1.0) -> float:
+        """Σ_t γ^t r_t."""
+        return float(sum(r * discount**t for t, r in enumerate(self.rewards)))
+
+    # ---------------------------------------------------------------------------------------------- views
+    def record(self, method: str):
+        """The evaluation record of this episode (see the module docstring for the mapping)."""
+        from swingrl.eval.metrics import EpisodeRecord
+
+        final = self.infos[-1]
+        return EpisodeRecord(
+            method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
+            success_strict=final["success_strict"], success_broad=final["success_broad"], failure=final["failure"],
+            steps=self.length, swing_angle_sum=math.fsum(i["swing_angle"] for i in self.infos[1:]),
+            swing_energy_sum=math.fsum(i["swing_energy"] for i in self.infos[1:]))
+
+    def trace(self, method: str):
+        """Per-step swing angle and energy, reset state first (``swingrl.eval.metrics.EpisodeTrace``)."""
+        from swingrl.eval.metrics import EpisodeTrace
+
+        return EpisodeTrace(method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
+                            dt=self.control_dt, swing_angle=tuple(i["swing_angle"] for i in self.infos),
+                            swing_energy=tuple(i["swing_energy"] for i in self.infos))
+
+    def recorded_episode(self) -> RecordedEpisode:
+        """World-model training data: the commands are those the env executed (``info["command"]``, clipped to
+        its limits), issued at steps 0 … T−1; the command of the final step is zero."""
+        obs = self.observations
+        commands = [info["command"] for info in self.infos[1:]] + [np.zeros(3)]
+        return RecordedEpisode(
+            packet=np.array([o["packet"] for o in obs]),
+            capture_step=np.array([int(o["capture_step"][0]) for o in obs]),
+            proprio=np.array([o["proprio"] for o in obs]), context=np.array([o["context"] for o in obs]),
+            command=np.array(commands), true_state=self.column("state"))
+
+
+def play(env, agent: Policy, episode: int | None = None, seed: int | None = None, *, scenario=None,
+         max_steps: int | None = None) -> EpisodeLog:
+    """Play one episode of ``env`` (a :class:`swingrl.sim.env.HoistEnv`) with ``agent`` to its end.
+
+    The episode is ``episode`` under benchmark seed ``seed`` (a pure function of level, episode and seed), or a
+    hand-made ``scenario`` (tests, studies). ``max_steps`` stops early (neither terminated nor truncated).
+    """
+    if scenario is not None:
+        if episode is not None:
+            raise ValueError("give an episode index or a scenario, not both")
+        obs, info = env.reset(options={"scenario": scenario})
+    elif episode is None:
+        raise ValueError("play() needs an episode index (or a scenario)")
+    else:
+        obs, info = env.reset(seed=seed, options={"episode": int(episode)})
+    log = EpisodeLog(level=env.level.name, episode=int(info["episode_index"]), seed=int(info["seed"]),
+                     control_dt=env.config.control_dt, observations=[obs], infos=[info])
+    agent.reset(obs)
+    observe = getattr(agent, "observe_privileged", None)
+    limit = math.inf if max_steps is None else max_steps
+    while log.length < limit:
+        if observe is not None:
+            observe(info)
+        action = agent.act(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        log.actions.append(action)
+        log.agent_steps.append(getattr(agent, "last", None))
+        log.observations.append(obs)
+        log.infos.append(info)
+        log.rewards.append(reward)
+        if terminated or truncated:
+            log.terminated, log.truncated = terminated, truncated
+            break
+    return log
