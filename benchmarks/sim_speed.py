@@ -40,7 +40,7 @@ def paired_run(level: str, steps: int, substeps: int) -> tuple[float, float]:
         obs, _ = env.reset(seed=0, options={"episode": episode})
         episode += 1
         core = env.core
-        model, start = core.models[0], (core._qpos[0].copy(), core._qvel[0].copy(), core._act[0].copy())
+        model, start = core.models[0], tuple(core.joint_state(0))
         replay, done = [], False
         while not done and n < steps:
             action = scripted_action(spaces.complete_with_proprio(obs["packet"], obs["proprio"]))
@@ -122,7 +122,8 @@ def main() -> None:
     args = parser.parse_args()
     substeps = EnvConfig().substeps
     opts = PhysicsOptions()
-    print(f"physics: {opts.integrator}, {opts.solver}, dt = {opts.timestep * 1e3:.1f} ms, {substeps} substeps per 0.1 s control step")
+    print(f"physics: {opts.integrator}, {opts.solver}, dt = {opts.timestep * 1e3:.1f} ms, {substeps} substeps per "
+          f"{EnvConfig().control_dt:g} s control step")
     print(f"\none core, best of {args.repeats} runs of {args.steps} control steps")
     print(f"{'level':6s} {'env steps/s':>12s} {'raw steps/s':>12s} {'env/raw':>8s}")
     medians = {}

@@ -199,7 +199,7 @@ def test_simulator_blow_up_ends_the_episode_cleanly():
     env = HoistEnv("L1")
     env.reset(seed=0, options={"episode": 2})
     env.step(np.zeros(3))
-    env.core._qvel[0, :] = 1e9  # a corrupted state, as after a solver failure
+    env.core.set_joint_state(0, qvel=np.full(env.core.joint_state(0).qvel.shape, 1e9))  # as after a solver failure
     _, reward, term, trunc, info = env.step(np.zeros(3))
     assert term and info["failure"] == "simulator_unstable"
     assert np.isfinite(reward) and np.isfinite(info["swing_energy"]) and np.all(np.isfinite(info["state"]))

@@ -7,18 +7,19 @@ advances all of them by a control period on a C++ thread pool, recording the pin
 substep. Per-episode randomness was drawn by the scenario at reset, so a step never touches a random
 generator.
 
-One control step (0.1 s) for simulation i:
+One control step (``EnvConfig.control_dt``, 0.1 s by default) for simulation i:
   1. the velocity command is clipped to the limits and queued (one period of actuation latency);
   2. the command leaving the queue is rate-limited (acceleration limits) and written to the servos;
   3. wind for this step is written to the model; physics advances ``substeps`` substeps;
-  4. the true 15-D task state, seating, premature contact and failure conditions are evaluated;
+  4. the true 15-D task state is measured and the task's rules (``swingrl.sim.task``: pin evidence, outcome,
+     reward) are applied to it;
   5. the camera channel captures frame t and delivers the newest received frame (its capture step c_t was
      drawn with the episode's channel at reset, eq. 1).
 
 Work on arrays that grow with N (actuation limits, the per-substep pin sensors, the camera frames) is NumPy
 over the N simulations. The task state and outcome of one simulation are a few dozen scalar formulas; at the
 N of an env (1) or a vector env (8–64) each NumPy call would cost more than its arithmetic, so ``_evaluate``
-runs them on plain floats, one simulation at a time. Plain floats also use the C library's trigonometry
+and the rules it calls run on plain floats, one simulation at a time. Plain floats also use the C library's trigonometry
 rather than NumPy's, whose kernels change with the CPU's SIMD level (AVX-512 arcsin differs in the last bit),
 so an episode is the same on every machine. ``benchmarks/sim_speed.py`` measures what the env adds to the physics.
 """
@@ -177,7 +178,8 @@ class HoistCore:
     def step(self, actions: np.ndarray, ids=None) -> None:
         """Advance the simulations ``ids`` (default: all) by one control step.
 
-        Results are in the per-simulation arrays (``state``, ``reward``, ``terminated``, ``failure``, …).
+        Results are in the per-simulation arrays (``state``, ``reward``, ``terminated``, ``failure``, …); the envs
+        read them through :meth:`info`, :meth:`outcome_info` and :meth:`observation`.
         """
         ids, sel = self._select(ids)
         everyone = isinstance(sel, slice)
