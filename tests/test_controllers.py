@@ -234,5 +234,81 @@ def test_registry_builds_the_classical_methods_and_rejects_unknown_names():
 
 
 def test_configs_are_frozen():
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        GATE.descent_speed = 0.1
+    """Every configuration is a frozen value: no field of any of them can be changed after construction, and
+    every nested configuration is frozen too (a mutable default would be shared by every instance)."""
+    from swingrl.agents.pid import PIDConfig
+    from swingrl.agents.prior import PriorConfig
+    from swingrl.agents.world_model import Normalisation, WorldModelConfig
+    from swingrl.levels import LEVELS, ChannelSpec
+    from swingrl.rl.wm_train import CollectConfig, TrainWMConfig, UpdateConfig
+    from swingrl.sim import config as sim_config
+    from swingrl.sim.model import Geometry, PhysicalParams
+
+    configs = [EnvConfig(), sim_config.ActuationLimits(), sim_config.OutcomeConfig(), sim_config.RewardConfig(),
+               sim_config.PhysicsOptions(), GATE, G, PriorConfig(), PIDConfig(), MPCConfig(), WorldModelConfig(),
+               Normalisation(), UpdateConfig(), CollectConfig(), TrainWMConfig(), Geometry(), PhysicalParams(),
+               ChannelSpec(), *LEVELS.values()]
+    seen = set()
+    while configs:
+        config = configs.pop()
+        if id(config) in seen:
+            continue
+        seen.add(id(config))
+        assert dataclasses.is_dataclass(config) and type(config).__dataclass_params__.frozen, type(config)
+        for f in dataclasses.fields(config):
+            with pytest.raises(dataclasses.FrozenInstanceError):
+                setattr(config, f.name, getattr(config, f.name))
+            value = getattr(config, f.name)
+            assert not isinstance(value, (list, dict, set, np.ndarray)), (type(config).__name__, f.name)
+            if dataclasses.is_dataclass(value):
+                configs.append(value)
+    assert len(seen) > 25
+
+
+# --- the env's configuration reaches every agent ----------------------------------------------------------
+FAST = EnvConfig(control_dt=0.06, episode_steps=500)  # 16.7 Hz (a multiple of the 4 ms physics step)
+
+
+@pytest.mark.parametrize("method", ["pid", "mpc", "prior"])
+def test_a_non_default_control_period_reaches_every_controller(method):
+    controller = make_agent(method, "L1", env_config=FAST).controller
+    assert controller.control_dt == FAST.control_dt
+    np.testing.assert_allclose(controller.G.max_step, FAST.limits.max_accel * FAST.control_dt)
+    assert controller.G.max_speed_xy == FAST.limits.max_speed_xy
+    if method == "mpc":
+        np.testing.assert_allclose(controller.A, mpc_model(FAST.control_dt)[0])
+    else:  # the prior's integrals and reference advance by the env's period
+        obs, _ = HoistEnv("L1", config=FAST).reset(seed=0, options={"episode": 0})
+        controller.reset(obs)
+        state = HoldLast().estimate(obs)
+        reference = controller.ee_reference.copy()
+        controller.commit(np.array([0.1, -0.2, 0.0]), state)
+        np.testing.assert_allclose(controller.ee_reference, reference + FAST.control_dt * np.array([0.1, -0.2]))
+        np.testing.assert_allclose(controller.integral, FAST.control_dt * -state[spaces.PAYLOAD_OFFSET])
+
+
+def mpc_model(dt):
+    from swingrl.agents.mpc import pendulum_axis_model
+
+    return pendulum_axis_model(MPCConfig().cable_length, dt)
+
+
+def test_a_non_default_control_period_reaches_the_world_model(tmp_path):
+    import torch
+
+    from swingrl.agents.world_model import WorldModel, WorldModelConfig, save_artifact
+
+    with pytest.raises(ValueError, match="control period of 0.1 s"):  # the shipped model is a 10 Hz model
+        make_agent("prior-wm", "L4", env_config=FAST)
+    torch.manual_seed(0)
+    save_artifact(tmp_path / "wm20", WorldModel(WorldModelConfig(hidden_size=8, control_dt=0.06)), {}, {})
+    agent = make_agent("prior-wm", "L4", tmp_path / "wm20", env_config=FAST)
+    assert agent.controller.control_dt == FAST.control_dt
+    net = agent.estimator._net
+    assert net.transition[spaces.SWING_OFFSET.start, spaces.SWING_RATE.start] == FAST.control_dt
+
+
+def test_controllers_seat_at_a_faster_control_rate():
+    level = get_level("L0").replace(name="L0-offset", start_offset=(0.08, 0.12))
+    for method in ("pid", "mpc", "prior"):
+        assert all(o["success_strict"] for o in run_episodes(method, level, [10_000], env_config=FAST)), method

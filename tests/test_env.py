@@ -128,6 +128,37 @@ def test_scenarios_respect_the_level_ranges():
             assert 0.8 <= s.physical.damping_scale <= 1.2 and 0.9 <= s.physical.link_mass_scale <= 1.1
 
 
+def test_episodes_of_a_level_draw_their_own_physics_start_and_channel():
+    """Paired across levels, but different from episode to episode: no draw may be shared by every episode."""
+    draws = {k: [] for k in ("length", "mass", "damping", "wind", "offset", "delay", "loss")}
+    for episode in range(40):
+        s = scenario_lib.sample("L4", episode)
+        for key, value in (("length", s.physical.cable_length), ("mass", s.physical.payload_mass),
+                           ("damping", s.physical.damping_scale), ("wind", s.wind.mean_speed),
+                           ("offset", s.start.ee_offset[0]), ("delay", s.channel.delay),
+                           ("loss", s.channel_draws.capture.tobytes())):
+            draws[key].append(value)
+    for key, values in draws.items():
+        assert len(set(values)) >= (3 if key == "delay" else 35), key
+    level = get_level("L4")
+    lengths = np.array(draws["length"])
+    assert lengths.std() > 0.2 * (level.cable_length[1] - level.cable_length[0])  # spread over the band
+
+
+def test_commands_execute_one_control_period_late():
+    """One period of actuation latency: the end-effector does not move during the step a command is given."""
+    env = HoistEnv("L1")
+    env.reset(options={"scenario": calm("L1")})
+    command = np.array([0.06, -0.04, 0.0])
+    _, _, _, _, info = env.step(command)
+    assert np.abs(info["state"][spaces.EE_VELOCITY]).max() < 1e-3  # the command is still in the queue
+    _, _, _, _, info = env.step(np.zeros(3))
+    np.testing.assert_allclose(info["state"][spaces.EE_VELOCITY][:2], command[:2], atol=3e-3)  # now executed
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.zeros(3))
+    assert np.abs(info["state"][spaces.EE_VELOCITY]).max() < 3e-3  # the zero commands follow, one period late
+
+
 def test_gusts_stay_within_their_bands():
     s = scenario_lib.sample("L4", 3, horizon=600)
     speed = np.linalg.norm(s.wind_xy, axis=1)

@@ -240,21 +240,33 @@ def test_foreign_or_corrupt_artifacts_give_clear_errors(tmp_path):
         load_artifact(tmp_path / "missing")
 
 
-def test_prior_wm_runs_from_the_shipped_checkpoint():
+def test_prior_wm_from_the_shipped_checkpoint_beats_hold_last_on_aged_packets():
+    """On L4 (delay and bursty loss) the shipped model's estimate of the payload position, whenever the newest
+    packet is old, is far closer to the truth than the packet itself (hold-last)."""
+    from swingrl.agents.estimators import HoldLast
     from swingrl.agents.methods import make_agent
-    from swingrl.agents.world_model import WorldModelEstimator
+    from swingrl.rollout import play
     from swingrl.sim.env import HoistEnv
 
-    agent = make_agent("prior-wm", "L4")  # no checkpoint given: checkpoints/wm_l4
-    assert isinstance(agent.estimator, WorldModelEstimator)
     env = HoistEnv("L4")
-    obs, _ = env.reset(seed=0, options={"episode": 0})
-    agent.reset(obs)
-    for _ in range(20):
-        obs, _, term, trunc, _ = env.step(agent.act(obs))
-        assert np.all(np.isfinite(agent.last.state_estimate))
-        if term or trunc:
-            break
+    for episode in (0, 1):
+        agent = make_agent("prior-wm", "L4", env_config=env.config)  # no checkpoint given: checkpoints/wm_l4
+        assert isinstance(agent.estimator, WorldModelEstimator)
+        log = play(env, agent, episode, seed=0, max_steps=40)
+        truth = log.column("state")[:-1]
+        aged = np.array([o["observation_age"][0] > 0 for o in log.observations[:-1]])
+        assert aged.sum() >= 20
+        world_model = np.array([step.state_estimate for step in log.agent_steps])
+        hold_last = np.array([HoldLast().estimate(o) for o in log.observations[:-1]])
+
+        def position_rmse(estimate):
+            error = (estimate - truth)[aged][:, spaces.PAYLOAD_OFFSET]
+            return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+        assert position_rmse(world_model) < 0.5 * position_rmse(hold_last)
+        assert position_rmse(world_model) < 0.006  # m
+        np.testing.assert_array_equal(world_model[~aged][:, spaces.PAYLOAD_OFFSET],
+                                      hold_last[~aged][:, spaces.PAYLOAD_OFFSET])  # a fresh packet passes
 
 
 def test_eval_checkpoints_option_is_checked_before_any_episode(tmp_path):
@@ -267,3 +279,56 @@ def test_eval_checkpoints_option_is_checked_before_any_episode(tmp_path):
         evaluate(EvalConfig(methods=("prior-wm",), levels=("L0",), episodes=1, out=tmp_path,
                             checkpoints={"prior-wm": tmp_path / "missing"}))
     assert not (tmp_path / "episodes.jsonl").exists()
+
+
+def test_the_age_input_changes_the_prediction_in_torch_and_numpy():
+    """The model reads the steps since the last measurement and the measured flag; both implementations agree."""
+    model = random_model(seed=7).double()
+    rng = np.random.default_rng(7)
+    state = rng.standard_normal(15) * spaces.STATE_SCALE
+    command, prev, context = rng.uniform(-0.1, 0.1, 3), rng.uniform(-0.1, 0.1, 3), np.array([0.5, 6.0, 2.0, -1.0])
+    proprio = rng.standard_normal(5) * spaces.STATE_SCALE[spaces.PROPRIO]
+    x = model.network_input(*(torch.tensor(np.stack([v, v])) for v in (state, command, prev, context)),
+                            torch.tensor([0, 3]))
+    np.testing.assert_allclose(x[:, -2].numpy(), [0.0, 3 / model.normalisation.steps_scale])  # steps input
+    np.testing.assert_array_equal(x[:, -1].numpy(), [1.0, 0.0])  # measured flag
+    net = NumpyWorldModel(model)
+    torch_out, numpy_out = [], []
+    for age in (0, 1, 4):
+        with torch.no_grad():
+            out, _, _ = model(*(torch.tensor(v)[None] for v in (state, command, prev, context)), torch.tensor([age]),
+                              torch.tensor(proprio)[None], model.initial_recurrent_state(1))
+        torch_out.append(out[0].numpy())
+        numpy_out.append(net.step(state, command, prev, context, age, proprio, net.initial_recurrent_state())[0])
+    np.testing.assert_allclose(numpy_out, torch_out, rtol=1e-5, atol=1e-9)
+    for a, b in ((0, 1), (1, 2)):  # 0 vs 1: flag and steps; 1 vs 4: steps alone
+        assert np.abs(torch_out[a] - torch_out[b])[spaces.CAMERA].max() > 1e-4
+        assert np.abs(numpy_out[a] - numpy_out[b])[spaces.CAMERA].max() > 1e-4
+
+
+def test_loss_matches_a_hand_computation_with_the_papers_weights():
+    """Eq. (3) with λ = 0.25 and eq. (4) with ρ = 0.15 (paper Sec. IV-B), recomputed by hand in NumPy."""
+    cfg = UpdateConfig(rollout_steps=4, anchors_per_episode=3)
+    assert (cfg.nll_weight, cfg.tail_floor) == (0.25, 0.15)
+    rng = np.random.default_rng(8)
+    batch = make_batch([synthetic_episode(rng, length=30)], rng, cfg.rollout_steps, cfg.anchors_per_episode)
+    model = random_model(seed=8)
+    survival = torch.tensor([1.0, 1.0, 0.6, 0.3, 0.1])
+    from swingrl.rl.wm_train import world_model_loss
+
+    with torch.no_grad():
+        loss, _, terms = world_model_loss(model, batch, cfg, survival)
+        prediction, log_sigma = branch_rollout(model, batch)
+    scale = spaces.STATE_SCALE[spaces.CAMERA]
+    error = ((prediction - batch.branch_target).numpy()[..., spaces.CAMERA] / scale).astype(np.float64)
+    log_sigma = log_sigma.numpy().astype(np.float64)
+    a = np.abs(error)
+    huber = np.where(a <= 1.0, 0.5 * a**2, a - 0.5).mean(-1)  # δ = 1
+    nll = (0.5 * (error / np.exp(log_sigma)) ** 2 + log_sigma).mean(-1)
+    h = np.arange(1, cfg.rollout_steps + 1)
+    weights = np.maximum(0.15, survival.numpy()[h]) * batch.branch_valid.numpy()
+    weights = weights / weights.sum()
+    expected = np.sum(weights * (huber + 0.25 * nll))
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    assert terms["huber"] == pytest.approx(np.sum(weights * huber), rel=1e-5)
+    assert terms["nll"] == pytest.approx(np.sum(weights * nll), rel=1e-5)
