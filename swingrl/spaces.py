@@ -33,10 +33,6 @@ PROPRIO_DIM = 5
 PROPRIO_EE_OFFSET = slice(0, 2)
 PROPRIO_EE_VELOCITY = slice(2, 5)
 
-STATE_NAMES = (
-    "r_x", "r_y", "r_dot_x", "r_dot_y", "dz", "z_dot_pl", "e_pl_x", "e_pl_y", "tilt", "yaw",
-    "e_ee_x", "e_ee_y", "v_ee_x", "v_ee_y", "v_ee_z",
-)
 STATE_SCALE = np.array(
     [0.05, 0.05, 0.20, 0.20, 0.20, 0.10, 0.12, 0.12, 0.05, 0.10, 0.12, 0.12, 0.30, 0.30, 0.15]
 )
@@ -49,7 +45,6 @@ OBS_CONTEXT = slice(21, 25)  # ξ = [L_eff, m, w_x, w_y] (row 8)
 OBS_DIM = 25
 
 CONTEXT_DIM = 4
-CONTEXT_NAMES = ("cable_length", "payload_mass", "wind_x", "wind_y")
 CONTEXT_SCALE = np.array([0.5, 6.0, 5.0, 5.0])
 ACTION_SCALE = ActuationLimits().max_speed  # m/s: the default end-effector velocity limits
 OBS_SCALE = np.concatenate([STATE_SCALE, ACTION_SCALE, ACTION_SCALE, CONTEXT_SCALE])
