@@ -89,3 +89,22 @@ def test_camera_noise_only_on_camera_entries():
     noise = scen.channel_draws.noise
     assert np.all(noise[:, 10:] == 0.0)
     assert np.std(noise[:, :10]) > 0.0
+
+
+def test_received_packets_carry_the_camera_noise_of_their_frame():
+    """packet = true state at its capture step + that frame's noise: std ≈ level noise × STATE_SCALE, camera only."""
+    from swingrl import spaces
+
+    level = with_channel(get_level("L3"), delay=1, loss_rate=0.0)
+    env = HoistEnv(level)
+    obs, info = env.reset(seed=0, options={"episode": 2})
+    states, errors = [info["state"]], []
+    for _ in range(60):
+        obs, _, term, trunc, info = env.step(np.array([0.02, 0.0, 0.0]))
+        states.append(info["state"])
+        errors.append((obs["packet"] - states[int(obs["capture_step"][0])]) / spaces.STATE_SCALE)
+        if term or trunc:
+            break
+    errors = np.array(errors)
+    np.testing.assert_array_equal(errors[:, spaces.PROPRIO], 0.0)
+    assert np.std(errors[:, spaces.CAMERA]) == pytest.approx(level.channel.noise, rel=0.25)

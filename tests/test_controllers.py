@@ -118,6 +118,23 @@ def test_prior_gate_is_pure_and_a_residual_cannot_bypass_it():
     np.testing.assert_array_equal(prior.prev_action, first)
 
 
+def test_prior_swing_mean_is_a_low_pass_of_the_swing_offset():
+    """r̄_ctrl follows a constant swing offset with the time constant swing_mean_time (first-order low-pass)."""
+    prior = AntiSwingPrior()
+    prior.reset({"proprio": np.zeros(5)})
+    state = task_state(payload=(0.02, -0.01))
+    for _ in range(30):
+        prior.commit(np.zeros(3), state)
+    alpha = prior.control_dt / prior.config.swing_mean_time
+    np.testing.assert_allclose(prior.swing_mean, np.array([0.02, -0.01]) * (1 - (1 - alpha) ** 30))
+    # the swing term uses the offset from that mean: a steady offset stops driving the target as r̄ catches up
+    early = AntiSwingPrior()
+    early.reset({"proprio": np.zeros(5)})
+    c = prior.config
+    np.testing.assert_allclose((prior.target(state, {}) - early.target(state, {}))[:2],
+                               -c.k_s * prior.swing_mean + c.k_i * prior.integral)
+
+
 # --- MPC ------------------------------------------------------------------------------------------------
 def one_step_optimum(config: MPCConfig, mpc: MPC, x0: np.ndarray, pending: float) -> tuple[float, float]:
     """Horizon 1, one axis: argmin (A x1 + B u)ᵀ Q (A x1 + B u) + w_u u² + w_Δ (u - u_-1)², x1 = A x0 + B u_-1.

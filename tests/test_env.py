@@ -305,3 +305,16 @@ def test_cli_rejects_an_unknown_level_in_one_line(capsys):
     assert main(["render", "--level", "L7", "--out", "x.mp4"]) == 2
     err = capsys.readouterr().err
     assert "unknown level 'L7'" in err and "Traceback" not in err
+
+
+def test_the_executed_command_is_rate_limited():
+    """The command leaving the latency queue changes by at most max_accel × control_dt per period."""
+    env = HoistEnv("L1")
+    env.reset(options={"scenario": calm("L1")})
+    limits, dt = env.config.limits, env.config.control_dt
+    speeds = []
+    for _ in range(5):
+        _, _, _, _, info = env.step(np.array([limits.max_speed_xy, 0.0, 0.0]))
+        speeds.append(info["state"][spaces.EE_VELOCITY][0])
+    expected = [0.0] + [min(k * limits.max_accel_xy * dt, limits.max_speed_xy) for k in range(1, 5)]
+    np.testing.assert_allclose(speeds, expected, atol=4e-3)
