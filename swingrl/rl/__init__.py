@@ -1,0 +1,1 @@
+"""Reinforcement learning for the SwingRL residual policy (paper Sec. III-D, IV-B)."""
