@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.agents.prior import GateConfig
+from swingrl.agents.prior import GateConfig, apply_gate
 from swingrl.rl import policy as P
 from swingrl.rl.policy import (CRITIC_AGE, CRITIC_DIM, CRITIC_FRESH, CRITIC_LATEST_OBS, CRITIC_PRIVILEGED,
                                CRITIC_TRUE_STATE, Critic, PolicyConfig, ResidualActor, critic_observation,
@@ -97,6 +97,24 @@ def test_vertical_bound_must_stay_below_descent_speed():
     # the reason: u_base,z + a_res,z stays inside (−2 v0, 0), where G clips to [−max_descent, 0]
     u_z = -v0 + np.array([-1, 1]) * PolicyConfig().residual_bound[2]
     assert (u_z < 0).all() and (u_z > -GateConfig().max_descent).all()
+
+
+def test_gate_keeps_the_descent_with_any_bounded_residual():
+    """a = G(u_base + a_res): with |a_res,z| < bound_z < v0 an enabled descent stays a descent; a held one stays held."""
+    gate, bound_z = GateConfig(), PolicyConfig().residual_bound[2]
+    u_base = np.array([0.0, 0.0, -gate.descent_speed])
+    free = np.zeros(spaces.STATE_DIM)
+    free[spaces.HEIGHT_ERROR] = gate.pin_top_height + 0.2  # far above the pins: descent factor 1
+    held = np.zeros(spaces.STATE_DIM)
+    held[spaces.HEIGHT_ERROR] = gate.pin_top_height + gate.hover_height  # at the hover height …
+    held[spaces.PAYLOAD_OFFSET] = [0.01, 0.0]  # … and misaligned: descent factor 0
+    prev = np.array([0.0, 0.0, -gate.descent_speed])
+    for a_z in np.linspace(-bound_z, bound_z, 7):
+        residual = np.array([0.1, -0.1, a_z])
+        assert apply_gate(gate, u_base + residual, free, prev)[2] < 0
+        assert apply_gate(gate, u_base + residual, held, np.zeros(3))[2] == 0
+    # a vertical residual at or above v0 could stall the descent where it is enabled
+    assert apply_gate(gate, u_base + np.array([0, 0, gate.descent_speed]), free, prev)[2] == 0
 
 
 def test_critic_group_layout_and_symmetric_zero_fill():
@@ -204,10 +222,10 @@ def test_update_is_deterministic_given_the_generator():
     base = make(0)
     buf = bandit_rollout(base.actor, base.critic, 8, 16, torch.Generator().manual_seed(5))
     results = []
-    for seed in (7, 7, 8):
+    for i, seed in enumerate((7, 7, 8)):
         ppo = make(99)  # different initial weights, then the same state loaded
         ppo.load_state_dict(copy.deepcopy(base.state_dict()))
-        torch.manual_seed(seed * 1000)  # the global RNG must not matter
+        torch.manual_seed(1000 + i)  # the global RNG must not matter
         stats = ppo.update(copy.deepcopy(buf), torch.Generator().manual_seed(seed))
         results.append((_params(ppo), stats))
     (p1, s1), (p2, s2), (p3, _) = results
