@@ -268,5 +268,11 @@ def test_export_round_trip():
     with torch.no_grad():
         actor.mean_head.bias.fill_(0.3)
     window = torch.randn(3, 4, spaces.OBS_DIM, generator=torch.Generator().manual_seed(1))
-    loaded = P.load_actor(P.export_actor(actor))
+    exported = P.export_actor(actor)
+    loaded = P.load_actor(exported)
     assert torch.equal(loaded.deterministic(window), actor.deterministic(window))
+    numpy_actor = P.NumpyActor(exported)
+    np.testing.assert_allclose(numpy_actor.deterministic(window.numpy()), actor.deterministic(window).numpy(),
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(numpy_actor.deterministic(window[1].numpy()), actor.deterministic(window)[1].numpy(),
+                               rtol=0, atol=1e-6)

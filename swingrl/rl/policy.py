@@ -258,3 +258,39 @@ def load_actor(exported: dict) -> ResidualActor:
     actor = ResidualActor(PolicyConfig.from_dict(exported["policy_config"]))
     actor.load_state_dict(exported["actor"])
     return actor.eval()
+
+
+class NumpyActor:
+    """The deployed residual bound · tanh(mean) in NumPy, from an exported actor (tens of µs per step).
+
+    Same input as :meth:`ResidualActor.deterministic` — a normalised window (B, W, 25) or (W, 25) — and the
+    same LSTM (PyTorch's gate order i, f, g, o, zero initial state) in float64. The sigmoid gates use
+    σ(x) = ½ (1 + tanh(x / 2)) with the ½ folded into their weights, so one tanh per step serves all four gates.
+    """
+
+    def __init__(self, exported: dict):
+        w = {k: v.detach().cpu().double().numpy() for k, v in exported["actor"].items()}
+        hidden = w["lstm.weight_hh_l0"].shape[1]
+        scale = np.full(4 * hidden, 0.5)
+        scale[2 * hidden:3 * hidden] = 1.0  # the cell candidate g is a plain tanh
+        self.w_ih = (w["lstm.weight_ih_l0"] * scale[:, None]).T.copy()
+        self.w_hh = (w["lstm.weight_hh_l0"] * scale[:, None]).T.copy()
+        self.b = (w["lstm.bias_ih_l0"] + w["lstm.bias_hh_l0"]) * scale
+        self.w_out, self.b_out = w["mean_head.weight"].T.copy(), w["mean_head.bias"]
+        self.bound = w["bound"]
+        self.hidden = hidden
+
+    def deterministic(self, window: np.ndarray) -> np.ndarray:
+        x = np.asarray(window, dtype=float)
+        single = x.ndim == 2
+        x = x[None] if single else x
+        h = np.zeros((x.shape[0], self.hidden))
+        c = np.zeros_like(h)
+        inputs = x @ self.w_ih + self.b  # (B, W, 4H): the input part of every step at once
+        n = self.hidden
+        for t in range(x.shape[1]):
+            y = np.tanh(inputs[:, t] + h @ self.w_hh)
+            c = 0.5 * ((1.0 + y[:, n:2 * n]) * c + (1.0 + y[:, :n]) * y[:, 2 * n:3 * n])
+            h = 0.5 * (1.0 + y[:, 3 * n:]) * np.tanh(c)
+        a_res = self.bound * np.tanh(h @ self.w_out + self.b_out)
+        return a_res[0] if single else a_res
