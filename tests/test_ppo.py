@@ -162,6 +162,18 @@ def test_gae_matches_a_hand_computation_with_termination_and_truncation():
     torch.testing.assert_close(adv, expected)
     torch.testing.assert_close(ret, expected + values)
 
+    buf = RolloutBuffer(num_steps=3, num_envs=2, window=1)  # the same through the buffer
+    for t in range(3):
+        buf.insert(torch.zeros(2, 1, spaces.OBS_DIM), torch.zeros(2, CRITIC_DIM), torch.zeros(2, 3), torch.zeros(2),
+                   values[t], rewards[t], terminated[t], truncated[t])
+    assert buf.full
+    with pytest.raises(RuntimeError):
+        buf.insert(*[torch.zeros(0)] * 8)
+    buf.set_next_values(last, final)
+    buf.compute_returns(g, lam)
+    torch.testing.assert_close(buf.advantages, expected)
+    torch.testing.assert_close(buf.returns, expected + values)
+
 
 def test_minibatches_cover_every_sample_once():
     buf = RolloutBuffer(num_steps=5, num_envs=3, window=2)
