@@ -1,0 +1,54 @@
+"""The residual policy at deployment: the LSTM actor over the latest W actor observations o_t (paper Sec. III-D).
+
+:class:`ObservationWindow` keeps the latest W normalised o_t of N simulations; a new episode fills its window
+with its first o_t, so the actor never reads across episodes. The trainer's batched agent and the deployed
+:class:`ResidualPolicy` (N = 1) share it, so training and evaluation feed the network identically. Deployment
+applies the squashed mean: a_res = bound · tanh(μ).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swingrl import spaces
+from swingrl.rl.policy import NumpyActor, ResidualActor, export_actor, normalise_actor
+
+
+class ObservationWindow:
+    """(N, W, 25) normalised actor observations, newest last."""
+
+    def __init__(self, num_sims: int, window: int):
+        self.data = np.zeros((num_sims, window, spaces.OBS_DIM), dtype=np.float32)
+        self.fresh = np.ones(num_sims, dtype=bool)
+
+    def restart(self, ids) -> None:
+        """The next push for these simulations starts a new episode."""
+        self.fresh[ids] = True
+
+    def push(self, actor_obs: np.ndarray) -> np.ndarray:
+        """Append o_t (N, 25) in SI units; returns the window (N, W, 25), normalised."""
+        o = normalise_actor(np.asarray(actor_obs, dtype=np.float64)).numpy()
+        self.data[:, :-1] = self.data[:, 1:]
+        self.data[:, -1] = o
+        if self.fresh.any():
+            self.data[self.fresh] = o[self.fresh][:, None, :]
+            self.fresh[:] = False
+        return self.data
+
+
+class ResidualPolicy:
+    """Residual protocol (agents.base): a_res from o_t with the trained actor's squashed mean.
+
+    The network runs as a NumPy copy of the actor (``rl.policy.NumpyActor``): a per-step batch of one is
+    dominated by torch's call overhead, and the copy keeps evaluation workers free of torch threads."""
+
+    def __init__(self, actor: ResidualActor):
+        self.network = NumpyActor(export_actor(actor))
+        self.window = ObservationWindow(1, actor.cfg.window)
+
+    def reset(self) -> None:
+        self.window.restart(0)
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        window = self.window.push(np.asarray(observation)[None])
+        return self.network.deterministic(window)[0]

@@ -1,0 +1,60 @@
+"""N agents over a :class:`~swingrl.sim.vector.HoistVectorEnv`, with one batched residual network for all of them.
+
+Each simulation keeps its own estimator and controller (an :class:`~swingrl.agents.base.Agent` built by the same
+factory); per control step the trainer calls ``prepare`` (every agent's ŝ_t, u_base, a_base and o_t, and the
+actor windows), runs the network once on the (N, W, 25) windows, and calls ``finish`` with the N residuals. The
+vector env's same-step autoreset returns the first observation of a new episode for a simulation that ended:
+``restart(ids, obs)`` resets those agents and their windows before the next ``prepare``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from swingrl.agents.base import Agent
+from swingrl.agents.residual import ObservationWindow
+
+
+def split_observations(obs: dict, ids) -> list[dict]:
+    """The per-simulation observation dicts of a batched (vector env) observation."""
+    return [{k: v[i] for k, v in obs.items()} for i in ids]
+
+
+class BatchedAgent:
+    def __init__(self, make_agent: Callable[[], Agent], num_sims: int, window: int):
+        self.agents = [make_agent() for _ in range(num_sims)]
+        if any(a.residual is not None for a in self.agents):
+            raise ValueError("a batched agent's residual comes from the trainer's network; build agents without one")
+        self.window = ObservationWindow(num_sims, window)
+        self.actor_obs = np.zeros((num_sims, self.window.data.shape[2]))
+        self.n = num_sims
+
+    def restart(self, ids, obs: dict) -> None:
+        """Reset the agents ``ids`` on the first observation of their new episodes (``obs`` is the full batch)."""
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        for i, o in zip(ids.tolist(), split_observations(obs, ids)):
+            self.agents[i].reset(o)
+        self.window.restart(ids)
+
+    def prepare(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(o_t (N, 25) SI, actor windows (N, W, 25) normalised) for the current step of every simulation."""
+        for i, o in enumerate(split_observations(obs, range(self.n))):
+            self.actor_obs[i] = self.agents[i].prepare(o).actor_observation
+        return self.actor_obs.copy(), self.window.push(self.actor_obs).copy()
+
+    def peek(self, obs: dict, ids) -> np.ndarray:
+        """o_t of ``obs`` for simulations ``ids`` without advancing anything (the final observation of an episode,
+        for the value that a truncated episode bootstraps from)."""
+        out = np.zeros((len(ids), self.actor_obs.shape[1]))
+        for k, (i, o) in enumerate(zip(ids, split_observations(obs, ids))):
+            out[k] = self.agents[i].prepare(o).actor_observation
+        return out
+
+    def finish(self, residuals: np.ndarray | None) -> np.ndarray:
+        """Execute a = G(u_base + a_res) in every simulation (a_base where ``residuals`` is None); (N, 3)."""
+        if residuals is None:
+            return np.stack([agent.finish(None) for agent in self.agents])
+        residuals = np.asarray(residuals, dtype=np.float64)
+        return np.stack([agent.finish(r) for agent, r in zip(self.agents, residuals)])

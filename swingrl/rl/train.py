@@ -1,0 +1,478 @@
+"""`swingrl train`: the residual PPO trainer with the performance-gated two-stage curriculum (paper Sec. III-D, IV-B).
+
+One iteration: N simulations of a :class:`~swingrl.sim.vector.HoistVectorEnv` play ``num_steps`` control steps
+each. Per step every simulation's agent (estimator + anti-swing prior) prepares ŝ_t, u_base, a_base and o_t; the
+LSTM actor reads the latest W o_t of all N at once and samples a squashed-Gaussian residual; a = G(u_base + a_res)
+is executed. Then PPO updates actor and critic (``rl.ppo``), and in stage 2 the world model takes gradient steps
+on the policy's own recent episodes with its own optimiser (no PPO gradient reaches it; the estimators pick up
+the new weights at their next episode). Finished episodes feed the curriculum's gate (``rl.curriculum``).
+
+Resume: every ``checkpoint_minutes`` (and at each stage end) the trainer writes ``OUT/checkpoint/``: the networks
+and optimisers (torch state dicts, loaded with ``weights_only=True``), and ``state.pkl`` with the curriculum, the
+random generators, the agents' estimator/controller state and, per simulation, the episode it is playing and the
+commands executed so far. ``--resume`` rebuilds each simulation by replaying those commands (an episode is a pure
+function of its key and its commands), so a resumed run takes exactly the updates an uninterrupted one would
+have taken from that checkpoint on. A run killed with -9 loses only the steps since its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pickle
+import shlex
+import shutil
+import sys
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from swingrl import spaces
+from swingrl.agents.base import Agent
+from swingrl.agents.estimators import HoldLast
+from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
+from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
+from swingrl.agents.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, git_commit, make_batch
+from swingrl.rl.batched_agent import BatchedAgent
+from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
+from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_observation, log_prob, sample, squash,
+                               validate_residual_bound)
+from swingrl.rl.ppo import PPO, PPOConfig
+from swingrl.rl.storage import RolloutBuffer
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.core import EnvConfig
+from swingrl.sim.vector import HoistVectorEnv
+
+CHECKPOINT_DIR = "checkpoint"
+POLICY_DIR = "policy"
+SHIPPED_WORLD_MODEL = Path(__file__).resolve().parents[2] / "checkpoints" / "wm_l4"
+
+
+@dataclass(frozen=True)
+class OnlineWorldModelConfig:
+    """Stage 2's online world-model training on the policy's own episodes."""
+
+    init: str = "shipped"  # "shipped" (checkpoints/wm_l4, trained offline on prior rollouts), "none", or a path
+    updates_per_iteration: int = 2  # world-model gradient steps after every PPO update
+    batch_episodes: int = 16
+    replay_episodes: int = 64  # the most recent finished episodes it samples from
+    update: UpdateConfig = field(default_factory=lambda: UpdateConfig(learning_rate=5e-4))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train a residual policy on top of the anti-swing prior (SwingRL, or the Residual-RL baseline)."""
+
+    method: Literal["swingrl", "residual-rl"] = "swingrl"
+    """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget)."""
+    out: Path = Path("runs/swingrl")
+    seed: int = 0
+    curriculum: bool = True
+    """--no-curriculum: stage 1 on its endpoint distribution (wind 0–8 m/s, full randomisation)."""
+    stage_steps: tuple[int, int] | None = None
+    """Environment steps of stage 1 and stage 2; default the paper's 1.2 M and 0.8 M."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    num_envs: int = 16
+    num_steps: int = 128  # control steps per simulation per iteration (batch = num_envs × num_steps)
+    threads: int = 2  # MuJoCo threads stepping the simulations
+    torch_threads: int = 1
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(value_clip=None))
+    """Value clipping is off: its ε is in return units, and the terminal rewards are several units large."""
+    gate: GateConfig = field(default_factory=GateConfig)
+    world_model: OnlineWorldModelConfig = field(default_factory=OnlineWorldModelConfig)
+    checkpoint_minutes: float = 3.0
+    resume: bool = False
+    """Continue the run in OUT from its last checkpoint."""
+    max_iterations: int | None = None  # stop after this many PPO updates (tests, benchmarks)
+    progress: bool = True
+
+
+class TrainingError(RuntimeError):
+    """Bad training input or state: a clear message, no traceback."""
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig):
+        validate_residual_bound(cfg.policy, PriorGateConfig().descent_speed)
+        if cfg.num_envs < 1 or cfg.num_steps < 1:
+            raise TrainingError(f"num_envs and num_steps must be >= 1, got {cfg.num_envs} and {cfg.num_steps}")
+        self.cfg = cfg
+        torch.set_num_threads(cfg.torch_threads)
+        stages = SCHEDULES["curriculum" if cfg.curriculum else "no-curriculum"]
+        if cfg.stage_steps is not None:
+            if len(cfg.stage_steps) != len(stages) or min(cfg.stage_steps) < 1:
+                raise TrainingError(f"--stage-steps needs {len(stages)} positive step counts, got {cfg.stage_steps}")
+            stages = tuple(s.__class__(**{**asdict(s), "steps": int(n)}) for s, n in zip(stages, cfg.stage_steps))
+        self.curriculum = Curriculum(stages, cfg.gate)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.actor = ResidualActor(cfg.policy, generator=self.generator)
+        self.critic = Critic(cfg.policy, generator=self.generator)
+        self.ppo = PPO(self.actor, self.critic, cfg.ppo)
+        self.world_model, self.wm_trainer = None, None
+        if cfg.method == "swingrl":
+            self.world_model = self._initial_world_model()
+            self.wm_trainer = WorldModelTrainer(self.world_model, cfg.world_model.update,
+                                                survival=np.ones(cfg.world_model.update.rollout_steps + 1))
+        self.wm_rng = np.random.default_rng([cfg.seed, 7])
+        self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window)
+        self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads)
+        self.total_steps, self.iteration, self.train_seconds = 0, 0, 0.0
+        self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
+        self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
+        self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
+        self._start_episodes(reset_env=True)
+
+    # ----------------------------------------------------------------------------------------------- set-up
+    def _initial_world_model(self) -> WorldModel:
+        init = self.cfg.world_model.init
+        if init == "none":
+            with torch.random.fork_rng():
+                torch.manual_seed(self.cfg.seed)
+                return WorldModel(WorldModelConfig())
+        path = SHIPPED_WORLD_MODEL if init == "shipped" else Path(init)
+        return load_artifact(path)[0]
+
+    def _uses_world_model(self) -> bool:
+        return self.world_model is not None and self.curriculum.stage.world_model
+
+    def _make_agent(self) -> Agent:
+        estimator = WorldModelEstimator(self.world_model) if self._uses_world_model() else HoldLast()
+        return Agent(estimator, AntiSwingPrior())
+
+    def _start_episodes(self, reset_env: bool) -> None:
+        """Fresh agents (the estimator follows the stage); with ``reset_env`` fresh episodes in every simulation."""
+        n = self.cfg.num_envs
+        self.agents = BatchedAgent(self._make_agent, n, self.cfg.policy.window)
+        if reset_env:
+            self.env.set_level(self.curriculum.level())
+            seed = int(self.wm_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
+            self.obs, _ = self.env.reset(seed=seed)
+            self.episode_levels = [self.env.level] * n
+            self.actions = [[] for _ in range(n)]
+        self.agents.restart(np.arange(n), self.obs)
+        self._prepared = None  # (o_t, windows) of the current step once prepared
+        self.episode_return = np.zeros(n)
+        self.recording = [self._new_recording() for _ in range(n)]
+        for i in range(n):
+            self._record_observation(i, self.obs, self.env.core.state[i])
+
+    def _new_recording(self) -> dict[str, list]:
+        return {k: [] for k in RecordedEpisode.__dataclass_fields__}
+
+    def _record_observation(self, i: int, obs: dict, true_state: np.ndarray) -> None:
+        if not self._uses_world_model():
+            return
+        rec = self.recording[i]
+        rec["packet"].append(obs["packet"][i].copy())
+        rec["capture_step"].append(int(obs["capture_step"][i, 0]))
+        rec["proprio"].append(obs["proprio"][i].copy())
+        rec["context"].append(obs["context"][i].copy())
+        rec["true_state"].append(np.array(true_state, dtype=float))
+
+    # ----------------------------------------------------------------------------------------------- rollout
+    def _policy_step(self, actor_obs: np.ndarray, windows: np.ndarray, true_state: np.ndarray, age: np.ndarray):
+        asymmetric = self.curriculum.stage.asymmetric_critic
+        with torch.no_grad():
+            window = torch.from_numpy(windows)
+            critic_obs = critic_observation(actor_obs, true_state, age, asymmetric)
+            mean, log_std = self.actor(window)
+            raw = sample(mean, log_std, self.generator)
+            return (window, critic_obs, raw, log_prob(raw, mean, log_std, self.actor.bound),
+                    self.critic(critic_obs), squash(raw, self.actor.bound).double().numpy())
+
+    def collect(self) -> None:
+        """Fill the rollout buffer with ``num_steps`` steps of every simulation."""
+        cfg, env, clock = self.cfg, self.env, time.perf_counter
+        self.buffer.clear()
+        final_values = torch.zeros(cfg.num_steps, cfg.num_envs)
+        limit = env.config.limits.max_speed
+        for t in range(cfg.num_steps + 1):
+            t0 = clock()
+            if self._prepared is None:
+                self._prepared = self.agents.prepare(self.obs)
+            actor_obs, windows = self._prepared
+            t1 = clock()
+            age = self.obs["observation_age"][:, 0]
+            window, critic_obs, raw, logp, value, residual = self._policy_step(actor_obs, windows,
+                                                                               env.core.state.copy(), age)
+            t2 = clock()
+            self.timings["agents"] += t1 - t0
+            self.timings["policy"] += t2 - t1
+            if t == cfg.num_steps:  # the value after the last step; the prepared step opens the next rollout
+                self.buffer.set_next_values(value, final_values)
+                return
+            actions = self.agents.finish(residual)
+            self._prepared = None
+            t3 = clock()
+            obs, reward, terminated, truncated, infos = env.step(actions)
+            t4 = clock()
+            ended = terminated | truncated
+            for i in range(cfg.num_envs):
+                self.actions[i].append(actions[i])
+                if self._uses_world_model():
+                    self.recording[i]["command"].append(np.clip(actions[i], -limit, limit))
+            self.episode_return += reward
+            if ended.any():
+                ids = np.flatnonzero(ended)
+                final_obs = infos["final_obs"]
+                trunc_ids = [i for i in ids if truncated[i]]
+                if trunc_ids:  # a timeout bootstraps from the value of its final observation
+                    final_actor = self.agents.peek(final_obs, trunc_ids)
+                    final_age = final_obs["observation_age"][trunc_ids, 0]
+                    with torch.no_grad():
+                        v = self.critic(critic_observation(final_actor, infos["state"][trunc_ids], final_age,
+                                                           self.curriculum.stage.asymmetric_critic))
+                    final_values[t, trunc_ids] = v
+                level_of_new_episodes = env.level  # the autoreset inside env.step used it
+                for i in ids:
+                    self._finish_episode(i, final_obs, infos, level_of_new_episodes)
+                self.agents.restart(ids, obs)
+            self.obs = obs
+            for i in range(cfg.num_envs):
+                self._record_observation(i, obs, env.core.state[i])
+            self.buffer.insert(window, critic_obs, raw, logp, value, torch.as_tensor(reward, dtype=torch.float32),
+                               torch.as_tensor(terminated), torch.as_tensor(truncated))
+            self.total_steps += cfg.num_envs
+            self.timings["agents"] += t3 - t2 + clock() - t4
+            self.timings["simulation"] += t4 - t3
+
+    def _finish_episode(self, i: int, final_obs: dict, infos: dict, level_of_new_episode) -> None:
+        strict = bool(infos["final_info"]["success_strict"][i])
+        self.recent.append((strict, float(self.episode_return[i]), len(self.actions[i])))
+        self.episode_return[i] = 0.0
+        if self._uses_world_model():
+            rec = self.recording[i]
+            self._record_observation(i, final_obs, infos["state"][i])
+            rec["command"].append(np.zeros(3))
+            self.replay.append(RecordedEpisode(**{k: np.asarray(v) for k, v in rec.items()}))
+            self.recording[i] = self._new_recording()
+        self.actions[i] = []
+        self.episode_levels[i] = level_of_new_episode
+        if self.curriculum.record_episode(strict, self.total_steps):
+            self.env.set_level(self.curriculum.level())  # for the episodes that start from now on
+
+    # ----------------------------------------------------------------------------------------------- updates
+    def update_world_model(self) -> dict[str, float]:
+        wm = self.cfg.world_model
+        if not self._uses_world_model() or len(self.replay) < wm.batch_episodes:
+            return {}
+        episodes = list(self.replay)
+        ages = np.concatenate([e.observation_age for e in episodes])
+        horizon = wm.update.rollout_steps
+        at_least = np.array([np.mean(ages >= h) for h in range(horizon + 1)])
+        survival = at_least / at_least[1] if at_least[1] > 0 else np.ones(horizon + 1)  # no stale frame yet
+        self.wm_trainer.survival = torch.as_tensor(survival, dtype=torch.float32)
+        stats = {}
+        for _ in range(wm.updates_per_iteration):
+            chosen = self.wm_rng.choice(len(episodes), size=wm.batch_episodes, replace=False)
+            batch = make_batch([episodes[k] for k in chosen], self.wm_rng, horizon, wm.update.anchors_per_episode)
+            stats = self.wm_trainer.update(batch)
+        return stats
+
+    def iterate(self) -> dict[str, float]:
+        """One rollout, one PPO update, the world model's updates, the curriculum's step count."""
+        started = time.perf_counter()
+        self.collect()
+        t0 = time.perf_counter()
+        stats = self.ppo.update(self.buffer, self.generator)
+        t1 = time.perf_counter()
+        stats.update({f"wm_{k}": v for k, v in self.update_world_model().items()})
+        t2 = time.perf_counter()
+        self.timings["ppo_update"] += t1 - t0
+        self.timings["world_model_update"] += t2 - t1
+        self.iteration += 1
+        self.train_seconds += t2 - started
+        if self.curriculum.add_steps(self.cfg.num_envs * self.cfg.num_steps, self.total_steps):
+            self._start_episodes(reset_env=True)  # a new stage: its estimator, critic group and episodes
+        return stats
+
+    # ----------------------------------------------------------------------------------------------- checkpoint
+    def save_checkpoint(self, directory: Path) -> None:
+        """Everything a resume needs, written to a temporary folder first and then swapped in."""
+        tmp = directory.with_name(directory.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        tensors = {"ppo": self.ppo.state_dict(), "generator": self.generator.get_state()}
+        if self.world_model is not None:
+            tensors.update(world_model=self.world_model.state_dict(),
+                           world_model_optimizer=self.wm_trainer.optimizer.state_dict())
+        torch.save(tensors, tmp / "trainer.pt")
+        models = [getattr(a.estimator, "model", None) for a in self.agents.agents]
+        for agent in self.agents.agents:  # the shared world model is in trainer.pt, not once per estimator
+            if isinstance(agent.estimator, WorldModelEstimator):
+                agent.estimator.model = None
+        state = {
+            "config": self.cfg, "total_steps": self.total_steps, "iteration": self.iteration,
+            "train_seconds": self.train_seconds, "wm_weights_version": getattr(self.world_model, "weights_version", 0),
+            "curriculum": self.curriculum.state_dict(), "wm_rng": self.wm_rng.bit_generator.state,
+            "env_rng": self.env._rng.bit_generator.state, "env_level": self.env.level,
+            "env_seed": self.env.benchmark_seed, "episodes": self.env.episodes.copy(),
+            "episode_levels": self.episode_levels, "actions": self.actions, "agents": self.agents.agents,
+            "window": self.agents.window.data.copy(), "window_fresh": self.agents.window.fresh.copy(),
+            "prepared": self._prepared,
+            "episode_return": self.episode_return, "recording": self.recording, "replay": list(self.replay),
+            "recent": list(self.recent), "timings": self.timings,
+        }
+        try:
+            with open(tmp / "state.pkl", "wb") as f:
+                pickle.dump(state, f)
+        finally:
+            for agent, model in zip(self.agents.agents, models):
+                if isinstance(agent.estimator, WorldModelEstimator):
+                    agent.estimator.model = model
+        old = directory.with_name(directory.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        if directory.exists():
+            directory.rename(old)
+        tmp.rename(directory)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def load_checkpoint(self, directory: Path) -> None:
+        """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
+        try:
+            tensors = torch.load(directory / "trainer.pt", map_location="cpu", weights_only=True)
+            with open(directory / "state.pkl", "rb") as f:
+                state = pickle.load(f)
+        except FileNotFoundError as err:
+            raise TrainingError(f"no checkpoint to resume in {directory} ({err.filename} is missing)") from None
+        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError) as err:
+            raise TrainingError(f"checkpoint {directory} is damaged ({type(err).__name__}: {err})") from None
+        saved = state["config"]
+        for name in ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps", "policy"):
+            if getattr(saved, name) != getattr(self.cfg, name):
+                raise TrainingError(f"--{name.replace('_', '-')} {getattr(self.cfg, name)!r} differs from the run "
+                                    f"being resumed ({getattr(saved, name)!r}); resume with the same settings")
+        self.ppo.load_state_dict(tensors["ppo"])
+        self.generator.set_state(tensors["generator"])
+        if self.world_model is not None:
+            self.world_model.load_state_dict(tensors["world_model"])
+            self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
+            self.world_model.weights_version = state["wm_weights_version"]
+        self.total_steps, self.iteration = state["total_steps"], state["iteration"]
+        self.train_seconds = state["train_seconds"]
+        self.curriculum.load_state_dict(state["curriculum"])
+        self.wm_rng.bit_generator.state = state["wm_rng"]
+        self._replay_episodes(state)
+        self.agents = BatchedAgent(self._make_agent, self.cfg.num_envs, self.cfg.policy.window)
+        self.agents.agents = state["agents"]
+        for agent in self.agents.agents:
+            if isinstance(agent.estimator, WorldModelEstimator):
+                agent.estimator.model = self.world_model
+        self.agents.window.data[:], self.agents.window.fresh[:] = state["window"], state["window_fresh"]
+        self._prepared = state["prepared"]
+        self.episode_return, self.recording = state["episode_return"], state["recording"]
+        self.replay = deque(state["replay"], maxlen=self.cfg.world_model.replay_episodes)
+        self.recent = deque(state["recent"], maxlen=100)
+        self.timings = state["timings"]
+
+    def _replay_episodes(self, state: dict) -> None:
+        """Rebuild every simulation mid-episode by replaying its episode's commands (episodes are deterministic)."""
+        env, core = self.env, self.env.core
+        env.benchmark_seed = state["env_seed"]
+        env._rng.bit_generator.state = state["env_rng"]
+        env.level = state["env_level"]
+        self.episode_levels, self.actions = state["episode_levels"], state["actions"]
+        for i, (level, episode) in enumerate(zip(self.episode_levels, state["episodes"])):
+            core.reset([i], [scenario_lib.sample(level, int(episode), env.benchmark_seed,
+                                                 horizon=env.config.episode_steps, control_dt=env.config.control_dt)])
+            for action in self.actions[i]:
+                core.step(np.asarray(action)[None], ids=[i])
+        env.episodes[:] = state["episodes"]
+        self.obs = core.observation()
+
+    # ----------------------------------------------------------------------------------------------- artifact
+    def save_policy(self, directory: Path, metadata: dict) -> Path:
+        from swingrl import artifacts
+
+        weights = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict()}
+        if self.world_model is not None:
+            weights["world_model"] = self.world_model.state_dict()
+        config = {"method": self.cfg.method, "policy": self.cfg.policy.to_dict(),
+                  "world_model": asdict(self.world_model.config) if self.world_model is not None else None,
+                  "training": json.loads(json.dumps(asdict(self.cfg), default=str))}
+        return artifacts.save(directory, "swingrl-policy", weights, config, metadata,
+                              normalisation={"observation_scale": list(spaces.OBS_SCALE)})
+
+    def rolling(self) -> dict[str, float]:
+        if not self.recent:
+            return {}
+        strict, returns, lengths = zip(*self.recent)
+        return {"success_strict": float(np.mean(strict)), "return": float(np.mean(returns)),
+                "length": float(np.mean(lengths))}
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) training into ``cfg.out``; returns the policy artifact directory."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    out = Path(cfg.out)
+    checkpoint = out / CHECKPOINT_DIR
+    if not cfg.resume and checkpoint.exists():
+        raise TrainingError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    trainer = Trainer(cfg)
+    if cfg.resume:
+        trainer.load_checkpoint(checkpoint)
+    out.mkdir(parents=True, exist_ok=True)
+    writer = SummaryWriter(str(out / "tensorboard"))
+    total = sum(s.steps for s in trainer.curriculum.stages)
+    last_checkpoint, started = time.time(), time.time()
+    seconds_before = trainer.train_seconds
+    progress = _progress(cfg.progress)
+    with progress:
+        bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
+        while not trainer.curriculum.finished:
+            if cfg.max_iterations is not None and trainer.iteration >= cfg.max_iterations:
+                break
+            stage_before = trainer.curriculum.stage_index
+            stats = trainer.iterate()
+            rolling = trainer.rolling()
+            for name, value in {**stats, **{f"rolling/{k}": v for k, v in rolling.items()},
+                                "curriculum/stage": trainer.curriculum.stage_index,
+                                "curriculum/position": trainer.curriculum.position}.items():
+                writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
+            rate = trainer.total_steps / max(trainer.train_seconds, 1e-9)
+            progress.update(bar, completed=trainer.total_steps, status=(
+                f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · {rate:.0f} steps/s · "
+                f"strict {rolling.get('success_strict', float('nan')):.2f}"))
+            if time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes or \
+                    trainer.curriculum.stage_index != stage_before:
+                trainer.save_checkpoint(checkpoint)
+                last_checkpoint = time.time()
+    trainer.save_checkpoint(checkpoint)
+    writer.close()
+    metadata = {
+        "command": shlex.join(["swingrl", *sys.argv[1:]]) if Path(sys.argv[0]).name == "swingrl" else None,
+        "git_commit": git_commit(), "seed": cfg.seed, "steps": trainer.total_steps,
+        "iterations": trainer.iteration, "wall_time_s": round(seconds_before + time.time() - started, 1),
+        "final_stage": trainer.curriculum.stage.name, "final_ramp_position": trainer.curriculum.position,
+        "finished": trainer.curriculum.finished, "gate_history": trainer.curriculum.history,
+        "rolling": trainer.rolling(), "timings_s": {k: round(v, 1) for k, v in trainer.timings.items()},
+    }
+    return trainer.save_policy(out / POLICY_DIR, metadata)
+
+
+def _progress(enabled: bool):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:,}/{task.total:,}"),
+                    TimeElapsedColumn(), TextColumn("{task.fields[status]}"), disable=not enabled)
+
+
+def main(cfg: TrainConfig) -> int:
+    try:
+        path = train(cfg)
+    except TrainingError as err:
+        print(f"swingrl train: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\nswingrl train: interrupted; rerun with --resume to continue from {cfg.out / CHECKPOINT_DIR}",
+              file=sys.stderr)
+        return 130
+    print(f"policy written to {path}")
+    return 0

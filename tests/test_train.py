@@ -1,0 +1,177 @@
+"""The residual PPO trainer: batched agent, curriculum, an end-to-end smoke run, exact resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from swingrl.agents.base import Agent
+from swingrl.agents.estimators import HoldLast
+from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGate, apply_gate
+from swingrl.agents.residual import ResidualPolicy
+from swingrl.rl.batched_agent import BatchedAgent
+from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, GateConfig, stage_level
+from swingrl.rl.policy import PolicyConfig, ResidualActor, validate_residual_bound
+from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, train
+from swingrl.sim.core import EnvConfig
+from swingrl.sim.env import HoistEnv
+from swingrl.sim.vector import HoistVectorEnv
+
+SHORT = EnvConfig(episode_steps=40)  # short episodes: timeouts (truncation) and many finished episodes
+
+
+def _tiny(tmp_path, **changes) -> TrainConfig:
+    base = TrainConfig(out=tmp_path / "run", num_envs=4, num_steps=24, stage_steps=(96, 192), env=SHORT,
+                       threads=1, progress=False,
+                       world_model=OnlineWorldModelConfig(batch_episodes=2, updates_per_iteration=1))
+    return dataclasses.replace(base, **changes)
+
+
+def test_batched_agent_without_residual_matches_sequential_agents_bit_for_bit():
+    n, steps = 3, 60
+    venv = HoistVectorEnv("L3", n, config=SHORT)
+    obs, _ = venv.reset(seed=5, options={"episodes": [10, 11, 12]})
+    batched = BatchedAgent(lambda: Agent(HoldLast(), AntiSwingPrior()), n, window=8)
+    batched.restart(np.arange(n), obs)
+    played, actions = [list() for _ in range(n)], []
+    for _ in range(steps):  # crosses the 40-step timeout: same-step autoreset
+        batched.prepare(obs)
+        a = batched.finish(None)
+        actions.append(a)
+        episodes = venv.episodes.copy()
+        obs, _, term, trunc, _ = venv.step(a)
+        for i in range(n):
+            played[i].append((episodes[i], a[i]))
+        if np.any(term | trunc):
+            batched.restart(np.flatnonzero(term | trunc), obs)
+    env = HoistEnv("L3", config=SHORT)
+    for i in range(n):  # replay each simulation's episodes with its own sequential agent
+        k = 0
+        while k < steps:
+            episode = played[i][k][0]
+            o, _ = env.reset(seed=5, options={"episode": int(episode)})
+            agent = Agent(HoldLast(), AntiSwingPrior())
+            agent.reset(o)
+            done = False
+            while not done and k < steps:
+                a = agent.act(o)
+                assert np.array_equal(a, played[i][k][1])
+                o, _, term, trunc, _ = env.step(a)
+                done, k = term or trunc, k + 1
+
+
+def test_batched_policy_equals_the_deployed_per_simulation_policy():
+    torch.manual_seed(0)
+    actor = ResidualActor(PolicyConfig())
+    with torch.no_grad():  # a non-trivial actor, not the near-zero initial one
+        actor.mean_head.weight.normal_(0, 0.5)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(12, 3, 25)) * 0.1
+    batched = BatchedAgent(lambda: Agent(HoldLast(), AntiSwingPrior()), 3, window=8)
+    singles = [ResidualPolicy(actor) for _ in range(3)]
+    for s in singles:
+        s.reset()
+    batched.window.restart([0, 1, 2])
+    for t in range(12):
+        windows = batched.window.push(obs[t])
+        together = actor.deterministic(torch.from_numpy(windows)).numpy()
+        one_by_one = np.stack([singles[i].act(obs[t, i]) for i in range(3)])
+        np.testing.assert_allclose(together, one_by_one, rtol=0, atol=1e-6)
+
+
+def test_the_vertical_residual_modulates_the_descent_but_never_reverses_it():
+    gate, cfg = PriorGate(), PolicyConfig()
+    validate_residual_bound(cfg, gate.descent_speed)
+    with pytest.raises(ValueError, match="could reverse the descent"):
+        validate_residual_bound(PolicyConfig(residual_bound=(0.1, 0.1, 0.05)), gate.descent_speed)
+    actor = ResidualActor(cfg)
+    with torch.no_grad():
+        actor.mean_head.bias.fill_(50.0)  # saturated residual: +bound on every axis
+    a_res = actor.deterministic(torch.zeros(1, cfg.window, 25))[0].double().numpy()
+    assert np.all(np.abs(a_res) <= np.array(cfg.residual_bound) + 1e-7) and a_res[2] > 0.0
+    state = np.zeros(15)
+    state[4] = 0.15  # far above the pins: the gate lets the full descent through
+    u_base = np.array([0.0, 0.0, -gate.descent_speed])
+    z = apply_gate(gate, u_base + a_res, state, prev_action=np.array([0.0, 0.0, -0.04]))[2]
+    assert -gate.descent_speed < z < 0.0  # slower, still down
+    state[4] = gate.pin_top_height + 0.5 * gate.hover_height  # hovering above the pins, unaligned
+    state[6] = 0.02
+    z = apply_gate(gate, u_base - a_res, state, prev_action=np.zeros(3))[2]
+    assert z == 0.0  # no residual bypasses the descent gate
+
+
+def test_stage_rows_give_the_schedule_table_at_their_ramp_ends():
+    start, end = stage_level(STAGE1, 0.0), stage_level(STAGE1, 1.0)
+    assert start.cable_length == (0.5, 0.5) and start.payload_mass == (6.15, 6.15)
+    assert start.wind_speed == (0.0, 0.5) and start.start_offset == (0.0, 0.010)
+    assert end.cable_length == (0.4, 0.6) and end.payload_mass == (5.5, 7.0) and end.wind_speed == (0.0, 10.0)
+    assert end.start_offset[1] == pytest.approx(0.12) and end.channel.loss_rate == (0.0, 0.0)
+    assert end.channel.delays == (0,)
+    s2a, s2b = stage_level(STAGE2, 0.0), stage_level(STAGE2, 1.0)
+    assert s2a.channel.delays == (0,) and s2a.channel.loss_rate == (0.0, 0.0) and s2a.wind_speed == (4.0, 8.0)
+    assert s2b.channel.delays == (0, 1, 2) and s2b.channel.loss_rate == (0.5, 0.5)
+    assert STAGE1.steps == 1_200_000 and STAGE2.steps == 800_000
+    assert not STAGE1.world_model and STAGE2.world_model and STAGE2.asymmetric_critic
+
+
+def test_the_gate_advances_only_on_enough_recent_successes_and_logs_each_advance():
+    cur = Curriculum((STAGE1, STAGE2), GateConfig(window=4, threshold=0.75, increments=4))
+    for ok in (True, True, False, True):  # 3/4 = 0.75 passes on the 4th episode
+        advanced = cur.record_episode(ok, total_steps=10)
+    assert advanced and cur.position == 0.25 and cur.history[-1]["event"] == "advance"
+    for ok in (True, False, False, True, True):  # the window restarts after an advance; 2/4 then 2/4 fail
+        assert not cur.record_episode(ok, total_steps=20)
+    assert cur.position == 0.25 and len(cur.history) == 1
+    assert cur.add_steps(STAGE1.steps, total_steps=30) and cur.stage is STAGE2 and cur.position == 0.0
+
+
+def test_a_smoke_run_switches_stage_trains_the_world_model_online_and_writes_a_policy(tmp_path):
+    cfg = _tiny(tmp_path)
+    trainer = Trainer(cfg)
+    version = trainer.world_model.weights_version
+    wm_losses, stages = [], set()
+    while not trainer.curriculum.finished:
+        stats = trainer.iterate()
+        stages.add(trainer.curriculum.stage.name)
+        if "wm_loss" in stats:
+            wm_losses.append(stats["wm_loss"])
+    assert stages == {"stage2"} or "stage2" in stages
+    assert trainer.total_steps == 96 + 192 and wm_losses and trainer.world_model.weights_version > version
+    assert trainer.curriculum.history[0]["event"] == "stage end"
+    assert np.all(np.isfinite(trainer.buffer.next_values.numpy()))
+    assert trainer.buffer.truncated.any()  # 40-step episodes time out inside a rollout
+
+
+def test_resume_from_a_checkpoint_gives_the_same_next_update(tmp_path):
+    straight = _tiny(tmp_path, out=tmp_path / "straight", max_iterations=4)
+    train(straight)
+    interrupted = _tiny(tmp_path, out=tmp_path / "interrupted", max_iterations=3)  # ends inside stage 2
+    train(interrupted)
+    resumed = dataclasses.replace(interrupted, max_iterations=4, resume=True)
+    train(resumed)
+    a = torch.load(straight.out / "checkpoint" / "trainer.pt", weights_only=True)
+    b = torch.load(interrupted.out / "checkpoint" / "trainer.pt", weights_only=True)
+    for part in ("actor", "critic"):
+        for name, value in a["ppo"][part].items():
+            assert torch.equal(value, b["ppo"][part][name]), f"{part}.{name} differs after resume"
+    for name, value in a["world_model"].items():
+        assert torch.equal(value, b["world_model"][name])
+
+
+def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
+    cfg = _tiny(tmp_path, max_iterations=1)
+    train(cfg)
+    with pytest.raises(TrainingError, match="already holds a run"):
+        train(cfg)
+    with pytest.raises(TrainingError, match="num-envs"):
+        train(dataclasses.replace(cfg, resume=True, num_envs=2))
+    (cfg.out / "checkpoint" / "state.pkl").write_bytes(b"garbage")
+    with pytest.raises(TrainingError, match="damaged"):
+        train(dataclasses.replace(cfg, resume=True))
+    shutil.rmtree(cfg.out / "checkpoint")
+    with pytest.raises(TrainingError, match="no checkpoint"):
+        train(dataclasses.replace(cfg, resume=True))
