@@ -52,3 +52,26 @@ class ResidualPolicy:
     def act(self, observation: np.ndarray) -> np.ndarray:
         window = self.window.push(np.asarray(observation)[None])
         return self.network.deterministic(window)[0]
+
+
+POLICY_ARTIFACT = "swingrl-policy"  # the artifact kind `swingrl train` writes (rl.train.Trainer.save_policy)
+
+
+def load_policy(directory):
+    """(actor, world model or None, artifact) from a policy artifact directory; damaged or foreign: ValueError."""
+    from swingrl import artifacts
+    from swingrl.agents.world_model import WorldModel, WorldModelConfig
+    from swingrl.rl.policy import PolicyConfig
+
+    art = artifacts.load(directory, POLICY_ARTIFACT)
+    try:
+        actor = ResidualActor(PolicyConfig.from_dict(art.config["policy"]))
+        actor.load_state_dict(art.weights["actor"])
+        world_model = None
+        if art.config.get("world_model") is not None:
+            world_model = WorldModel(WorldModelConfig(**art.config["world_model"]))
+            world_model.load_state_dict(art.weights["world_model"])
+            world_model.eval()
+    except (KeyError, TypeError, RuntimeError) as err:
+        raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
+    return actor.eval(), world_model, art
