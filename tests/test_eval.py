@@ -7,21 +7,26 @@ end-effector and lowers the payload (seats on L0 in ~2 s), ``hover`` does nothin
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import tyro
 
-from swingrl import cli
+from swingrl import cli, versions
+from swingrl.eval import evaluate as evaluate_module
 from swingrl.eval.episodes import paired_episodes
-from swingrl.eval.evaluate import EpisodeError, EvalConfig, evaluate, run_episode
+from swingrl.eval.evaluate import LOCK_FILE, EpisodeError, EvalConfig, RunLocked, evaluate, run_episode
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, load_records, load_traces, summarize,
                                   wilson_interval)
-from swingrl.eval.report import PlotConfig, plot_main
+from swingrl.eval.report import PlotConfig, energy_figure, plot_main
+from swingrl.levels import get_level, level_digest
 from swingrl.sim.env import HoistEnv
 
 
@@ -70,6 +75,12 @@ def _config(out, **changes) -> EvalConfig:
     return EvalConfig(**{**CFG.__dict__, "out": out, **changes})
 
 
+@pytest.fixture(autouse=True)
+def no_shipped_summary(monkeypatch, tmp_path_factory):
+    """Runs here compare versions with their own summaries only, not with the repository's shipped results."""
+    monkeypatch.setattr(evaluate_module, "SHIPPED_SUMMARY", tmp_path_factory.getbasetemp() / "no-shipped.json")
+
+
 # ---------------------------------------------------------------------------------------------- metrics
 def test_wilson_interval_known_values():
     z2 = 1.959963984540054**2
@@ -83,7 +94,8 @@ def test_wilson_interval_known_values():
 def test_swing_metrics_pool_every_step():
     """θ_s and E weight every control step equally: a long episode counts more than a short one."""
     def rec(ep, steps, angle_sum, ok):
-        return EpisodeRecord("m", "L1", ep, 0, ok, ok, None if ok else "timeout", steps, angle_sum, 2 * angle_sum)
+        return EpisodeRecord("m", "L1", ep, 0, ok, ok, None if ok else "timeout", steps, angle_sum, 2 * angle_sum,
+                             0.1 * steps if ok else None, "0123456789ab")
 
     s = summarize([rec(1, 300, 30.0, False), rec(0, 100, 1.0, True)])
     assert s.swing_angle == pytest.approx(31.0 / 400)
@@ -195,12 +207,16 @@ def test_cli_arguments():
 # ---------------------------------------------------------------------------------------------- reports
 def test_summary_json_schema(reference):
     out, summaries = reference
-    rows = json.loads((out / "summary.json").read_text())
+    document = json.loads((out / "summary.json").read_text())
+    assert set(document) == {"environment", "summaries", "comparisons"}
+    assert document["environment"] == versions.environment()
+    rows = document["summaries"]
     assert [(r["method"], r["level"]) for r in rows] == [(m, lv) for m in CFG.methods for lv in CFG.levels]
-    keys = {"method", "level", "episodes", "sr_strict", "sr_broad", "sr_strict_ci", "sr_broad_ci",
-            "swing_angle_deg", "swing_energy_mj"}
+    keys = {"method", "level", "level_digest", "episodes", "sr_strict", "sr_broad", "sr_strict_ci", "sr_broad_ci",
+            "swing_angle_deg", "swing_energy_mj", "time_to_seat_median_s", "time_to_seat_iqr_s"}
     for row, s in zip(rows, summaries):
         assert set(row) == keys and row["episodes"] == 3
+        assert row["level_digest"] == level_digest(get_level(row["level"]))
         for rate in ("sr_strict", "sr_broad"):
             lo, hi = row[f"{rate}_ci"]
             assert 0.0 <= lo <= row[rate] <= hi <= 1.0
@@ -213,7 +229,8 @@ def test_summary_md_is_a_table(reference):
     md = (out / "summary.md").read_text()
     assert "| Method | Metric | L0 Simplified | L1 Diverse system |" in md
     for row in ("| descent | SR_s / SR_b (%) | 100.0 / 100.0 |", "| hover | SR_s / SR_b (%) | 0.0 / 0.0 |",
-                "| θ_s (°) |", "| E (mJ) |", "95 % CI"):
+                "| θ_s (°) |", "| E (mJ) |", "95 % CI", "| t_seat (s), median [IQR] |",
+                "| L0 | descent vs hover | +100.0 |", "McNemar"):
         assert row in md
     assert "3 paired episodes per level (episodes 2–4, seed 0)" in md
 

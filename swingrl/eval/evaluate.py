@@ -6,6 +6,9 @@ renderings of those records, written at the end. Because every episode is a pure
 (method, level, seed, episode) and summaries are computed from records sorted by key, an interrupted run
 (Ctrl-C, kill -9) is resumed by rerunning the same command: records already on disk are kept (a line cut
 short by a kill is dropped), only the missing episodes run, and the summary equals an uninterrupted run's.
+A record also carries the digest of its level's fields: a record whose level was defined otherwise than the
+level now evaluated under its name (a changed ladder, another variant) is an error, never reused. One run at a
+time writes to a results directory (a lock on ``OUT/.lock``, released when the process ends, however it ends).
 
 Each pool worker (one per core) holds one HoistEnv per level and builds a fresh agent per episode, so an
 episode's result never depends on which episodes the same worker played before.
@@ -13,7 +16,9 @@ episode's result never depends on which episodes the same worker played before.
 
 from __future__ import annotations
 
+import fcntl
 import functools
+import itertools
 import json
 import math
 import multiprocessing
@@ -26,41 +31,60 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import Annotated, Callable, Iterator, TextIO
 
+import tyro
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from swingrl import versions
 from swingrl.agents.base import Agent
+from swingrl.agents.methods import make_agent, method_names
 from swingrl.eval.episodes import EpisodeSet, paired_episodes
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, EpisodeTrace, RecordKey, Summary,
-                                   load_records, load_traces, summarize)
-from swingrl.eval.report import markdown_table, write_summary_json, write_summary_md
-from swingrl.levels import Level
+                                   compare, load_records, load_traces, summarize)
+from swingrl.eval.report import write_summary_json, write_summary_md
+from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
 AgentFactory = Callable[[str, Level], Agent]  # (method name, level) -> a fresh agent; unknown name: ValueError
+LOCK_FILE = ".lock"  # in a results directory: held by the run writing to it
+SHIPPED_SUMMARY = Path(__file__).resolve().parents[2] / "docs" / "results" / "table2" / "summary.json"
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     """Which methods, levels and paired episodes to evaluate, and where the results go."""
 
-    methods: tuple[str, ...] = ("pid", "mpc", "prior")  # names in swingrl.agents.methods
-    levels: tuple[str, ...] = ("L0", "L1", "L2", "L3", "L4")
-    episodes: int = PAIRED_EPISODES  # N: episodes per level
-    first_episode: int = 0  # K: evaluate episodes K … K+N-1
-    seed: int = BENCHMARK_SEED  # benchmark seed of the episode set
-    out: Path = Path("results/eval")  # results directory; rerunning into the same one resumes
-    workers: int | None = None  # processes; default: all cores (os.cpu_count())
-    traces: bool = False  # also store per-step swing angle and energy (for `swingrl plot energy`)
+    methods: Annotated[tuple[str, ...], tyro.conf.arg(
+        help=f"Methods to evaluate, in table order; one of: {', '.join(method_names())}.")] = ("pid", "mpc", "prior")
+    levels: Annotated[tuple[str, ...], tyro.conf.arg(help=f"Levels to evaluate: {LEVEL_SPEC_HELP}")] = (
+        "L0", "L1", "L2", "L3", "L4")
+    episodes: int = PAIRED_EPISODES
+    """N: paired episodes per level (>= 1)."""
+    first_episode: int = 0
+    """K: evaluate episodes K … K+N-1 (>= 0)."""
+    seed: int = BENCHMARK_SEED
+    """Benchmark seed of the episode set (>= 0)."""
+    out: Path = Path("results/eval")
+    """Results directory; rerunning into the same one resumes."""
+    workers: int | None = None
+    """Processes (>= 1); default: all cores (os.cpu_count())."""
+    traces: bool = False
+    """Also store per-step swing angle and energy (for `swingrl plot energy`)."""
+    reference: str | None = None
+    """Compare every other method with this one (paired, per level); default: every pair of methods."""
     checkpoints: dict[str, Path] = field(default_factory=dict)
     """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
     Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
+
+
+class RunLocked(RuntimeError):
+    """Another process is writing to the results directory."""
 
 
 class EpisodeError(RuntimeError):
@@ -81,13 +105,11 @@ class EpisodeTask:
 
 
 def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
-    """The method registry (swingrl.agents.methods), imported only when no other factory is given."""
+    """The method registry (swingrl.agents.methods), with the checkpoints given per learned method."""
     return functools.partial(_registry_agent, dict(checkpoints or {}))
 
 
 def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> Agent:
-    from swingrl.agents.methods import make_agent
-
     return make_agent(method, level, checkpoints.get(method))
 
 
@@ -103,16 +125,20 @@ def run_episode(env: HoistEnv, agent: Agent, method: str, episode: int, seed: in
         angles.append(info["swing_angle"])
         energies.append(info["swing_energy"])
         done = terminated or truncated
-    level = env.level.name
+    level, digest, steps = env.level.name, level_digest(env.level), len(angles) - 1
     record = EpisodeRecord(
         method=method, level=level, episode=int(episode), seed=int(seed),
         success_strict=info["success_strict"], success_broad=info["success_broad"], failure=info["failure"],
-        steps=len(angles) - 1, swing_angle_sum=math.fsum(angles[1:]), swing_energy_sum=math.fsum(energies[1:]),
+        steps=steps, swing_angle_sum=math.fsum(angles[1:]), swing_energy_sum=math.fsum(energies[1:]),
+        # The episode ends the control step it seats; rounded to drop float noise such as 0.30000000000000004.
+        time_to_seat=round(steps * env.config.control_dt, 9) if info["success_broad"] else None,
+        level_digest=digest,
     )
     if not trace:
         return record, None
     return record, EpisodeTrace(method=method, level=level, episode=int(episode), seed=int(seed),
-                                dt=env.config.control_dt, swing_angle=tuple(angles), swing_energy=tuple(energies))
+                                dt=env.config.control_dt, swing_angle=tuple(angles), swing_energy=tuple(energies),
+                                level_digest=digest)
 
 
 # ---------------------------------------------------------------------------------------------- pool workers
@@ -199,6 +225,55 @@ def _episode_sets(cfg: EvalConfig) -> list[EpisodeSet]:
     return list(sets.values())
 
 
+def _check_numbers(cfg: EvalConfig) -> None:
+    """Bad counts and indices are the user's to fix: say so before any worker starts, not in its traceback."""
+    for flag, value, least in (("--episodes", cfg.episodes, 1), ("--first-episode", cfg.first_episode, 0),
+                               ("--seed", cfg.seed, 0), ("--workers", cfg.workers, 1)):
+        if value is not None and value < least:
+            raise ValueError(f"{flag} must be >= {least}, got {value}")
+
+
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Hold ``OUT/.lock`` (flock) for the run; the kernel releases it when the process ends, however it ends."""
+    with open(out / LOCK_FILE, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunLocked(f"another `swingrl eval` is writing to {out} (it holds {out / LOCK_FILE}); "
+                            "wait for it to end or choose another --out") from None
+        yield
+
+
+def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet]) -> dict:
+    """The records (or traces) in ``path``, by key. One of a level name now defined otherwise (a changed ladder,
+    another variant under the same name) is not an episode of the level evaluated now: refuse to mix the two."""
+    stored = load(path)
+    digests = {s.level.name: level_digest(s.level) for s in sets}
+    for item in stored.values():
+        if item.level in digests and item.level_digest != digests[item.level]:
+            raise ValueError(f"{path} holds episodes of {item.level} with level digest {item.level_digest}, but "
+                             f"{item.level} is now defined otherwise (digest {digests[item.level]}); evaluate "
+                             "into another --out, or remove that level's lines to rerun them")
+    return stored
+
+
+def warn_on_other_versions(out: Path) -> None:
+    """One line on stderr per summary (this run's earlier one, the shipped results) made with other versions of
+    the numeric packages: records may then differ in the last bits, and a resumed run would mix them."""
+    for path in dict.fromkeys(p.resolve() for p in (out / "summary.json", SHIPPED_SUMMARY) if p.exists()):
+        try:
+            recorded = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:  # rewritten at the end of this run anyway
+            continue
+        if not isinstance(recorded, dict) or not isinstance(recorded.get("environment"), dict):
+            continue  # written before summaries recorded versions
+        differences = versions.numeric_differences(recorded["environment"])
+        if differences:
+            changes = ", ".join(f"{k} {old} (installed {new})" for k, (old, new) in differences.items())
+            print(f"swingrl eval: warning: {path} was made with {changes}; records may differ", file=sys.stderr)
+
+
 def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Console | None = None) -> list[Summary]:
     """Run the missing episodes of ``cfg`` (all of them on a fresh ``out``), then write the summaries.
 
@@ -206,9 +281,10 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
     methods = tuple(dict.fromkeys(cfg.methods))
     if not methods:
         raise ValueError("no methods given (e.g. --methods pid mpc prior)")
+    if cfg.reference is not None and cfg.reference not in methods:
+        raise ValueError(f"--reference {cfg.reference} is not among the evaluated methods {', '.join(methods)}")
+    _check_numbers(cfg)
     sets = _episode_sets(cfg)
-    if cfg.workers is not None and cfg.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
     unused = sorted(set(cfg.checkpoints) - set(methods))
     if unused:
         raise ValueError(f"--checkpoints names methods that are not evaluated: {', '.join(unused)}")
@@ -219,8 +295,15 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    records = load_records(out / RECORDS_FILE)
-    traced = set(load_traces(out / TRACES_FILE)) if cfg.traces else set()
+    with _locked(out):
+        warn_on_other_versions(out)
+        return _evaluate_locked(cfg, methods, sets, out, factory, console)
+
+
+def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[EpisodeSet], out: Path,
+                     factory: AgentFactory, console: Console | None) -> list[Summary]:
+    records = _stored(out / RECORDS_FILE, load_records, sets)
+    traced = set(_stored(out / TRACES_FILE, load_traces, sets)) if cfg.traces else set()
     tasks, total = [], 0
     for method in methods:
         for episode_set in sets:
@@ -233,9 +316,15 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
     if tasks:
         _run(tasks, total, records, out, factory, cfg.workers or os.cpu_count() or 1, console or Console(stderr=True))
 
-    summaries = [summarize(records[(m, s.level.name, s.seed, e)] for e in s.indices) for m in methods for s in sets]
-    write_summary_json(summaries, out / "summary.json")
-    write_summary_md(summaries, out / "summary.md", caption=_caption(sets[0]))
+    def played(method: str, s: EpisodeSet) -> list[EpisodeRecord]:
+        return [records[(method, s.level.name, s.seed, e)] for e in s.indices]
+
+    summaries = [summarize(played(m, s)) for m in methods for s in sets]
+    pairs = ([(m, cfg.reference) for m in methods if m != cfg.reference] if cfg.reference
+             else list(itertools.combinations(methods, 2)))
+    comparisons = [compare(played(a, s), played(b, s)) for s in sets for a, b in pairs]
+    write_summary_json(summaries, comparisons, versions.environment(), out / "summary.json")
+    write_summary_md(summaries, comparisons, out / "summary.md", caption=_caption(sets[0]))
     return summaries
 
 
@@ -296,19 +385,23 @@ def _episodes_playing(playing_dir: Path) -> list[str]:
 def _caption(episode_set: EpisodeSet) -> str:
     last = episode_set.first + episode_set.count - 1
     return (f"{episode_set.count} paired episodes per level (episodes {episode_set.first}–{last}, "
-            f"seed {episode_set.seed}); θ_s and E averaged over every control step, failures included.")
+            f"seed {episode_set.seed}); θ_s and E averaged over every control step, failures included; "
+            "t_seat: time from the start to seating, median and interquartile range over strict successes.")
 
 
 def main(cfg: EvalConfig) -> int:
     try:
-        summaries = evaluate(cfg)
+        evaluate(cfg)
     except EpisodeError as err:
         print(f"swingrl eval: error: {err}\nrecords finished so far are kept in {cfg.out}", file=sys.stderr)
         return 1
+    except RunLocked as err:
+        print(f"swingrl eval: error: {err}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\nswingrl eval: interrupted; records so far are kept in {cfg.out}. "
               "Rerun the same command to resume.", file=sys.stderr)
         return 130
-    print(markdown_table(summaries))
+    print((Path(cfg.out) / "summary.md").read_text(encoding="utf-8"), end="")
     print(f"\nwrote {cfg.out / RECORDS_FILE}, summary.json, summary.md")
     return 0

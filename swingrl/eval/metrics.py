@@ -3,19 +3,23 @@
 θ_s and E are averaged over every control step of every episode, failures included, so that aborting early on a
 hard case cannot improve them. A record therefore keeps the per-episode *sums* and the step count; the level's
 θ_s is Σ sums / Σ steps over its episodes, not the mean of per-episode means (which would weight a 20-step
-failure like a 300-step timeout). Success rates carry 95 % Wilson score intervals. Everything is SI (rad, J);
+failure like a 300-step timeout). Success rates carry 95 % Wilson score intervals. Time to seat is summarised
+by its median and quartiles over strict successes. The episodes are paired (every method plays the same
+scenarios), so two methods are compared on the same episodes (:func:`compare`). Everything is SI (rad, J, s);
 reports convert. Records and traces are stored as JSON Lines; the readers here are what every consumer uses.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable
 
-Z95 = 1.959963984540054  # two-sided 95 % standard-normal quantile
+import numpy as np
+from scipy.stats import binomtest
 
 RecordKey = tuple[str, str, int, int]  # (method, level, seed, episode)
 RECORDS_FILE = "episodes.jsonl"  # in a results directory: one EpisodeRecord per line
@@ -36,6 +40,8 @@ class EpisodeRecord:
     steps: int
     swing_angle_sum: float  # rad, Σ_t θ_s(t)
     swing_energy_sum: float  # J, Σ_t E(t)
+    time_to_seat: float | None  # s from the start to broad seating (the episode ends there); None if it never seats
+    level_digest: str  # swingrl.levels.level_digest of the level played: resume never mixes two variants
 
     @property
     def key(self) -> RecordKey:
@@ -55,8 +61,7 @@ class EpisodeRecord:
     @classmethod
     def from_json(cls, obj: dict) -> "EpisodeRecord":
         """Inverse of :meth:`to_json`; the stored means are derived values and are recomputed, not trusted."""
-        fields = {k: v for k, v in obj.items() if k not in ("swing_angle_mean", "swing_energy_mean")}
-        return cls(**fields)
+        return cls(**_checked_fields(cls, obj, derived=("swing_angle_mean", "swing_energy_mean")))
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,7 @@ class EpisodeTrace:
     dt: float  # s, control period
     swing_angle: tuple[float, ...]  # rad
     swing_energy: tuple[float, ...]  # J
+    level_digest: str
 
     @property
     def key(self) -> RecordKey:
@@ -85,7 +91,39 @@ class EpisodeTrace:
 
     @classmethod
     def from_json(cls, obj: dict) -> "EpisodeTrace":
-        return cls(**dict(obj, swing_angle=tuple(obj["swing_angle"]), swing_energy=tuple(obj["swing_energy"])))
+        fields = _checked_fields(cls, obj)
+        return cls(**dict(fields, swing_angle=tuple(fields["swing_angle"]), swing_energy=tuple(fields["swing_energy"])))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+_FIELD_CHECKS = {  # annotation (as written above) -> whether a JSON value fits it
+    "str": lambda v: isinstance(v, str),
+    "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    "bool": lambda v: isinstance(v, bool),
+    "float": _is_number,
+    "str | None": lambda v: v is None or isinstance(v, str),
+    "float | None": lambda v: v is None or _is_number(v),
+    "tuple[float, ...]": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
+}
+
+
+def _checked_fields(cls, obj, derived: tuple[str, ...] = ()) -> dict:
+    """The dataclass fields of ``obj``; a JSON line with a missing, unknown or mistyped field is not a ``cls``."""
+    if not isinstance(obj, dict):
+        raise ValueError(f"a JSON {type(obj).__name__}, not an object")
+    fields = {f.name: f.type for f in dataclasses.fields(cls)}
+    missing = [name for name in fields if name not in obj]
+    unknown = [name for name in obj if name not in fields and name not in derived]
+    if missing or unknown:
+        raise ValueError("; ".join(([f"missing {', '.join(missing)}"] if missing else [])
+                                   + ([f"unknown {', '.join(unknown)}"] if unknown else [])))
+    mistyped = [name for name, kind in fields.items() if not _FIELD_CHECKS[kind](obj[name])]
+    if mistyped:
+        raise ValueError("mistyped " + ", ".join(f"{name}={obj[name]!r} (not {fields[name]})" for name in mistyped))
+    return {name: obj[name] for name in fields}
 
 
 @dataclass(frozen=True)
@@ -94,6 +132,7 @@ class Summary:
 
     method: str
     level: str
+    level_digest: str
     episodes: int
     sr_strict: float  # fraction
     sr_broad: float
@@ -101,21 +140,19 @@ class Summary:
     sr_broad_ci: tuple[float, float]
     swing_angle: float  # rad, mean over every control step of every episode
     swing_energy: float  # J, likewise
+    time_to_seat: float | None  # s, median over the strict successes (None without any)
+    time_to_seat_iqr: tuple[float, float] | None  # s, (25th, 75th) percentile over the strict successes
 
 
-def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion; unlike the normal approximation it stays inside [0, 1]
-    and is informative at 0/n and n/n, which is where benchmark success rates often sit."""
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval for a binomial proportion; unlike the normal approximation it stays inside
+    [0, 1] and is informative at 0/n and n/n, which is where benchmark success rates often sit."""
     if n < 1:
         raise ValueError(f"a success rate needs at least one episode, got n={n}")
     if not 0 <= successes <= n:
         raise ValueError(f"successes must lie in [0, {n}], got {successes}")
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z / denom * math.sqrt(p * (1.0 - p) / n + z2 / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    ci = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def summarize(records: Iterable[EpisodeRecord]) -> Summary:
@@ -128,41 +165,102 @@ def summarize(records: Iterable[EpisodeRecord]) -> Summary:
     if len(groups) != 1:
         raise ValueError(f"summarize() takes records of one (method, level), got {sorted(groups)}")
     (method, level), = groups
+    digests = {r.level_digest for r in records}
+    if len(digests) != 1:
+        raise ValueError(f"records of {level} come from {len(digests)} different level definitions {sorted(digests)}")
     n = len(records)
     strict = sum(r.success_strict for r in records)
     broad = sum(r.success_broad for r in records)
     steps = sum(r.steps for r in records)
+    seat_times = [r.time_to_seat for r in records if r.success_strict]
+    quartiles = [float(q) for q in np.percentile(seat_times, (25, 50, 75))] if seat_times else None
     return Summary(
-        method=method, level=level, episodes=n,
+        method=method, level=level, level_digest=records[0].level_digest, episodes=n,
         sr_strict=strict / n, sr_broad=broad / n,
         sr_strict_ci=wilson_interval(strict, n), sr_broad_ci=wilson_interval(broad, n),
         swing_angle=math.fsum(r.swing_angle_sum for r in records) / steps,
         swing_energy=math.fsum(r.swing_energy_sum for r in records) / steps,
+        time_to_seat=quartiles and quartiles[1], time_to_seat_iqr=quartiles and (quartiles[0], quartiles[2]),
+    )
+
+
+# ---------------------------------------------------------------------------------------------- paired comparison
+@dataclass(frozen=True)
+class Comparison:
+    """Method ``a`` against method ``b`` on the same episodes of one level, by strict success."""
+
+    level: str
+    method_a: str
+    method_b: str
+    episodes: int
+    sr_strict_diff: float  # SR_s(a) − SR_s(b), fraction
+    sr_strict_diff_ci: tuple[float, float]  # 95 %, Newcombe's paired square-and-add interval
+    a_only: int  # discordant pairs: episodes only a seats strictly
+    b_only: int  # … only b seats strictly
+    mcnemar_p: float  # exact (binomial) McNemar test on the discordant pairs, two-sided
+
+
+def paired_difference_interval(both: int, a_only: int, b_only: int, neither: int) -> tuple[float, float]:
+    """95 % interval for p_a − p_b from paired outcomes: Newcombe's (1998) method 10, square-and-add of the two
+    Wilson intervals with the continuity-corrected phi correlation of the pairs.
+
+    Chosen over a Wald interval on the paired differences, which collapses to a point when no pair is discordant
+    (at 100 % vs 100 %) and overshoots [-1, 1] near the bounds, where benchmark success rates sit."""
+    n = both + a_only + b_only + neither
+    p_a, p_b = (both + a_only) / n, (both + b_only) / n
+    lo_a, hi_a = wilson_interval(both + a_only, n)
+    lo_b, hi_b = wilson_interval(both + b_only, n)
+    margins = (both + a_only) * (b_only + neither) * (both + b_only) * (a_only + neither)
+    cross = both * neither - a_only * b_only
+    corrected = cross - n / 2 if cross > n / 2 else (cross if cross < 0 else 0.0)
+    phi = corrected / math.sqrt(margins) if margins else 0.0
+    delta = p_a - p_b
+    lower = delta - math.sqrt(max(0.0, (p_a - lo_a) ** 2 - 2 * phi * (p_a - lo_a) * (hi_b - p_b) + (hi_b - p_b) ** 2))
+    upper = delta + math.sqrt(max(0.0, (p_b - lo_b) ** 2 - 2 * phi * (p_b - lo_b) * (hi_a - p_a) + (hi_a - p_a) ** 2))
+    return max(-1.0, lower), min(1.0, upper)
+
+
+def compare(records_a: Iterable[EpisodeRecord], records_b: Iterable[EpisodeRecord]) -> Comparison:
+    """Two methods' records of one level, paired by (seed, episode); both must cover the same episodes."""
+    by_a = {(r.seed, r.episode): r for r in records_a}
+    by_b = {(r.seed, r.episode): r for r in records_b}
+    if not by_a or set(by_a) != set(by_b):
+        raise ValueError("a paired comparison needs both methods' records of the same, non-empty set of episodes")
+    (method_a, level), = {(r.method, r.level) for r in by_a.values()}
+    (method_b, level_b), = {(r.method, r.level) for r in by_b.values()}
+    if level_b != level:
+        raise ValueError(f"cannot pair records of {level} with records of {level_b}")
+    pairs = [(by_a[k].success_strict, by_b[k].success_strict) for k in by_a]
+    both = sum(a and b for a, b in pairs)
+    a_only = sum(a and not b for a, b in pairs)
+    b_only = sum(b and not a for a, b in pairs)
+    discordant = a_only + b_only
+    return Comparison(
+        level=level, method_a=method_a, method_b=method_b, episodes=len(pairs),
+        sr_strict_diff=(a_only - b_only) / len(pairs),
+        sr_strict_diff_ci=paired_difference_interval(both, a_only, b_only, len(pairs) - both - discordant),
+        a_only=a_only, b_only=b_only,
+        mcnemar_p=float(binomtest(a_only, discordant).pvalue) if discordant else 1.0,
     )
 
 
 # ---------------------------------------------------------------------------------------------- reading back
-def read_jsonl(path: Path) -> list[dict]:
-    """The complete lines of a JSON Lines file (none if it does not exist). A last line without its newline was
-    cut short by a kill and is not a record; a corrupt line anywhere else is an error."""
+def _load_keyed(path: Path, kind):
+    """Objects of ``kind`` by key from a JSON Lines file (none if it does not exist). A last line without its
+    newline was cut short by a kill and is not a record; a line anywhere else that is not valid JSON, or is JSON
+    but not a ``kind`` (a missing, unknown or mistyped field), is an error naming the line. A duplicate key keeps
+    its first object (episodes are deterministic, so duplicates agree)."""
     if not path.exists():
-        return []
-    lines = path.read_text(encoding="utf-8").split("\n")[:-1]
-    objects = []
-    for number, line in enumerate(lines, 1):
+        return {}
+    by_key = {}
+    for number, line in enumerate(path.read_text(encoding="utf-8").split("\n")[:-1], 1):
         try:
-            objects.append(json.loads(line))
+            item = kind.from_json(json.loads(line))
         except json.JSONDecodeError as err:
             raise ValueError(f"{path}:{number}: corrupt record ({err.msg}); remove that line to resume") from None
-    return objects
-
-
-def _load_keyed(path: Path, kind):
-    """Objects of ``kind`` by key. A duplicate key keeps its first object (episodes are deterministic, so
-    duplicates agree)."""
-    by_key = {}
-    for obj in read_jsonl(path):
-        item = kind.from_json(obj)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}:{number}: corrupt record (not a {kind.__name__}: {err}); "
+                             "remove that line to resume") from None
         by_key.setdefault(item.key, item)
     return by_key
 

@@ -3,6 +3,9 @@
 Summaries arrive in SI units (rad, J, fractions); this is the one place that converts to degrees, mJ and %.
 `swingrl plot energy --results DIR --out fig.png` draws the paper's swing-energy comparison from the per-step
 traces of `swingrl eval --traces`: one panel per level, one curve per method.
+
+summary.json holds ``environment`` (the versions the numbers depend on, :func:`swingrl.versions.environment`),
+``summaries`` (one row per method and level) and ``comparisons`` (one row per level and pair of methods).
 """
 
 from __future__ import annotations
@@ -17,16 +20,28 @@ from typing import Annotated, Iterable, Literal
 import numpy as np
 import tyro
 
-from swingrl.eval.metrics import TRACES_FILE, EpisodeTrace, Summary, load_traces
+from swingrl.eval.metrics import TRACES_FILE, Comparison, EpisodeTrace, Summary, load_traces
 from swingrl.levels import LEVELS
 
 
 def summary_rows(summaries: Iterable[Summary]) -> list[dict]:
-    """The summary.json objects: success rates as fractions with [lo, hi] Wilson intervals, θ_s in °, E in mJ."""
-    return [dict(method=s.method, level=s.level, episodes=s.episodes, sr_strict=s.sr_strict, sr_broad=s.sr_broad,
-                 sr_strict_ci=list(s.sr_strict_ci), sr_broad_ci=list(s.sr_broad_ci),
-                 swing_angle_deg=math.degrees(s.swing_angle), swing_energy_mj=1e3 * s.swing_energy)
+    """The summary.json rows: success rates as fractions with [lo, hi] Wilson intervals, θ_s in °, E in mJ, time
+    to seat in s (median and [25th, 75th] percentiles over strict successes; null without any)."""
+    return [dict(method=s.method, level=s.level, level_digest=s.level_digest, episodes=s.episodes,
+                 sr_strict=s.sr_strict, sr_broad=s.sr_broad, sr_strict_ci=list(s.sr_strict_ci),
+                 sr_broad_ci=list(s.sr_broad_ci), swing_angle_deg=math.degrees(s.swing_angle),
+                 swing_energy_mj=1e3 * s.swing_energy, time_to_seat_median_s=s.time_to_seat,
+                 time_to_seat_iqr_s=None if s.time_to_seat_iqr is None else list(s.time_to_seat_iqr))
             for s in summaries]
+
+
+def comparison_rows(comparisons: Iterable[Comparison]) -> list[dict]:
+    """The summary.json comparison rows: SR_s(a) − SR_s(b) as a fraction with its paired 95 % interval, the
+    discordant pair counts and the exact McNemar p-value."""
+    return [dict(level=c.level, method_a=c.method_a, method_b=c.method_b, episodes=c.episodes,
+                 sr_strict_diff=c.sr_strict_diff, sr_strict_diff_ci=list(c.sr_strict_diff_ci), a_only=c.a_only,
+                 b_only=c.b_only, mcnemar_p=c.mcnemar_p)
+            for c in comparisons]
 
 
 def _write_atomically(path: Path, text: str) -> None:
@@ -36,8 +51,11 @@ def _write_atomically(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_summary_json(summaries: Iterable[Summary], path: Path) -> None:
-    _write_atomically(path, json.dumps(summary_rows(summaries), indent=2) + "\n")
+def write_summary_json(summaries: Iterable[Summary], comparisons: Iterable[Comparison], environment: dict,
+                       path: Path) -> None:
+    document = dict(environment=environment, summaries=summary_rows(summaries),
+                    comparisons=comparison_rows(comparisons))
+    _write_atomically(path, json.dumps(document, indent=2) + "\n")
 
 
 def _percent(x: float) -> str:
@@ -46,6 +64,12 @@ def _percent(x: float) -> str:
 
 def _interval(ci: tuple[float, float]) -> str:
     return f"[{_percent(ci[0])}, {_percent(ci[1])}]"
+
+
+def _seat_time(s: Summary) -> str:
+    if s.time_to_seat is None:
+        return "–"
+    return f"{s.time_to_seat:.1f} [{s.time_to_seat_iqr[0]:.1f}, {s.time_to_seat_iqr[1]:.1f}]"
 
 
 def _readable(x: float, decimals: int) -> str:
@@ -70,6 +94,7 @@ def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> 
         ("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"),
         ("θ_s (°)", lambda s: _readable(math.degrees(s.swing_angle), 2)),
         ("E (mJ)", lambda s: _millijoule(s.swing_energy)),
+        ("t_seat (s), median [IQR]", _seat_time),
     ]
     lines = ["| Method | Metric | " + " | ".join(titles) + " |", "|---|---|" + "---|" * len(levels)]
     for method in methods:
@@ -80,8 +105,26 @@ def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> 
     return table if caption is None else f"{caption}\n\n{table}"
 
 
-def write_summary_md(summaries: Iterable[Summary], path: Path, caption: str | None = None) -> None:
-    _write_atomically(path, markdown_table(summaries, caption))
+def comparison_table(comparisons: Iterable[Comparison]) -> str:
+    """Paired comparisons, a row per level and pair of methods."""
+    lines = ["| Level | A vs B | ΔSR_s = A − B (%) | 95 % CI (%) | only A / only B seats | McNemar p |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {c.level} | {c.method_a} vs {c.method_b} | {100 * c.sr_strict_diff:+.1f} | "
+              f"{_interval(c.sr_strict_diff_ci)} | {c.a_only} / {c.b_only} | {c.mcnemar_p:.3g} |" for c in comparisons]
+    return "\n".join(lines) + "\n"
+
+
+_COMPARISON_CAPTION = ("Paired comparisons by strict success on the same episodes: 95 % CI by Newcombe's paired "
+                       "square-and-add method, exact McNemar test on the discordant episodes.")
+
+
+def write_summary_md(summaries: Iterable[Summary], comparisons: Iterable[Comparison], path: Path,
+                     caption: str | None = None) -> None:
+    comparisons = list(comparisons)
+    text = markdown_table(summaries, caption)
+    if comparisons:
+        text += f"\n{_COMPARISON_CAPTION}\n\n{comparison_table(comparisons)}"
+    _write_atomically(path, text)
 
 
 # ---------------------------------------------------------------------------------------------- figures
@@ -97,11 +140,11 @@ def mean_energy_curve(traces: list[EpisodeTrace]) -> tuple[np.ndarray, np.ndarra
     return traces[0].dt * np.arange(length), np.nanmean(padded, axis=0)
 
 
-def plot_energy(traces: Iterable[EpisodeTrace], out: Path, methods: tuple[str, ...] = (),
-                levels: tuple[str, ...] = ()) -> None:
+def energy_figure(traces: Iterable[EpisodeTrace], methods: tuple[str, ...] = (), levels: tuple[str, ...] = ()):
     """The swing-energy comparison: one panel per level, per method its mean energy over time (log scale) and a
-    marker at each episode's end (its duration and final energy)."""
+    dot at each episode's end (its duration and final energy); the legend says which is which."""
     from matplotlib.figure import Figure  # the object API needs no display backend; savefig renders with Agg
+    from matplotlib.lines import Line2D
 
     groups: dict[tuple[str, str], list[EpisodeTrace]] = {}
     for tr in sorted(traces, key=lambda t: t.key):
@@ -126,7 +169,7 @@ def plot_energy(traces: Iterable[EpisodeTrace], out: Path, methods: tuple[str, .
             if not episodes:
                 continue
             t, energy = mean_energy_curve(episodes)
-            ax.plot(t, 1e3 * energy, color=colours[method], label=method, linewidth=1.5)
+            ax.plot(t, 1e3 * energy, color=colours[method], linewidth=1.5)
             ends_t = [tr.dt * (len(tr.swing_energy) - 1) for tr in episodes]
             ends_e = [1e3 * tr.swing_energy[-1] for tr in episodes]
             ax.scatter(ends_t, ends_e, color=colours[method], marker="o", s=10, alpha=0.35, linewidths=0)
@@ -135,8 +178,16 @@ def plot_energy(traces: Iterable[EpisodeTrace], out: Path, methods: tuple[str, .
         ax.set_xlabel("time (s)")
         ax.grid(True, which="major", alpha=0.3)
     axes[0].set_ylabel("swing energy E (mJ)")
-    axes[0].legend(fontsize=8)
-    fig.savefig(out, dpi=150)
+    handles = [Line2D([], [], color=colours[m], linewidth=1.5, label=m) for m in methods] + [Line2D([], [], color="0.3", linewidth=1.5, label="line: mean E of the running episodes"),
+                Line2D([], [], color="0.3", marker="o", linestyle="", markersize=3, alpha=0.5,
+                       label="dot: an episode's end (time, final E)")]
+    axes[0].legend(handles=handles, fontsize=7)
+    return fig
+
+
+def plot_energy(traces: Iterable[EpisodeTrace], out: Path, methods: tuple[str, ...] = (),
+                levels: tuple[str, ...] = ()) -> None:
+    energy_figure(traces, methods, levels).savefig(out, dpi=150)
 
 
 @dataclass(frozen=True)

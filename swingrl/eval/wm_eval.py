@@ -22,9 +22,12 @@ from typing import Annotated
 
 import numpy as np
 import tyro
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swingrl import spaces
 from swingrl.agents.estimators import HoldLast
+from swingrl.agents.methods import METHODS
 from swingrl.agents.wm_train import CollectConfig, RecordedEpisode, collect_episodes
 from swingrl.agents.world_model import WorldModelEstimator, kinematic_matrix, load_artifact
 
@@ -118,32 +121,52 @@ def plot(results: dict, path: Path) -> None:
 class EvalWMConfig:
     """Prediction error vs observation age: world model vs hold-last vs constant velocity."""
 
-    checkpoint: str = "checkpoints/wm_l4"  # world-model artifact directory
+    checkpoint: str | None = None
+    """World-model artifact directory; default: the shipped one (the prior-wm method's), from any directory."""
     out: str = "runs/wm_eval"
     seed: int = 0  # benchmark seed of the held-out episodes
     collect: Annotated[CollectConfig, tyro.conf.OmitArgPrefixes] = field(
         default_factory=lambda: CollectConfig(levels=("L4",), episodes=128, first_episode=0))
 
 
-def evaluate(cfg: EvalWMConfig) -> dict:
+def _progress() -> Progress:
+    """The same progress bars as `swingrl eval`, on stderr: collecting and replaying take minutes."""
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), console=Console(stderr=True))
+
+
+def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
     import torch
 
+    if cfg.collect.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {cfg.collect.episodes}")
+    if not cfg.collect.levels:
+        raise ValueError("no levels given (e.g. --levels L4)")
+    shipped = METHODS["prior-wm"].default_checkpoint
+    checkpoint = cfg.checkpoint or str(shipped)
     torch.set_num_threads(1)
-    model, model_config = load_artifact(cfg.checkpoint)
+    model, model_config = load_artifact(checkpoint)
     train_first = model_config["training"]["collect"]["first_episode"]
     train_last = train_first + model_config["training"]["collect"]["episodes"] - 1
     if cfg.collect.first_episode <= train_last and train_first <= cfg.collect.first_episode + cfg.collect.episodes - 1:
         raise ValueError(f"evaluation episodes {cfg.collect.first_episode}…"
                          f"{cfg.collect.first_episode + cfg.collect.episodes - 1} overlap the training episodes "
                          f"{train_first}…{train_last}; choose --collect.first-episode outside that range")
-    episodes = collect_episodes(cfg.collect, cfg.seed)
+    episodes = collect_episodes(cfg.collect, cfg.seed, progress)
     estimators = {"world model": WorldModelEstimator(model), "hold-last": HoldLast(),
                   "const. velocity": ConstantVelocity(model.config.control_dt)}
-    per_estimator = {name: errors_by_age([replay(est, e) for e in episodes], episodes)
-                     for name, est in estimators.items()}
+    per_estimator = {}
+    for name, estimator in estimators.items():
+        task = progress.add_task(f"replay {name}", total=len(episodes)) if progress is not None else None
+        estimates = []
+        for episode in episodes:
+            estimates.append(replay(estimator, episode))
+            if progress is not None:
+                progress.advance(task)
+        per_estimator[name] = errors_by_age(estimates, episodes)
     samples = per_estimator["world model"]["samples"]
     results = {
-        "checkpoint": cfg.checkpoint, "levels": list(cfg.collect.levels), "episodes": len(episodes),
+        "checkpoint": cfg.checkpoint or f"shipped ({shipped.relative_to(shipped.parents[1])})", "levels": list(cfg.collect.levels), "episodes": len(episodes),
         "control_steps": int(sum(e.length + 1 for e in episodes)), "age_bins": list(AGE_BINS), "samples": samples,
         "estimators": {name: {k: v for k, v in rows.items() if k != "samples"} for name, rows in per_estimator.items()},
         "config": asdict(cfg),
@@ -155,7 +178,8 @@ def evaluate(cfg: EvalWMConfig) -> dict:
 
 
 def main(cfg: EvalWMConfig) -> int:
-    results = evaluate(cfg)
+    with _progress() as progress:
+        results = evaluate(cfg, progress)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "wm_eval.json").write_text(json.dumps(results, indent=2) + "\n")

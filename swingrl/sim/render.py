@@ -1,7 +1,12 @@
-"""`swingrl render`: a video of one episode under a simple scripted controller (offscreen, OSMesa on CPUs)."""
+"""`swingrl render`: a video of one episode under a simple scripted controller (offscreen, OSMesa on CPUs).
+
+This is the one place that asks MuJoCo for OSMesa, and only where the library exists: setting ``MUJOCO_GL=osmesa``
+without it breaks ``import mujoco`` in every process started afterwards (eval workers inherit the environment).
+"""
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,13 +39,31 @@ def scripted_action(state: np.ndarray) -> np.ndarray:
     return np.array([v_xy[0], v_xy[1], -0.05 if aligned else 0.0])
 
 
+class MissingLibraryError(FileNotFoundError):
+    """A shared library that offscreen rendering needs is not installed."""
+
+
+def use_offscreen_gl() -> None:
+    """Select OSMesa for offscreen rendering unless another MUJOCO_GL backend is chosen (e.g. egl on a GPU)."""
+    if os.environ.get("MUJOCO_GL", "osmesa") != "osmesa":
+        return
+    if ctypes.util.find_library("OSMesa") is None:
+        raise MissingLibraryError("rendering without a display needs the OSMesa library (libOSMesa), which is not "
+                                  "installed: `apt-get install libosmesa6`, then run with MUJOCO_GL=osmesa "
+                                  "(or MUJOCO_GL=egl where a GPU driver is installed)")
+    os.environ["MUJOCO_GL"] = "osmesa"
+
+
 def main(cfg: RenderConfig) -> int:
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    from swingrl.levels import get_level
+
+    level = get_level(cfg.level)  # a bad level is reported before the library check and any simulation
+    use_offscreen_gl()
     import imageio.v2 as imageio
 
     from swingrl.sim.env import HoistEnv
 
-    env = HoistEnv(cfg.level, render_mode="rgb_array", render_size=(cfg.height, cfg.width))
+    env = HoistEnv(level, render_mode="rgb_array", render_size=(cfg.height, cfg.width))
     obs, info = env.reset(seed=cfg.seed, options={"episode": cfg.episode})
     frames = [env.render()]
     done = False
@@ -54,5 +77,5 @@ def main(cfg: RenderConfig) -> int:
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(cfg.out, frames, fps=env.metadata["render_fps"])
     outcome = "strict success" if info["success_strict"] else ("broad success" if info["success_broad"] else info["failure"])
-    print(f"wrote {cfg.out} ({len(frames)} frames): {cfg.level} episode {cfg.episode} -> {outcome}")
+    print(f"wrote {cfg.out} ({len(frames)} frames): {level.name} episode {cfg.episode} -> {outcome}")
     return 0
