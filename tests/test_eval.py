@@ -253,3 +253,149 @@ def test_plot_energy_writes_png(reference, tmp_path):
         plot_main(PlotConfig(kind="energy", results=out, out=fig, methods=("pid",)))
     with pytest.raises(FileNotFoundError):
         plot_main(PlotConfig(kind="energy", results=tmp_path, out=fig))
+
+
+def test_energy_figure_legend_says_what_line_and_dots_are(reference):
+    out, _ = reference
+    fig = energy_figure(load_traces(out / TRACES_FILE).values())
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels[:2] == ["descent", "hover"]
+    assert any(label.startswith("line: mean E") for label in labels)
+    assert any(label.startswith("dot: an episode's end") for label in labels)
+
+
+# ---------------------------------------------------------------------------------------------- record fields
+def test_records_carry_time_to_seat_and_level_digest(reference):
+    out, summaries = reference
+    records = load_records(out / RECORDS_FILE)
+    for r in records.values():
+        assert r.level_digest == level_digest(get_level(r.level))
+        assert r.time_to_seat == (pytest.approx(0.1 * r.steps) if r.success_broad else None)
+    seated = sorted(r.time_to_seat for r in records.values() if r.method == "descent" and r.level == "L0")
+    assert len(seated) == 3 and seated[0] > 0
+    s = next(s for s in summaries if (s.method, s.level) == ("descent", "L0"))
+    assert s.time_to_seat == pytest.approx(seated[1]) and s.time_to_seat_iqr[0] <= seated[1] <= s.time_to_seat_iqr[1]
+
+
+def test_variants_keep_their_own_records(tmp_path):
+    """A variant and its level in one results directory: two sets of records, named and digested apart."""
+    cfg = EvalConfig(methods=("hover",), levels=("L1", "L1:delay=2"), episodes=1, out=tmp_path, workers=1)
+    evaluate(cfg, factory=scripted_factory)
+    records = load_records(tmp_path / RECORDS_FILE)
+    assert sorted(k[1] for k in records) == ["L1", "L1:delay=2"]
+    assert {r.level: r.level_digest for r in records.values()} == {
+        name: level_digest(get_level(name)) for name in ("L1", "L1:delay=2")}
+
+
+def test_resume_refuses_records_of_another_level_definition(reference, tmp_path):
+    """A record stored under L1 whose digest differs from today's L1 (the ladder changed) is never reused."""
+    out, _ = reference
+    lines = (out / RECORDS_FILE).read_text().splitlines(keepends=True)
+    changed = [json.dumps(dict(json.loads(line), level_digest="ffffffffffff")) + "\n"
+               if json.loads(line)["level"] == "L1" else line for line in lines]
+    (tmp_path / RECORDS_FILE).write_text("".join(changed))
+    with pytest.raises(ValueError, match=r"episodes of L1 with level digest ffffffffffff, but L1 is now defined"):
+        evaluate(_config(tmp_path), factory=broken_factory)
+    assert (tmp_path / RECORDS_FILE).read_text() == "".join(changed) and not (tmp_path / "summary.json").exists()
+    evaluate(_config(tmp_path, levels=("L0",)), factory=broken_factory)  # records of other levels do not matter
+
+
+# ---------------------------------------------------------------------------------------------- comparisons
+def test_comparisons_against_a_reference(reference, tmp_path):
+    out, _ = reference
+    shutil.copy(out / RECORDS_FILE, tmp_path / RECORDS_FILE)
+    evaluate(_config(tmp_path, reference="hover"), factory=broken_factory)
+    rows = json.loads((tmp_path / "summary.json").read_text())["comparisons"]
+    assert [(r["level"], r["method_a"], r["method_b"]) for r in rows] == [("L0", "descent", "hover"),
+                                                                          ("L1", "descent", "hover")]
+    l0 = rows[0]
+    assert (l0["episodes"], l0["a_only"], l0["b_only"], l0["sr_strict_diff"]) == (3, 3, 0, 1.0)
+    assert l0["mcnemar_p"] == pytest.approx(0.25) and l0["sr_strict_diff_ci"][0] > 0.0
+    with pytest.raises(ValueError, match="--reference pid is not among the evaluated methods"):
+        evaluate(_config(tmp_path, reference="pid"), factory=broken_factory)
+
+
+# ---------------------------------------------------------------------------------------------- versions
+def _summary_with(path, **environment):
+    path.write_text(json.dumps({"environment": {**versions.environment(), **environment}, "summaries": []}))
+
+
+def test_warns_once_when_the_out_dir_was_made_with_other_versions(reference, tmp_path, capsys):
+    out, _ = reference
+    shutil.copy(out / RECORDS_FILE, tmp_path / RECORDS_FILE)
+    _summary_with(tmp_path / "summary.json", mujoco="0.0.1")
+    evaluate(_config(tmp_path), factory=broken_factory)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "mujoco 0.0.1 (installed" in warnings[0] and str(tmp_path) in warnings[0]
+    evaluate(_config(tmp_path), factory=broken_factory)  # the summary now records the installed versions
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_warns_when_the_shipped_results_were_made_with_other_versions(reference, tmp_path, capsys, monkeypatch):
+    out, _ = reference
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(out / RECORDS_FILE, run / RECORDS_FILE)
+    shipped = tmp_path / "shipped_summary.json"
+    _summary_with(shipped, numpy="1.0.0", cpu="another CPU")  # the CPU model alone does not change the numbers
+    monkeypatch.setattr(evaluate_module, "SHIPPED_SUMMARY", shipped)
+    evaluate(_config(run), factory=broken_factory)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and str(shipped) in warnings[0] and "numpy 1.0.0" in warnings[0]
+    assert "cpu" not in warnings[0]
+
+
+# ---------------------------------------------------------------------------------------------- the CLI
+@pytest.mark.parametrize("flag, value, message", [
+    ("--seed", "-1", "--seed must be >= 0, got -1"),
+    ("--episodes", "0", "--episodes must be >= 1, got 0"),
+    ("--first-episode", "-1", "--first-episode must be >= 0, got -1"),
+    ("--workers", "0", "--workers must be >= 1, got 0"),
+])
+def test_cli_rejects_bad_numbers_up_front(tmp_path, capsys, flag, value, message):
+    out = tmp_path / "run"
+    assert cli.main(["eval", "--methods", "pid", "--levels", "L0", flag, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"swingrl eval: error: {message}"]
+    assert not out.exists()
+
+
+def test_cli_help_lists_levels_variants_and_methods(capsys):
+    from swingrl.agents.methods import method_names
+
+    with pytest.raises(SystemExit):
+        cli.main(["eval", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(name in text for name in method_names()) and "prior-wm" in text
+    assert "L0, L1, L2, L3, L4, L5" in text and "LEVEL:FIELD=VALUE" in text and "injected_loss" in text
+
+
+# ---------------------------------------------------------------------------------------------- the lock
+def test_a_second_run_into_the_same_out_is_refused(tmp_path, capsys):
+    tmp_path.joinpath(LOCK_FILE).touch()
+    with open(tmp_path / LOCK_FILE) as held:  # as a running `swingrl eval` holds it
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(RunLocked, match=f"another `swingrl eval` is writing to {tmp_path}"):
+            evaluate(_config(tmp_path), factory=broken_factory)
+        assert cli.main(["eval", "--methods", "pid", "--levels", "L0", "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "another `swingrl eval` is writing to" in err[0]
+    assert not (tmp_path / RECORDS_FILE).exists()
+
+
+def test_the_lock_goes_with_a_killed_process(reference, tmp_path):
+    out, summaries = reference
+    shutil.copy(out / RECORDS_FILE, tmp_path / RECORDS_FILE)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from pathlib import Path; from swingrl.eval.evaluate import _locked\n"
+         f"with _locked(Path({str(tmp_path)!r})):\n    print('held', flush=True); sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunLocked):
+            evaluate(_config(tmp_path), factory=broken_factory)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert evaluate(_config(tmp_path), factory=broken_factory) == summaries
