@@ -85,13 +85,20 @@ def test_check_out_accepts_writable_paths(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- render
+@pytest.fixture
+def no_gl_choice(monkeypatch):
+    """MUJOCO_GL unset, and restored after the test whatever the code under test sets (a value left behind would
+    reach every eval worker started later in this process)."""
+    monkeypatch.setenv("MUJOCO_GL", "")
+    monkeypatch.delenv("MUJOCO_GL")
+
+
 def _without_osmesa(monkeypatch):
     find = ctypes.util.find_library
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: None if name == "OSMesa" else find(name))
-    monkeypatch.delenv("MUJOCO_GL", raising=False)
 
 
-def test_render_without_osmesa_says_what_to_install(tmp_path, capsys, monkeypatch):
+def test_render_without_osmesa_says_what_to_install(tmp_path, capsys, monkeypatch, no_gl_choice):
     _without_osmesa(monkeypatch)
     import swingrl.sim.env
 
@@ -105,11 +112,11 @@ def test_render_without_osmesa_says_what_to_install(tmp_path, capsys, monkeypatc
     assert not out.exists()
 
 
-def test_render_asks_for_osmesa_only_where_it_exists(monkeypatch):
-    monkeypatch.delenv("MUJOCO_GL", raising=False)
+def test_render_asks_for_osmesa_only_where_it_exists(monkeypatch, no_gl_choice):
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: "libOSMesa.so.8")
     render.use_offscreen_gl()
     assert os.environ["MUJOCO_GL"] == "osmesa"
+    monkeypatch.delenv("MUJOCO_GL")
     _without_osmesa(monkeypatch)
     with pytest.raises(render.MissingLibraryError):
         render.use_offscreen_gl()
