@@ -341,8 +341,7 @@ def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeR
     shutil.rmtree(playing_dir, ignore_errors=True)
     playing_dir.mkdir()
     traces_file = _open_for_append(out / TRACES_FILE) if any(t.trace for t in tasks) else nullcontext()
-    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        TimeRemainingColumn(), console=console)
+    progress = progress_bars(console)
     with _open_for_append(out / RECORDS_FILE) as records_file, traces_file, progress, \
             ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                 initargs=(factory, os.getpid(), playing_dir)) as pool:
@@ -370,6 +369,12 @@ def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeR
             raise
         finally:
             shutil.rmtree(playing_dir, ignore_errors=True)
+
+
+def progress_bars(console: Console) -> Progress:
+    """Progress with counts and time left, for the commands that run for minutes."""
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), console=console)
 
 
 def _episodes_playing(playing_dir: Path) -> list[str]:

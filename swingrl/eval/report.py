@@ -178,7 +178,8 @@ def energy_figure(traces: Iterable[EpisodeTrace], methods: tuple[str, ...] = (),
         ax.set_xlabel("time (s)")
         ax.grid(True, which="major", alpha=0.3)
     axes[0].set_ylabel("swing energy E (mJ)")
-    handles = [Line2D([], [], color=colours[m], linewidth=1.5, label=m) for m in methods] + [Line2D([], [], color="0.3", linewidth=1.5, label="line: mean E of the running episodes"),
+    handles = [Line2D([], [], color=colours[m], linewidth=1.5, label=m) for m in methods]
+    handles += [Line2D([], [], color="0.3", linewidth=1.5, label="line: mean E of the running episodes"),
                 Line2D([], [], color="0.3", marker="o", linestyle="", markersize=3, alpha=0.5,
                        label="dot: an episode's end (time, final E)")]
     axes[0].legend(handles=handles, fontsize=7)

@@ -23,13 +23,14 @@ from typing import Annotated
 import numpy as np
 import tyro
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import Progress
 
 from swingrl import spaces
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import METHODS
 from swingrl.agents.wm_train import CollectConfig, RecordedEpisode, collect_episodes
 from swingrl.agents.world_model import WorldModelEstimator, kinematic_matrix, load_artifact
+from swingrl.eval.evaluate import progress_bars
 
 AGE_BINS = tuple(range(1, 10)) + (10,)  # the last bin holds every age >= 10
 
@@ -129,13 +130,9 @@ class EvalWMConfig:
         default_factory=lambda: CollectConfig(levels=("L4",), episodes=128, first_episode=0))
 
 
-def _progress() -> Progress:
-    """The same progress bars as `swingrl eval`, on stderr: collecting and replaying take minutes."""
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=Console(stderr=True))
-
-
 def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
+    """The error table of ``cfg``; ``progress`` (default: none shown) gets a bar per level collected and per
+    estimator replayed."""
     import torch
 
     if cfg.collect.episodes < 1:
@@ -152,21 +149,22 @@ def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
         raise ValueError(f"evaluation episodes {cfg.collect.first_episode}…"
                          f"{cfg.collect.first_episode + cfg.collect.episodes - 1} overlap the training episodes "
                          f"{train_first}…{train_last}; choose --collect.first-episode outside that range")
+    progress = progress or Progress(disable=True)
     episodes = collect_episodes(cfg.collect, cfg.seed, progress)
     estimators = {"world model": WorldModelEstimator(model), "hold-last": HoldLast(),
                   "const. velocity": ConstantVelocity(model.config.control_dt)}
     per_estimator = {}
     for name, estimator in estimators.items():
-        task = progress.add_task(f"replay {name}", total=len(episodes)) if progress is not None else None
+        task = progress.add_task(f"replay {name}", total=len(episodes))
         estimates = []
         for episode in episodes:
             estimates.append(replay(estimator, episode))
-            if progress is not None:
-                progress.advance(task)
+            progress.advance(task)
         per_estimator[name] = errors_by_age(estimates, episodes)
     samples = per_estimator["world model"]["samples"]
     results = {
-        "checkpoint": cfg.checkpoint or f"shipped ({shipped.relative_to(shipped.parents[1])})", "levels": list(cfg.collect.levels), "episodes": len(episodes),
+        "checkpoint": cfg.checkpoint or f"shipped ({shipped.relative_to(shipped.parents[1])})",
+        "levels": list(cfg.collect.levels), "episodes": len(episodes),
         "control_steps": int(sum(e.length + 1 for e in episodes)), "age_bins": list(AGE_BINS), "samples": samples,
         "estimators": {name: {k: v for k, v in rows.items() if k != "samples"} for name, rows in per_estimator.items()},
         "config": asdict(cfg),
@@ -178,7 +176,7 @@ def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
 
 
 def main(cfg: EvalWMConfig) -> int:
-    with _progress() as progress:
+    with progress_bars(Console(stderr=True)) as progress:
         results = evaluate(cfg, progress)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
