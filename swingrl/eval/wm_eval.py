@@ -131,8 +131,8 @@ class EvalWMConfig:
 
 
 def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
-    """The error table of ``cfg``; ``progress`` (default: none shown) gets a bar per level collected and per
-    estimator replayed."""
+    """The error table of ``cfg``; ``progress`` (default: none shown) shows a bar per level collected and per
+    estimator replayed, started after the checks so that a bad argument is reported alone."""
     import torch
 
     if cfg.collect.episodes < 1:
@@ -149,18 +149,18 @@ def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
         raise ValueError(f"evaluation episodes {cfg.collect.first_episode}…"
                          f"{cfg.collect.first_episode + cfg.collect.episodes - 1} overlap the training episodes "
                          f"{train_first}…{train_last}; choose --collect.first-episode outside that range")
-    progress = progress or Progress(disable=True)
-    episodes = collect_episodes(cfg.collect, cfg.seed, progress)
     estimators = {"world model": WorldModelEstimator(model), "hold-last": HoldLast(),
                   "const. velocity": ConstantVelocity(model.config.control_dt)}
     per_estimator = {}
-    for name, estimator in estimators.items():
-        task = progress.add_task(f"replay {name}", total=len(episodes))
-        estimates = []
-        for episode in episodes:
-            estimates.append(replay(estimator, episode))
-            progress.advance(task)
-        per_estimator[name] = errors_by_age(estimates, episodes)
+    with progress or Progress(disable=True) as bars:
+        episodes = collect_episodes(cfg.collect, cfg.seed, bars)
+        for name, estimator in estimators.items():
+            task = bars.add_task(f"replay {name}", total=len(episodes))
+            estimates = []
+            for episode in episodes:
+                estimates.append(replay(estimator, episode))
+                bars.advance(task)
+            per_estimator[name] = errors_by_age(estimates, episodes)
     samples = per_estimator["world model"]["samples"]
     results = {
         "checkpoint": cfg.checkpoint or f"shipped ({shipped.relative_to(shipped.parents[1])})",
@@ -176,8 +176,7 @@ def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
 
 
 def main(cfg: EvalWMConfig) -> int:
-    with progress_bars(Console(stderr=True)) as progress:
-        results = evaluate(cfg, progress)
+    results = evaluate(cfg, progress_bars(Console(stderr=True)))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "wm_eval.json").write_text(json.dumps(results, indent=2) + "\n")
