@@ -37,8 +37,13 @@ def test_time_to_seat_is_none_without_strict_successes():
 
 
 def test_summary_refuses_records_of_two_level_definitions():
-    with pytest.raises(ValueError, match="different level definitions"):
+    with pytest.raises(ValueError, match="one method on one level definition"):
         summarize([record(0), record(1, digest="ffffffffffff")])
+
+
+def test_compare_refuses_two_level_definitions():
+    with pytest.raises(ValueError, match="cannot pair records of L1"):
+        compare([record(0, method="a")], [record(0, method="b", digest="ffffffffffff")])
 
 
 # ---------------------------------------------------------------------------------------------- paired comparison

@@ -3,7 +3,7 @@
 θ_s and E are averaged over every control step of every episode, failures included, so that aborting early on a
 hard case cannot improve them. A record therefore keeps the per-episode *sums* and the step count; the level's
 θ_s is Σ sums / Σ steps over its episodes, not the mean of per-episode means (which would weight a 20-step
-failure like a 300-step timeout). Success rates carry 95 % Wilson score intervals. Time to seat is summarised
+failure like a 300-step timeout). Success rates carry 95 % Wilson score intervals (SciPy's). Time to seat is summarised
 by its median and quartiles over strict successes. The episodes are paired (every method plays the same
 scenarios), so two methods are compared on the same episodes (:func:`compare`). Everything is SI (rad, J, s);
 reports convert. Records and traces are stored as JSON Lines; the readers here are what every consumer uses.
@@ -155,32 +155,35 @@ def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
+def _group(records: Iterable[EpisodeRecord]) -> tuple[str, str, str]:
+    """The (method, level, level digest) that all of ``records`` share; one level name defined two ways (records
+    from before a change of the ladder) is two groups."""
+    groups = {(r.method, r.level, r.level_digest) for r in records}
+    if len(groups) != 1:
+        raise ValueError(f"expected the records of one method on one level definition, got {sorted(groups)}")
+    return next(iter(groups))
+
+
 def summarize(records: Iterable[EpisodeRecord]) -> Summary:
     """Metrics of one (method, level) group. Records are sorted by key first, so the result does not depend
     on the order episodes finished in."""
     records = sorted(records, key=lambda r: r.key)
     if not records:
         raise ValueError("cannot summarise an empty set of episode records")
-    groups = {(r.method, r.level) for r in records}
-    if len(groups) != 1:
-        raise ValueError(f"summarize() takes records of one (method, level), got {sorted(groups)}")
-    (method, level), = groups
-    digests = {r.level_digest for r in records}
-    if len(digests) != 1:
-        raise ValueError(f"records of {level} come from {len(digests)} different level definitions {sorted(digests)}")
+    method, level, digest = _group(records)
     n = len(records)
     strict = sum(r.success_strict for r in records)
     broad = sum(r.success_broad for r in records)
     steps = sum(r.steps for r in records)
     seat_times = [r.time_to_seat for r in records if r.success_strict]
-    quartiles = [float(q) for q in np.percentile(seat_times, (25, 50, 75))] if seat_times else None
+    q1, median, q3 = (float(q) for q in np.percentile(seat_times, (25, 50, 75))) if seat_times else (None,) * 3
     return Summary(
-        method=method, level=level, level_digest=records[0].level_digest, episodes=n,
+        method=method, level=level, level_digest=digest, episodes=n,
         sr_strict=strict / n, sr_broad=broad / n,
         sr_strict_ci=wilson_interval(strict, n), sr_broad_ci=wilson_interval(broad, n),
         swing_angle=math.fsum(r.swing_angle_sum for r in records) / steps,
         swing_energy=math.fsum(r.swing_energy_sum for r in records) / steps,
-        time_to_seat=quartiles and quartiles[1], time_to_seat_iqr=quartiles and (quartiles[0], quartiles[2]),
+        time_to_seat=median, time_to_seat_iqr=None if median is None else (q1, q3),
     )
 
 
@@ -226,10 +229,10 @@ def compare(records_a: Iterable[EpisodeRecord], records_b: Iterable[EpisodeRecor
     by_b = {(r.seed, r.episode): r for r in records_b}
     if not by_a or set(by_a) != set(by_b):
         raise ValueError("a paired comparison needs both methods' records of the same, non-empty set of episodes")
-    (method_a, level), = {(r.method, r.level) for r in by_a.values()}
-    (method_b, level_b), = {(r.method, r.level) for r in by_b.values()}
-    if level_b != level:
-        raise ValueError(f"cannot pair records of {level} with records of {level_b}")
+    method_a, level, digest = _group(by_a.values())
+    method_b, level_b, digest_b = _group(by_b.values())
+    if (level_b, digest_b) != (level, digest):
+        raise ValueError(f"cannot pair records of {level} ({digest}) with records of {level_b} ({digest_b})")
     pairs = [(by_a[k].success_strict, by_b[k].success_strict) for k in by_a]
     both = sum(a and b for a, b in pairs)
     a_only = sum(a and not b for a, b in pairs)
