@@ -19,7 +19,7 @@ from swingrl import spaces
 @dataclass(frozen=True)
 class RenderConfig:
     level: str = "L0"
-    """Ladder level, L0 … L5."""
+    """Ladder level L0 … L5, or a variant such as L4:loss=0.3,delay=2 (see `swingrl eval --help`)."""
     episode: int = 0
     """Episode index (a pure function of level, episode, seed)."""
     seed: int = 0
