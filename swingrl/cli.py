@@ -26,6 +26,8 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
              "Draw a figure from evaluation results (energy: swing-energy trajectories).", "file"),
     "train-wm": ("swingrl.agents.wm_train", "TrainWMConfig", "main",
                  "Collect prior rollouts on L3/L4 channels and train the age-aware world model.", "dir"),
+    "train": ("swingrl.rl.train", "TrainConfig", "main",
+              "Train a residual policy over the anti-swing prior (SwingRL or Residual-RL) with the curriculum.", "dir"),
     "eval-wm": ("swingrl.eval.wm_eval", "EvalWMConfig", "main",
                 "World-model prediction error vs observation age against hold-last and constant velocity.", "dir"),
 }

@@ -71,7 +71,9 @@ class TrainConfig:
     method: Literal["swingrl", "residual-rl"] = "swingrl"
     """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget)."""
     out: Path = Path("runs/swingrl")
+    """Run directory: checkpoint/ (resume state), policy/ (the artifact), tensorboard/."""
     seed: int = 0
+    """Seeds the networks, the sampling, the world-model batches and the training episodes."""
     curriculum: bool = True
     """--no-curriculum: stage 1 on its endpoint distribution (wind 0–8 m/s, full randomisation)."""
     stage_steps: tuple[int, int] | None = None
