@@ -7,9 +7,10 @@ Observation (a ``Dict``; what a real controller has):
   ``capture_step`` (1)     c_t = t - τ_t
   ``context`` (4)          ξ = [L_eff, m, w_x, w_y] (known in simulation, measured on the rig)
 Action: end-effector Cartesian velocity command (m/s), clipped to ``ActuationLimits``; NaN/inf or a wrong
-shape raises ``ValueError``. ``info`` carries the privileged true ``state`` (15-D), ``swing_angle`` (rad),
-``swing_energy`` (J), ``observation_age``; at episode end also ``success_broad``, ``success_strict`` and
-``failure`` (None or one of ``core.FAILURES``).
+shape raises ``ValueError``. ``info`` carries ``episode_index`` and ``seed`` (``info["episode"]`` is left to
+Gymnasium's ``RecordEpisodeStatistics`` and SB3's ``Monitor``), the privileged true ``state`` (15-D),
+``swing_angle`` (rad), ``swing_energy`` (J), ``observation_age``; at episode end also ``success_broad``,
+``success_strict`` and ``failure`` (None or one of ``core.FAILURES``).
 
 ``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
 of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index from the env's generator;
@@ -85,7 +86,7 @@ class HoistEnv(gym.Env):
             episode = scenario.episode
         self.scenario = scenario
         self.core.reset([0], [self.scenario])
-        self._info_base = {"episode": episode, "seed": self.benchmark_seed}
+        self._info_base = {"episode_index": episode, "seed": self.benchmark_seed}
         return self._obs(), self._info()
 
     def step(self, action):

@@ -81,7 +81,7 @@ class HoistVectorEnv(VectorEnv):
             infos["final_obs"] = core.observation()
             infos["final_info"] = {
                 "success_broad": core.seated.copy(), "success_strict": core.strict.copy(),
-                "failure": core.failure.copy(), "episode": self.episodes.copy(),
+                "failure": core.failure.copy(), "episode_index": self.episodes.copy(),
             }
             infos["_final_info"] = ended.copy()
             infos["_final_obs"] = ended.copy()
@@ -94,4 +94,4 @@ class HoistVectorEnv(VectorEnv):
         core = self.core
         return {"state": core.state.copy(), "swing_angle": core.swing_angle.copy(),
                 "swing_energy": core.swing_energy.copy(), "observation_age": core.t - core.capture,
-                "episode": self.episodes.copy()}
+                "episode_index": self.episodes.copy()}
