@@ -109,6 +109,8 @@ def test_pin_parsing_and_local_builds(tmp_path):
     pins_file.write_text("# comment\nTorch==2.13.0  # the CPU build\n\nmujoco_core==4.0.1\n")
     assert pinned_versions(pins_file) == {"torch": "2.13.0", "mujoco-core": "4.0.1"}
     assert SpecifierSet("==2.13.0").contains("2.13.0+cpu") and not SpecifierSet("==4.0.1").contains("4.0.0")
+    summary = {"rows": [{"method": "pid"}], "versions": {"mujoco": "4.0.1", "cpu": "x"}}
+    assert _recorded_versions(summary) == summary["versions"] and _recorded_versions([{"method": "pid"}]) is None
     pins_file.write_text("numpy>=2\n")
     with pytest.raises(ValueError, match="not an exact pin"):
         pinned_versions(pins_file)
