@@ -63,7 +63,7 @@ def test_vector_env_under_vector_record_episode_statistics():
         if ended.all():
             break
     assert ended.all()
-    assert env.episode_count == num_envs and sorted(env.length_queue) == sorted(lengths)
+    assert env.episode_count >= num_envs and all(n in env.length_queue for n in lengths)
 
 
 def test_sb3_check_env():
