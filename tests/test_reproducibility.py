@@ -141,6 +141,9 @@ def pinned_install():
 
 @pytest.mark.parametrize("method,level", RERUN, ids=[f"{m}-{lv}" for m, lv in RERUN])
 def test_committed_record_reruns_byte_for_byte(pinned_install, method, level):
+    if method in CPU_DEPENDENT and _recorded_cpu() != versions.cpu_model():
+        pytest.skip(f"{method} solves with OSQP and BLAS, whose kernels vary with the CPU: records made on "
+                    f"{_recorded_cpu()} are compared only there, not on {versions.cpu_model()}")
     committed = _shortest(pinned_install, method, level)
     if committed is None:
         pytest.skip(f"no committed record of {method} on {level} in {RESULTS.relative_to(ROOT)}")
@@ -157,6 +160,9 @@ def test_committed_record_reruns_byte_for_byte(pinned_install, method, level):
         f"committed records were not made with the pins (regenerate them: scripts/reproduce.sh), or the code "
         f"changed this episode, or this CPU ({versions.cpu_model()}) computes it differently from the one that "
         f"made them ({_recorded_cpu()})")
+
+
+CPU_DEPENDENT = {"mpc"}  # the env, PID and the prior use scalar C math only (tests/test_env.py, SIMD test)
 
 
 def _recorded_cpu() -> str:
