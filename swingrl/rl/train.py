@@ -83,7 +83,9 @@ class TrainConfig:
     num_steps: int = 128  # control steps per simulation per iteration (batch = num_envs × num_steps)
     threads: int = 2  # MuJoCo threads stepping the simulations
     torch_threads: int = 1
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(init_log_std=-3.0))
+    """Exploration starts narrow: the descent gate waits for 2–4 mm and 5–15 mm/s alignment, and the prior with a
+    fixed residual noise of pre-tanh log σ = −1 / −2 / −3 seated 0 / 8 / 12 of 12 L2 tuning episodes."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(value_clip=None))
     """Value clipping is off: its ε is in return units, and the terminal rewards are several units large."""
     gate: GateConfig = field(default_factory=GateConfig)
