@@ -38,11 +38,11 @@ _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 @dataclass(frozen=True)
 class Artifact:
-    kind: str
     weights: dict[str, dict]  # network name -> torch state dict
-    config: dict
+    config: dict  # as given to save()
     metadata: dict
     normalisation: dict | None
+    kind: str = ""
 
 
 def git_commit(cwd: Path | None = None) -> str:
@@ -121,7 +121,7 @@ def load(directory: str | Path, kind: str) -> Artifact:
             raise ValueError(f"{file} is not a readable torch state dict ({type(err).__name__})") from None
     normalisation = read_json(path / NORMALISATION_FILE) if (path / NORMALISATION_FILE).exists() else None
     metadata = read_json(path / METADATA_FILE) if (path / METADATA_FILE).exists() else {}
-    return Artifact(kind, weights, index["config"], metadata, normalisation)
+    return Artifact(weights, index["config"], metadata, normalisation, kind)
 
 
 def sha256(path: Path) -> str:

@@ -8,7 +8,8 @@ view of the :class:`EpisodeLog` it returns:
 * :meth:`EpisodeLog.record` — the evaluation record (``swingrl.eval.metrics.EpisodeRecord``): the outcome
   keys of the final ``info`` (``success_strict``, ``success_broad``, ``failure``), ``steps`` = T, and
   ``swing_angle_sum`` / ``swing_energy_sum`` = ``math.fsum`` of ``info["swing_angle"]`` /
-  ``info["swing_energy"]`` over the post-step infos 1 … T (the reset info is not counted), exactly what
+  ``info["swing_energy"]`` over the post-step infos 1 … T (the reset info is not counted), ``time_to_seat`` =
+  T × control_dt (rounded to 9 digits) when it seated, else None, and the level's ``level_digest``: exactly what
   ``eval.evaluate.run_episode`` computes;
 * :meth:`EpisodeLog.trace` — the per-step swing angle and energy, reset state first (``EpisodeTrace``);
 * :meth:`EpisodeLog.recorded_episode` — the world model's training data (:class:`RecordedEpisode`): what the
@@ -28,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from swingrl import spaces
+from swingrl.levels import level_digest
 
 
 class Policy(Protocol):
@@ -82,7 +84,8 @@ class EpisodeLog:
     """Everything one played episode produced. Index t of ``observations``/``infos`` is step t (0 = reset);
     index t of ``actions``/``rewards``/``agent_steps`` is the control step from t to t + 1."""
 
-    level: str
+    level: str  # the level's full name (a variant's name spells its changes)
+    level_digest: str  # swingrl.levels.level_digest of the level played
     episode: int
     seed: int
     control_dt: float
@@ -123,7 +126,9 @@ class EpisodeLog:
             method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
             success_strict=final["success_strict"], success_broad=final["success_broad"], failure=final["failure"],
             steps=self.length, swing_angle_sum=math.fsum(i["swing_angle"] for i in self.infos[1:]),
-            swing_energy_sum=math.fsum(i["swing_energy"] for i in self.infos[1:]))
+            swing_energy_sum=math.fsum(i["swing_energy"] for i in self.infos[1:]),
+            time_to_seat=round(self.length * self.control_dt, 9) if final["success_broad"] else None,
+            level_digest=self.level_digest)
 
     def trace(self, method: str):
         """Per-step swing angle and energy, reset state first (``swingrl.eval.metrics.EpisodeTrace``)."""
@@ -131,7 +136,7 @@ class EpisodeLog:
 
         return EpisodeTrace(method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
                             dt=self.control_dt, swing_angle=tuple(i["swing_angle"] for i in self.infos),
-                            swing_energy=tuple(i["swing_energy"] for i in self.infos))
+                            swing_energy=tuple(i["swing_energy"] for i in self.infos), level_digest=self.level_digest)
 
     def recorded_episode(self) -> RecordedEpisode:
         """World-model training data: the commands are those the env executed (``info["command"]``, clipped to
@@ -160,8 +165,8 @@ def play(env, agent: Policy, episode: int | None = None, seed: int | None = None
         raise ValueError("play() needs an episode index (or a scenario)")
     else:
         obs, info = env.reset(seed=seed, options={"episode": int(episode)})
-    log = EpisodeLog(level=env.level.name, episode=int(info["episode_index"]), seed=int(info["seed"]),
-                     control_dt=env.config.control_dt, observations=[obs], infos=[info])
+    log = EpisodeLog(level=env.level.name, level_digest=level_digest(env.level), episode=int(info["episode_index"]),
+                     seed=int(info["seed"]), control_dt=env.config.control_dt, observations=[obs], infos=[info])
     agent.reset(obs)
     observe = getattr(agent, "observe_privileged", None)
     limit = math.inf if max_steps is None else max_steps

@@ -102,6 +102,12 @@ class Gate:
         return prev_action + np.clip(np.array([*xy, z]) - prev_action, -step, step)
 
 
+def apply_gate(rule: GateConfig, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray,
+               env: EnvConfig = EnvConfig()) -> np.ndarray:
+    """G(target) with the descent ``rule`` and the limits of ``env`` (default: the default env's)."""
+    return Gate.for_env(env, rule)(target, state, prev_action)
+
+
 def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) -> np.ndarray:
     """∫e dt with its norm clamped to ``limit`` (anti-windup)."""
     integral = integral + error * dt

@@ -5,3 +5,4 @@ their imports point at ``swingrl.rl.wm_train``; delete this module then."""
 
 from swingrl.rl.wm_train import *  # noqa: F401,F403
 from swingrl.rl.wm_train import TrainWMConfig, main  # noqa: F401
+from swingrl.artifacts import git_commit  # noqa: F401  (rl/train.py imports it from here)

@@ -8,7 +8,8 @@ Observation (a ``Dict``; what a real controller has):
   ``context`` (4)          ξ = [L_eff, m, w_x, w_y] (known in simulation, measured on the rig)
 (the keys of :class:`swingrl.spaces.Observation`). Action: end-effector Cartesian velocity command (m/s), clipped
 to ``EnvConfig.limits``; NaN/inf or a wrong shape raises ``ValueError``. ``info`` (built by
-:meth:`HoistCore.info`, the same keys in the vector env) carries ``episode_index``, ``seed``, ``step``, the
+:meth:`HoistCore.info`, the same keys in the vector env) carries ``episode_index`` and ``seed``
+(``info["episode"]`` is left to Gymnasium's ``RecordEpisodeStatistics`` and SB3's ``Monitor``), ``step``, the
 privileged true ``state`` (15-D), ``swing_angle`` (rad), ``swing_energy`` (J), ``observation_age``,
 ``premature_contact`` and the clipped ``command``; at episode end also ``success_broad``, ``success_strict``
 and ``failure`` (None or one of ``swingrl.sim.task.FAILURES``).
