@@ -7,7 +7,8 @@ import itertools
 import numpy as np
 
 from swingrl.eval import episodes
-from swingrl.eval.episodes import BENCHMARK, FRESH, RANGES, TUNING, WM_TRAINING, paired_episodes, range_of
+from swingrl.eval.episodes import (BENCHMARK, FRESH, RANGES, RL_TRAINING, TUNING, WM_TRAINING, paired_episodes,
+                                   range_of)
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import PAIRED_EPISODES
 from swingrl.sim.vector import HoistVectorEnv
@@ -38,5 +39,10 @@ def test_consumers_draw_from_their_ranges():
     venv = HoistVectorEnv("L0", num_envs=3)
     venv.reset(seed=1)
     assert all(int(e) in FRESH for e in venv.episodes)
+    trainer_env = HoistVectorEnv("L0", num_envs=2, episode_range=RL_TRAINING)
+    trainer_env.reset(seed=2)
+    for _ in range(60):  # through at least one autoreset
+        trainer_env.step(np.tile([0.0, 0.0, -0.15], (2, 1)))
+    assert all(int(e) in RL_TRAINING for e in trainer_env.episodes)
     draws = FRESH.draw(np.random.default_rng(0), size=1000)
     assert draws.min() >= FRESH.start and draws.max() < FRESH.stop

@@ -16,7 +16,7 @@ from gymnasium.vector.utils import batch_space
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig, HoistCore
-from swingrl.eval.episodes import FRESH
+from swingrl.eval.episodes import FRESH, EpisodeRange
 from swingrl.sim.env import action_space, observation_space
 
 
@@ -24,8 +24,11 @@ class HoistVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, level: str | Level = "L1", num_envs: int = 8, config: EnvConfig | None = None,
-                 nthread: int = 1):
+                 nthread: int = 1, episode_range: EpisodeRange = FRESH):
+        """``episode_range``: where episodes not named in ``reset`` are drawn from (``swingrl.eval.episodes``;
+        an RL trainer passes ``RL_TRAINING``)."""
         self.level = get_level(level)
+        self.episode_range = episode_range
         self.config = config or EnvConfig()
         self.num_envs = int(num_envs)
         self.single_observation_space = observation_space()
@@ -50,7 +53,7 @@ class HoistVectorEnv(VectorEnv):
                                    control_dt=self.config.control_dt)
 
     def _fresh_episodes(self, n: int) -> np.ndarray:
-        return FRESH.draw(self._rng, size=n)
+        return self.episode_range.draw(self._rng, size=n)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``options={"episodes": [...]}`` plays those episode indices (one per sub-env); else fresh ones."""
