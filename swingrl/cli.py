@@ -24,7 +24,7 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
              "Evaluate methods on the paired episodes of levels; write records, summary.json, summary.md.", "dir"),
     "plot": ("swingrl.eval.report", "PlotConfig", "plot_main",
              "Draw a figure from evaluation results (energy: swing-energy trajectories).", "file"),
-    "train-wm": ("swingrl.agents.wm_train", "TrainWMConfig", "main",
+    "train-wm": ("swingrl.rl.wm_train", "TrainWMConfig", "main",
                  "Collect prior rollouts on L3/L4 channels and train the age-aware world model.", "dir"),
     "train": ("swingrl.rl.train", "TrainConfig", "main",
               "Train a residual policy over the anti-swing prior (SwingRL or Residual-RL) with the curriculum.", "dir"),

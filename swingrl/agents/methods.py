@@ -95,3 +95,35 @@ def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
 
     return Agent(WorldModelEstimator(load_artifact(checkpoint)[0], control_dt=env.control_dt),
                  AntiSwingPrior(env=env))
+
+
+def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool) -> Agent:
+    """The prior with a trained residual policy (a = G(u_base + a_res)); the estimator is the artifact's world
+    model or hold-last."""
+    from swingrl.agents.residual import ResidualPolicy, load_policy  # torch only when asked for
+    from swingrl.agents.world_model import WorldModelEstimator
+
+    actor, world_model, _ = load_policy(checkpoint)
+    if with_world_model and world_model is None:
+        raise ValueError(f"{checkpoint} holds a policy trained without a world model (residual-rl); "
+                         "use it as residual-rl or swingrl-no-wm")
+    estimator = WorldModelEstimator(world_model, control_dt=env.control_dt) if with_world_model else HoldLast()
+    return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor))
+
+
+@register("swingrl", "world model (trained online) + anti-swing prior + recurrent residual policy (the paper's method)",
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl")
+def _swingrl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=True)
+
+
+@register("swingrl-no-wm", "SwingRL's residual policy with hold-last instead of its world model (Table III(b) w/o WM)",
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl")
+def _swingrl_no_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=False)
+
+
+@register("residual-rl", "hold-last + anti-swing prior + residual policy trained without a world model (baseline)",
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "residual_rl")
+def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=False)

@@ -26,31 +26,13 @@ from rich.console import Console
 from rich.progress import Progress
 
 from swingrl import spaces
-from swingrl.agents.estimators import HoldLast
+from swingrl.agents.estimators import ConstantVelocity, HoldLast
 from swingrl.agents.methods import METHODS
-from swingrl.agents.wm_train import CollectConfig, RecordedEpisode, collect_episodes
-from swingrl.agents.world_model import WorldModelEstimator, kinematic_matrix, load_artifact
+from swingrl.rl.wm_train import CollectConfig, RecordedEpisode, collect_episodes
+from swingrl.agents.world_model import WorldModelEstimator, load_artifact
 from swingrl.eval.evaluate import progress_bars
 
 AGE_BINS = tuple(range(1, 10)) + (10,)  # the last bin holds every age >= 10
-
-
-class ConstantVelocity:
-    """The newest packet's payload moved at its captured velocity for τ control periods, then completed."""
-
-    def __init__(self, control_dt: float):
-        self.transition = np.eye(spaces.STATE_DIM) + kinematic_matrix(control_dt)
-
-    def reset(self, obs: dict) -> None:
-        """Stateless: the estimate depends on the current observation only."""
-
-    def estimate(self, obs: dict) -> np.ndarray:
-        age = int(obs["observation_age"][0])
-        moved = np.linalg.matrix_power(self.transition, age) @ obs["packet"]
-        return spaces.complete_with_proprio(moved, obs["proprio"])
-
-    def record_command(self, action: np.ndarray) -> None:
-        """Constant-velocity extrapolation ignores the commands."""
 
 
 def replay(estimator, episode: RecordedEpisode) -> np.ndarray:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import pickle
-import shlex
 import shutil
 import sys
 import time
@@ -37,13 +36,14 @@ from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
 from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
-from swingrl.agents.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, git_commit, make_batch
+from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
 from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_observation, log_prob, sample, squash,
                                validate_residual_bound)
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
+from swingrl.eval.episodes import RL_TRAINING
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
@@ -125,7 +125,8 @@ class Trainer:
                                                 survival=np.ones(cfg.world_model.update.rollout_steps + 1))
         self.wm_rng = np.random.default_rng([cfg.seed, 7])
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window)
-        self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads)
+        self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads,
+                                  episode_range=RL_TRAINING)
         self.total_steps, self.iteration, self.train_seconds = 0, 0, 0.0
         self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
@@ -146,8 +147,9 @@ class Trainer:
         return self.world_model is not None and self.curriculum.stage.world_model
 
     def _make_agent(self) -> Agent:
-        estimator = WorldModelEstimator(self.world_model) if self._uses_world_model() else HoldLast()
-        return Agent(estimator, AntiSwingPrior())
+        estimator = (WorldModelEstimator(self.world_model, control_dt=self.cfg.env.control_dt)
+                     if self._uses_world_model() else HoldLast())
+        return Agent(estimator, AntiSwingPrior(env=self.cfg.env))
 
     def _start_episodes(self, reset_env: bool) -> None:
         """Fresh agents (the estimator follows the stage); with ``reset_env`` fresh episodes in every simulation."""
@@ -450,9 +452,8 @@ def train(cfg: TrainConfig) -> Path:
                 last_checkpoint = time.time()
     trainer.save_checkpoint(checkpoint)
     writer.close()
-    metadata = {
-        "command": shlex.join(["swingrl", *sys.argv[1:]]) if Path(sys.argv[0]).name == "swingrl" else None,
-        "git_commit": git_commit(), "seed": cfg.seed, "steps": trainer.total_steps,
+    metadata = {  # command, git commit and versions are added by artifacts.save
+        "seed": cfg.seed, "steps": trainer.total_steps,
         "iterations": trainer.iteration, "wall_time_s": round(seconds_before + time.time() - started, 1),
         "final_stage": trainer.curriculum.stage.name, "final_ramp_position": trainer.curriculum.position,
         "finished": trainer.curriculum.finished, "gate_history": trainer.curriculum.history,
