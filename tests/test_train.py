@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 
 import numpy as np
@@ -26,7 +27,7 @@ SHORT = EnvConfig(episode_steps=40)  # short episodes: timeouts (truncation) and
 
 def _tiny(tmp_path, **changes) -> TrainConfig:
     base = TrainConfig(out=tmp_path / "run", num_envs=4, num_steps=24, stage_steps=(96, 192), env=SHORT,
-                       threads=1, progress=False,
+                       threads=1, progress=False, validate_every=2, validation_episodes=1,
                        world_model=OnlineWorldModelConfig(batch_episodes=2, updates_per_iteration=1))
     return dataclasses.replace(base, **changes)
 
@@ -160,6 +161,8 @@ def test_resume_from_a_checkpoint_gives_the_same_next_update(tmp_path):
             assert torch.equal(value, b["ppo"][part][name]), f"{part}.{name} differs after resume"
     for name, value in a["world_model"].items():
         assert torch.equal(value, b["world_model"][name])
+    lines = (straight.out / "validation.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["iteration"] == 2  # the run ends at 3 iterations (its budget)
 
 
 def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):

@@ -43,7 +43,7 @@ from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_obser
                                validate_residual_bound)
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
-from swingrl.eval.episodes import RL_TRAINING
+from swingrl.eval.episodes import RL_TRAINING, VALIDATION
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
@@ -91,6 +91,9 @@ class TrainConfig:
     gate: GateConfig = field(default_factory=GateConfig)
     world_model: OnlineWorldModelConfig = field(default_factory=OnlineWorldModelConfig)
     checkpoint_minutes: float = 3.0
+    validate_every: int = 50  # iterations between validations of the deterministic policy (0: never)
+    validation_level: str = "L4"
+    validation_episodes: int = 16  # the first of the VALIDATION range (never the benchmark's 0–255)
     resume: bool = False
     """Continue the run in OUT from its last checkpoint."""
     max_iterations: int | None = None  # stop after this many PPO updates (tests, benchmarks)
@@ -405,6 +408,29 @@ class Trainer:
         return artifacts.save(directory, "swingrl-policy", weights, config, metadata,
                               normalisation={"observation_scale": list(spaces.OBS_SCALE)})
 
+    def validate(self) -> dict:
+        """The deployed agent (squashed mean, the current world model) on the first validation episodes."""
+        from swingrl.agents.residual import ResidualPolicy
+        from swingrl.rollout import play
+        from swingrl.sim.env import HoistEnv
+
+        env = HoistEnv(self.cfg.validation_level, config=self.cfg.env)
+        estimator = (lambda: WorldModelEstimator(self.world_model, control_dt=self.cfg.env.control_dt)) \
+            if self.world_model is not None and self.curriculum.stage.world_model else HoldLast
+        strict, broad, seconds = [], [], []
+        for episode in VALIDATION.indices(self.cfg.validation_episodes):
+            agent = Agent(estimator(), AntiSwingPrior(env=self.cfg.env), ResidualPolicy(self.actor))
+            outcome = play(env, agent, episode, seed=0).record(self.cfg.method)
+            strict.append(outcome.success_strict)
+            broad.append(outcome.success_broad)
+            if outcome.time_to_seat is not None:
+                seconds.append(outcome.time_to_seat)
+        env.close()
+        return {"step": self.total_steps, "iteration": self.iteration, "level": self.cfg.validation_level,
+                "episodes": len(strict), "success_strict": float(np.mean(strict)),
+                "success_broad": float(np.mean(broad)),
+                "time_to_seat_median_s": float(np.median(seconds)) if seconds else None}
+
     def rolling(self) -> dict[str, float]:
         if not self.recent:
             return {}
@@ -446,6 +472,13 @@ def train(cfg: TrainConfig) -> Path:
             progress.update(bar, completed=trainer.total_steps, status=(
                 f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · {rate:.0f} steps/s · "
                 f"strict {rolling.get('success_strict', float('nan')):.2f}"))
+            if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
+                result = trainer.validate()
+                with open(out / "validation.jsonl", "a", encoding="utf-8") as f:
+                    f.write(json.dumps(result) + "\n")
+                for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
+                    if result[key] is not None:
+                        writer.add_scalar(f"validation/{key}", result[key], trainer.total_steps)
             if time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes or \
                     trainer.curriculum.stage_index != stage_before:
                 trainer.save_checkpoint(checkpoint)
