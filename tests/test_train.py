@@ -178,3 +178,23 @@ def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
     shutil.rmtree(cfg.out / "checkpoint")
     with pytest.raises(TrainingError, match="no checkpoint"):
         train(dataclasses.replace(cfg, resume=True))
+
+
+def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path):
+    source = _tiny(tmp_path, out=tmp_path / "swingrl", max_iterations=1)  # stage 1 is one iteration: ends there
+    train(source)
+    stage1 = torch.load(source.out / "checkpoint" / "trainer.pt", weights_only=True)["ppo"]["actor"]
+    fork = _tiny(tmp_path, out=tmp_path / "residual", method="residual-rl", init_from=source.out / "checkpoint",
+                 max_iterations=1)
+    trainer = Trainer(fork)
+    info = trainer.start_from_stage_checkpoint(fork.init_from)
+    assert info["method"] == "swingrl" and info["steps"] == 96 and trainer.curriculum.stage.name == "stage2"
+    assert all(torch.equal(v, trainer.actor.state_dict()[k]) for k, v in stage1.items())
+    assert trainer.world_model is None and type(trainer.agents.agents[0].estimator).__name__ == "HoldLast"
+    policy = train(dataclasses.replace(fork, max_iterations=2))
+    metadata = json.loads((policy / "metadata.json").read_text())
+    assert metadata["init_from"]["method"] == "swingrl" and metadata["steps"] == 96 + 96
+    with pytest.raises(TrainingError, match="not written at the start of a later stage"):
+        Trainer(fork).start_from_stage_checkpoint(fork.out / "checkpoint")  # taken inside stage 2
+    with pytest.raises(TrainingError, match="--resume continues this run"):
+        train(dataclasses.replace(fork, resume=True))

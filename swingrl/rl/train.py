@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from swingrl import spaces
+from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
@@ -96,6 +96,10 @@ class TrainConfig:
     validation_episodes: int = 16  # the first of the VALIDATION range (never the benchmark's 0–255)
     resume: bool = False
     """Continue the run in OUT from its last checkpoint."""
+    init_from: Path | None = None
+    """A checkpoint written at the start of stage 2 by another run (e.g. ``runs/swingrl_s0_stage1_end``): start
+    from its networks, optimiser and curriculum, with fresh episodes. Stage 1 uses neither the world model nor the
+    asymmetric critic, so SwingRL and Residual-RL share it; ``--method`` may differ from that run's."""
     max_iterations: int | None = None  # stop after this many PPO updates (tests, benchmarks)
     progress: bool = True
 
@@ -326,7 +330,7 @@ class Trainer:
             "window": self.agents.window.data.copy(), "window_fresh": self.agents.window.fresh.copy(),
             "prepared": self._prepared,
             "episode_return": self.episode_return, "recording": self.recording, "replay": list(self.replay),
-            "recent": list(self.recent), "timings": self.timings,
+            "recent": list(self.recent), "timings": self.timings, "provenance": artifacts.provenance(),
         }
         try:
             with open(tmp / "state.pkl", "wb") as f:
@@ -344,29 +348,14 @@ class Trainer:
 
     def load_checkpoint(self, directory: Path) -> None:
         """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
-        try:
-            tensors = torch.load(directory / "trainer.pt", map_location="cpu", weights_only=True)
-            with open(directory / "state.pkl", "rb") as f:
-                state = pickle.load(f)
-        except FileNotFoundError as err:
-            raise TrainingError(f"no checkpoint to resume in {directory} ({err.filename} is missing)") from None
-        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError) as err:
-            raise TrainingError(f"checkpoint {directory} is damaged ({type(err).__name__}: {err})") from None
-        saved = state["config"]
-        for name in ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps", "policy"):
-            if getattr(saved, name) != getattr(self.cfg, name):
-                raise TrainingError(f"--{name.replace('_', '-')} {getattr(self.cfg, name)!r} differs from the run "
-                                    f"being resumed ({getattr(saved, name)!r}); resume with the same settings")
-        self.ppo.load_state_dict(tensors["ppo"])
-        self.generator.set_state(tensors["generator"])
+        tensors, state = self._read_checkpoint(directory)
+        self._check_compatible(state["config"], ("method", "seed", "curriculum", "stage_steps", "env", "num_envs",
+                                                 "num_steps", "policy"))
+        self._restore_learning(tensors, state)
         if self.world_model is not None:
             self.world_model.load_state_dict(tensors["world_model"])
             self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
             self.world_model.weights_version = state["wm_weights_version"]
-        self.total_steps, self.iteration = state["total_steps"], state["iteration"]
-        self.train_seconds = state["train_seconds"]
-        self.curriculum.load_state_dict(state["curriculum"])
-        self.wm_rng.bit_generator.state = state["wm_rng"]
         self._replay_episodes(state)
         self.agents = BatchedAgent(self._make_agent, self.cfg.num_envs, self.cfg.policy.window)
         self.agents.agents = state["agents"]
@@ -379,6 +368,49 @@ class Trainer:
         self.replay = deque(state["replay"], maxlen=self.cfg.world_model.replay_episodes)
         self.recent = deque(state["recent"], maxlen=100)
         self.timings = state["timings"]
+
+    def start_from_stage_checkpoint(self, directory: Path) -> dict:
+        """Start from another run's checkpoint taken at the start of a stage (see ``TrainConfig.init_from``);
+        returns what the metadata records about that run."""
+        tensors, state = self._read_checkpoint(directory)
+        curriculum = state["curriculum"]
+        if curriculum["stage_steps"] != 0 or curriculum["stage_index"] == 0:
+            raise TrainingError(f"{directory} was not written at the start of a later stage (stage "
+                                f"{curriculum['stage_index']}, {curriculum['stage_steps']} steps into it)")
+        self._check_compatible(state["config"], ("curriculum", "stage_steps", "env", "num_envs", "num_steps",
+                                                 "policy"))
+        self._restore_learning(tensors, state)
+        self._start_episodes(reset_env=True)
+        source = state["config"]
+        return {"checkpoint": str(directory), "method": source.method, "seed": source.seed,
+                "steps": state["total_steps"], "iterations": state["iteration"],
+                "provenance": state.get("provenance")}
+
+    def _read_checkpoint(self, directory: Path) -> tuple[dict, dict]:
+        try:
+            tensors = torch.load(directory / "trainer.pt", map_location="cpu", weights_only=True)
+            with open(directory / "state.pkl", "rb") as f:
+                state = pickle.load(f)
+        except FileNotFoundError as err:
+            raise TrainingError(f"no checkpoint to resume in {directory} ({err.filename} is missing)") from None
+        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError) as err:
+            raise TrainingError(f"checkpoint {directory} is damaged ({type(err).__name__}: {err})") from None
+        return tensors, state
+
+    def _check_compatible(self, saved: TrainConfig, names: tuple[str, ...]) -> None:
+        for name in names:
+            if getattr(saved, name) != getattr(self.cfg, name):
+                raise TrainingError(f"--{name.replace('_', '-')} {getattr(self.cfg, name)!r} differs from the run "
+                                    f"of that checkpoint ({getattr(saved, name)!r}); use the same settings")
+
+    def _restore_learning(self, tensors: dict, state: dict) -> None:
+        """Networks, optimiser, sampling generator, progress counters and curriculum."""
+        self.ppo.load_state_dict(tensors["ppo"])
+        self.generator.set_state(tensors["generator"])
+        self.total_steps, self.iteration = state["total_steps"], state["iteration"]
+        self.train_seconds = state["train_seconds"]
+        self.curriculum.load_state_dict(state["curriculum"])
+        self.wm_rng.bit_generator.state = state["wm_rng"]
 
     def _replay_episodes(self, state: dict) -> None:
         """Rebuild every simulation mid-episode by replaying its episode's commands (episodes are deterministic)."""
@@ -397,8 +429,6 @@ class Trainer:
 
     # ----------------------------------------------------------------------------------------------- artifact
     def save_policy(self, directory: Path, metadata: dict) -> Path:
-        from swingrl import artifacts
-
         weights = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict()}
         if self.world_model is not None:
             weights["world_model"] = self.world_model.state_dict()
@@ -447,13 +477,18 @@ def train(cfg: TrainConfig) -> Path:
     checkpoint = out / CHECKPOINT_DIR
     if not cfg.resume and checkpoint.exists():
         raise TrainingError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    if cfg.resume and cfg.init_from is not None:
+        raise TrainingError("--resume continues this run; --init-from starts a new one: give one of them")
     trainer = Trainer(cfg)
+    forked_from = None
     if cfg.resume:
         trainer.load_checkpoint(checkpoint)
+    elif cfg.init_from is not None:
+        forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
     out.mkdir(parents=True, exist_ok=True)
     writer = SummaryWriter(str(out / "tensorboard"))
     total = sum(s.steps for s in trainer.curriculum.stages)
-    last_checkpoint, started = time.time(), time.time()
+    last_checkpoint = last_line = started = time.time()
     seconds_before = trainer.train_seconds
     progress = _progress(cfg.progress)
     with progress:
@@ -469,9 +504,12 @@ def train(cfg: TrainConfig) -> Path:
                                 "curriculum/position": trainer.curriculum.position}.items():
                 writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
             rate = trainer.total_steps / max(trainer.train_seconds, 1e-9)
-            progress.update(bar, completed=trainer.total_steps, status=(
-                f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · {rate:.0f} steps/s · "
-                f"strict {rolling.get('success_strict', float('nan')):.2f}"))
+            status = (f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · {rate:.0f} steps/s · "
+                      f"strict {rolling.get('success_strict', float('nan')):.2f}")
+            progress.update(bar, completed=trainer.total_steps, status=status)
+            if not progress.console.is_terminal and time.time() - last_line > 60.0:  # a log file: a line a minute
+                print(f"{time.strftime('%H:%M:%S')} {trainer.total_steps:,}/{total:,} steps · {status}", flush=True)
+                last_line = time.time()
             if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
                 result = trainer.validate()
                 with open(out / "validation.jsonl", "a", encoding="utf-8") as f:
@@ -491,6 +529,7 @@ def train(cfg: TrainConfig) -> Path:
         "final_stage": trainer.curriculum.stage.name, "final_ramp_position": trainer.curriculum.position,
         "finished": trainer.curriculum.finished, "gate_history": trainer.curriculum.history,
         "rolling": trainer.rolling(), "timings_s": {k: round(v, 1) for k, v in trainer.timings.items()},
+        "init_from": forked_from,
     }
     return trainer.save_policy(out / POLICY_DIR, metadata)
 
