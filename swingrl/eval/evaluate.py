@@ -20,7 +20,6 @@ import fcntl
 import functools
 import itertools
 import json
-import math
 import multiprocessing
 import os
 import shutil
@@ -48,6 +47,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Epis
                                    compare, load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
+from swingrl.rollout import play
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
@@ -115,30 +115,9 @@ def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> 
 
 def run_episode(env: HoistEnv, agent: Agent, method: str, episode: int, seed: int,
                 trace: bool = False) -> tuple[EpisodeRecord, EpisodeTrace | None]:
-    """Play one paired episode to its end; θ_s and E are taken from ``info`` after every control step."""
-    obs, info = env.reset(seed=seed, options={"episode": episode})
-    agent.reset(obs)
-    angles, energies = [info["swing_angle"]], [info["swing_energy"]]
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(agent.act(obs))
-        angles.append(info["swing_angle"])
-        energies.append(info["swing_energy"])
-        done = terminated or truncated
-    level, digest, steps = env.level.name, level_digest(env.level), len(angles) - 1
-    record = EpisodeRecord(
-        method=method, level=level, episode=int(episode), seed=int(seed),
-        success_strict=info["success_strict"], success_broad=info["success_broad"], failure=info["failure"],
-        steps=steps, swing_angle_sum=math.fsum(angles[1:]), swing_energy_sum=math.fsum(energies[1:]),
-        # The episode ends the control step it seats; rounded to drop float noise such as 0.30000000000000004.
-        time_to_seat=round(steps * env.config.control_dt, 9) if info["success_broad"] else None,
-        level_digest=digest,
-    )
-    if not trace:
-        return record, None
-    return record, EpisodeTrace(method=method, level=level, episode=int(episode), seed=int(seed),
-                                dt=env.config.control_dt, swing_angle=tuple(angles), swing_energy=tuple(energies),
-                                level_digest=digest)
+    """Play one paired episode to its end (``rollout.play``); the record and the trace are views of its log."""
+    log = play(env, agent, episode, seed)
+    return log.record(method), (log.trace(method) if trace else None)
 
 
 # ---------------------------------------------------------------------------------------------- pool workers

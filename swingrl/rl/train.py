@@ -18,7 +18,6 @@ have taken from that checkpoint on. A run killed with -9 loses only the steps si
 from __future__ import annotations
 
 import json
-import math
 import pickle
 import shutil
 import sys
