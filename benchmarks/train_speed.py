@@ -1,0 +1,498 @@
+"""Training speed: env steps/s of the SwingRL trainer, where its time goes, and three references measured beside it.
+
+    python benchmarks/train_speed.py [--repeats 3] [--num-envs 16] [--threads 2] [--quick]
+
+1. ``Trainer.iterate()`` (rollout, PPO update, world-model update) in stage 1 and in stage 2, env steps/s and
+   the trainer's own ``timings`` split as % of the iteration. One trainer runs the whole benchmark: a short
+   ``stage_steps[0]`` moves it to stage 2 after the stage-1 measurements, and stage 2 is measured once its
+   replay holds enough episodes for the world-model update to run (warm-up iterations are not timed).
+2. The same vector env (same level, N, MuJoCo threads) stepped by the prior alone (hold-last + anti-swing
+   prior per simulation, ``BatchedAgent.finish(None)``): the rate the simulator allows. Target: training
+   ≥ 0.6× this rate.
+3. Stable-Baselines3 PPO on the same ``HoistVectorEnv`` (through a small SB3 ``VecEnv`` bridge, so it steps on
+   the same MuJoCo threads), same batch settings (n_steps, minibatch size, 5 epochs, target KL), critic MLP of
+   our critic's widths and an MLP actor of our LSTM's width (SB3's PPO has no recurrent policy). It learns the
+   same thing ours does — a bounded residual over the same prior, from the latest o_t — so both sides
+   simulate the same kind of episodes; the row "SB3 raw commands" is the plain route (26-D flat dict
+   observation, the full velocity command from the network), whose episodes end differently.
+4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
+   estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
+   observation at every step (the deployed agent's command is executed), in rotating order. Target ≤ 1 ms.
+5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 60 min on 2 cores.
+
+Contenders alternate within every repeat, so a slow phase of a shared machine hits all of them; each rate is
+the best of ``--repeats`` (the least disturbed run, as ``timeit`` recommends) with the median beside it, and
+ratios are given for the best rates and as the median of the per-repeat ratios.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # torch/NumPy on one thread (the trainer's torch_threads = 1);
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # MuJoCo's rollout threads are its own
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from gymnasium import spaces as gym_spaces  # noqa: E402
+
+from swingrl import spaces  # noqa: E402
+from swingrl.agents.base import Agent  # noqa: E402
+from swingrl.agents.estimators import HoldLast  # noqa: E402
+from swingrl.agents.prior import AntiSwingPrior  # noqa: E402
+from swingrl.agents.residual import ResidualPolicy  # noqa: E402
+from swingrl.agents.world_model import WorldModel, WorldModelEstimator, load_artifact  # noqa: E402
+from swingrl.rl.batched_agent import BatchedAgent  # noqa: E402
+from swingrl.rl.curriculum import SCHEDULES  # noqa: E402
+from swingrl.rl.policy import PolicyConfig, ResidualActor, normalise_actor  # noqa: E402
+from swingrl.rl.train import SHIPPED_WORLD_MODEL, OnlineWorldModelConfig, TrainConfig, Trainer  # noqa: E402
+from swingrl.sim.core import EnvConfig  # noqa: E402
+from swingrl.sim.env import HoistEnv  # noqa: E402
+from swingrl.sim.vector import HoistVectorEnv  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sim_speed import paired_run  # noqa: E402
+
+REFERENCE_SIM_SPEED = Path(__file__).resolve().parents[1] / "docs" / "results" / "sim_speed.txt"
+PHASES = ("simulation", "agents", "policy", "ppo_update", "world_model_update")
+RAW_KEYS = ("proprio", "packet", "observation_age", "capture_step", "context")  # 5 + 15 + 1 + 1 + 4 = 26
+TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.6, 60.0, 1000.0
+
+
+def prior_agent() -> Agent:
+    return Agent(HoldLast(), AntiSwingPrior())
+
+
+# ------------------------------------------------------------------------------------------ the contenders
+@dataclass
+class Sample:
+    """One timed run of a contender: env steps, wall seconds, and process CPU seconds (all threads)."""
+
+    steps: int
+    wall: float
+    cpu: float
+    phases: dict[str, float] = field(default_factory=dict)  # the trainer's timings over the sample
+    epochs: float = float("nan")  # PPO epochs per update (target KL may stop them early)
+
+    @property
+    def rate(self) -> float:
+        return self.steps / self.wall
+
+    @property
+    def cpu_us(self) -> float:
+        return 1e6 * self.cpu / self.steps
+
+
+class PriorRunner:
+    """The trainer's vector env stepped by the prior alone, continuing its episodes from call to call."""
+
+    def __init__(self, level, num_envs: int, threads: int, config, seed: int = 1):
+        self.env = HoistVectorEnv(level, num_envs, config=config, nthread=threads)
+        self.obs, _ = self.env.reset(seed=seed)
+        self.agents = BatchedAgent(prior_agent, num_envs, window=1)
+        self.agents.restart(np.arange(num_envs), self.obs)
+
+    def run(self, level, steps: int) -> Sample:
+        """``steps`` control steps of every simulation (episodes that start meanwhile use ``level``)."""
+        self.env.set_level(level)
+        agents, env = self.agents, self.env
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            agents.prepare(self.obs)
+            self.obs, _, terminated, truncated, _ = env.step(agents.finish(None))
+            ended = terminated | truncated
+            if ended.any():
+                agents.restart(np.flatnonzero(ended), self.obs)
+        return Sample(steps * env.num_envs, time.perf_counter() - t0, time.process_time() - c0)
+
+
+def run_trainer(trainer: Trainer, iterations: int) -> Sample:
+    """``iterations`` calls of ``Trainer.iterate()``; wall time is the trainer's own ``train_seconds``."""
+    before, seconds, steps = dict(trainer.timings), trainer.train_seconds, trainer.total_steps
+    minibatch_steps = 0.0
+    c0 = time.process_time()
+    for _ in range(iterations):
+        minibatch_steps += trainer.iterate().get("minibatch_updates", 0.0)
+    return Sample(trainer.total_steps - steps, trainer.train_seconds - seconds, time.process_time() - c0,
+                  {k: trainer.timings[k] - before[k] for k in PHASES},
+                  minibatch_steps / iterations / trainer.cfg.ppo.num_minibatches)
+
+
+def probe(steps: int) -> Sample:
+    """One core, L4, the scripted controller: ``sim_speed.py``'s env rate, to compare this machine's speed now
+    with the quiet-machine figure in docs/results/sim_speed.txt."""
+    t_env, _ = paired_run("L4", steps, EnvConfig().substeps)
+    return Sample(steps, t_env, float("nan"))
+
+
+def reference_probe_rate() -> float | None:
+    """L4 env steps/s on one core from docs/results/sim_speed.txt (the README's speed run), if it is there."""
+    try:
+        text = REFERENCE_SIM_SPEED.read_text()
+    except OSError:
+        return None
+    match = re.search(r"^L4\s+(\d+)\s+\d+\s+[\d.]+$", text, flags=re.M)
+    return float(match.group(1)) if match else None
+
+
+def alternate(contenders: dict, repeats: int) -> dict[str, list[Sample]]:
+    """Every contender once per repeat, the order rotating from repeat to repeat."""
+    names = list(contenders)
+    out = {name: [] for name in names}
+    for r in range(repeats):
+        for k in range(len(names)):
+            name = names[(r + k) % len(names)]
+            out[name].append(contenders[name]())
+    return out
+
+
+def make_sb3_bridge(venv: HoistVectorEnv, residual: bool, bound):
+    """``venv`` as a Stable-Baselines3 VecEnv (SB3's autoreset: ``terminal_observation`` in the info).
+
+    residual=True: observation o_t / OBS_SCALE (25-D) of a per-simulation hold-last + prior agent, action the
+    residual a_res ∈ [−bound, bound], executed as G(u_base + a_res) — what our trainer learns, minus the window.
+    residual=False: the flat observation dict (26-D), action the velocity command itself."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    n = venv.num_envs
+
+    class Bridge(VecEnv):
+        def __init__(self):
+            dim = spaces.OBS_DIM if residual else sum(venv.single_observation_space[k].shape[0] for k in RAW_KEYS)
+            obs_space = gym_spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+            act_space = (gym_spaces.Box(-np.float32(bound), np.float32(bound), dtype=np.float32) if residual
+                         else venv.single_action_space)
+            super().__init__(n, obs_space, act_space)
+            self.agents = BatchedAgent(prior_agent, n, window=1) if residual else None
+            self._actions = None
+
+        def _flat(self, obs: dict) -> np.ndarray:
+            """The policy input of every simulation (residual: the agents prepare this step)."""
+            if residual:
+                return normalise_actor(self.agents.prepare(obs)[0]).numpy()
+            return np.concatenate([obs[k] for k in RAW_KEYS], axis=1).astype(np.float32)
+
+        def _final(self, obs: dict, ids: np.ndarray) -> np.ndarray:
+            """The policy input of the final observations of the simulations ``ids`` (nothing advances)."""
+            if residual:
+                return normalise_actor(self.agents.peek(obs, ids)).numpy()
+            return np.concatenate([obs[k][ids] for k in RAW_KEYS], axis=1).astype(np.float32)
+
+        def reset(self):
+            obs, _ = venv.reset(seed=self._seeds[0] if self._seeds and self._seeds[0] is not None else 0)
+            self._reset_seeds()
+            if residual:
+                self.agents.restart(np.arange(n), obs)
+            return self._flat(obs)
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def step_wait(self):
+            actions = self.agents.finish(self._actions) if residual else self._actions
+            obs, reward, terminated, truncated, infos = venv.step(actions)
+            ended = terminated | truncated
+            out = [{} for _ in range(n)]
+            if ended.any():
+                ids = np.flatnonzero(ended)
+                final = self._final(infos["final_obs"], ids)
+                for k, i in enumerate(ids):
+                    out[i] = {"terminal_observation": final[k], "TimeLimit.truncated": bool(truncated[i])}
+                if residual:
+                    self.agents.restart(ids, obs)
+            return self._flat(obs), reward.astype(np.float32), ended, out
+
+        def close(self):
+            pass
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(venv, attr_name)] * len(list(self._get_indices(indices)))
+
+        def set_attr(self, attr_name, value, indices=None):
+            raise NotImplementedError("the bridge has no per-env attributes")
+
+        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+            raise NotImplementedError("the bridge has no per-env methods")
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(list(self._get_indices(indices)))
+
+    return Bridge()
+
+
+def make_sb3(cfg: TrainConfig, residual: bool, level):
+    """SB3 PPO with our batch settings on a fresh vector env of ``level``."""
+    from stable_baselines3 import PPO as SB3PPO
+
+    venv = HoistVectorEnv(level, cfg.num_envs, config=cfg.env, nthread=cfg.threads)
+    bridge = make_sb3_bridge(venv, residual, cfg.policy.residual_bound)
+    p = cfg.ppo
+    model = SB3PPO(
+        "MlpPolicy", bridge, learning_rate=p.learning_rate, n_steps=cfg.num_steps,
+        batch_size=cfg.num_envs * cfg.num_steps // p.num_minibatches, n_epochs=p.num_epochs, gamma=p.gamma,
+        gae_lambda=p.gae_lambda, clip_range=p.clip, ent_coef=p.entropy_coef, vf_coef=p.value_coef,
+        max_grad_norm=p.max_grad_norm, target_kl=p.target_kl, device="cpu", seed=cfg.seed, verbose=0,
+        policy_kwargs=dict(net_arch=dict(pi=[cfg.policy.hidden_size] * 2, vf=list(cfg.policy.critic_hidden)),
+                           activation_fn=torch.nn.Tanh, log_std_init=cfg.policy.init_log_std))
+    model.learn(cfg.num_envs * cfg.num_steps)  # warm-up: env reset, first rollout and update
+    return model
+
+
+def run_sb3(model, steps: int) -> Sample:
+    """``steps`` env steps of SB3's ``learn`` (its rollouts and its updates)."""
+    epochs, rollouts = model._n_updates, model.num_timesteps // (model.n_steps * model.n_envs)
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.learn(steps, reset_num_timesteps=False)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    done = model.num_timesteps // (model.n_steps * model.n_envs) - rollouts
+    return Sample(steps, wall, cpu, epochs=(model._n_updates - epochs) / max(done, 1))
+
+
+# ------------------------------------------------------------------------------------------ latency
+def latency(steps: int, level: str = "L4") -> dict[str, np.ndarray]:
+    """µs per control step of each agent's ``act`` on the same observation stream (one thread)."""
+    model = load_artifact(SHIPPED_WORLD_MODEL)[0] if SHIPPED_WORLD_MODEL.is_dir() else WorldModel()
+    agents = {
+        "SwingRL (world model + prior + residual)": Agent(WorldModelEstimator(model), AntiSwingPrior(),
+                                                          ResidualPolicy(ResidualActor(PolicyConfig()))),
+        "prior + world model": Agent(WorldModelEstimator(model), AntiSwingPrior()),
+        "prior alone (hold-last)": prior_agent(),
+    }
+    names = list(agents)
+    samples = {name: [] for name in names}
+    env = HoistEnv(level)
+    episode, n = 0, 0
+    while n < steps:
+        obs, _ = env.reset(seed=0, options={"episode": episode})
+        episode += 1
+        for agent in agents.values():
+            agent.reset(obs)
+        done = False
+        while not done and n < steps:
+            action = None
+            for k in range(len(names)):  # rotate the order so no agent always runs first (caches)
+                name = names[(n + k) % len(names)]
+                t0 = time.perf_counter()
+                a = agents[name].act(obs)
+                samples[name].append(time.perf_counter() - t0)
+                if name == names[0]:
+                    action = a
+            obs, _, terminated, truncated, _ = env.step(action)
+            done, n = terminated or truncated, n + 1
+    return {name: 1e6 * np.asarray(s) for name, s in samples.items()}
+
+
+# ------------------------------------------------------------------------------------------ reporting
+def best_median(samples: list[Sample]) -> str:
+    rates = [x.rate for x in samples]
+    return f"{np.max(rates):.0f} ({np.median(rates):.0f})"
+
+
+def ratios(ours: list[Sample], other: list[Sample]) -> str:
+    """ours/other rate: of the best rates, (the median of the per-repeat ratios); then the same in CPU time."""
+    best = max(x.rate for x in ours) / max(x.rate for x in other)
+    paired = np.median([a.rate / b.rate for a, b in zip(ours, other)])
+    cpu = np.median([b.cpu_us / a.cpu_us for a, b in zip(ours, other)])
+    return f"{best:.2f} ({paired:.2f}) | {cpu:.2f}"
+
+
+def table(header: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
+def split(samples: list[Sample]) -> dict[str, float]:
+    """% of the iterations' time per trainer phase, over all samples (``other``: what no phase timer covers)."""
+    total = sum(x.wall for x in samples)
+    out = {k: 100 * sum(x.phases[k] for x in samples) / total for k in PHASES}
+    out["other"] = 100 - sum(out.values())
+    return out
+
+
+def parse_args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--threads", type=int, default=2, help="MuJoCo threads stepping the simulations")
+    parser.add_argument("--num-steps", type=int, default=128, help="control steps per simulation per iteration")
+    parser.add_argument("--iterations", type=int, default=1,
+                        help="PPO iterations per timed trainer sample (every contender runs the same env steps)")
+    parser.add_argument("--latency-steps", type=int, default=1500)
+    parser.add_argument("--probe-steps", type=int, default=300, help="one-core L4 env steps of the speed probe")
+    parser.add_argument("--sb3-raw", action="store_true",
+                        help="add SB3 on the plain route: 26-D flat observation, the network gives the command")
+    parser.add_argument("--quick", action="store_true", help="a small configuration (~1 min), to check the script")
+    args = parser.parse_args()
+    if args.quick:
+        args.repeats, args.num_envs, args.num_steps, args.iterations, args.latency_steps = 2, 4, 64, 1, 300
+        args.probe_steps = 100
+    return args
+
+
+@dataclass
+class Results:
+    cfg: TrainConfig
+    one: dict[str, list[Sample]]  # stage 1: ours, prior, SB3 learners, probe
+    two: dict[str, list[Sample]]  # stage 2: ours, prior, probe
+    sb3: list[str]
+    latency: dict[str, np.ndarray]
+    levels: tuple[str, str, str, str]  # stage 1 first/last, stage 2 first/last
+    warm: int
+    wm_running: bool
+    elapsed: float
+
+
+def measure(args: argparse.Namespace) -> Results:
+    torch.set_num_threads(1)
+    wm = OnlineWorldModelConfig(batch_episodes=2, replay_episodes=8) if args.quick else OnlineWorldModelConfig()
+    batch = args.num_envs * args.num_steps
+    sample_steps = batch * args.iterations
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        # stage 1: a warm-up iteration, the samples, and one more iteration whose end switches to stage 2
+        cfg = TrainConfig(out=Path(tmp), num_envs=args.num_envs, num_steps=args.num_steps, threads=args.threads,
+                          stage_steps=(batch * (2 + args.iterations * args.repeats), 10**9), world_model=wm,
+                          progress=False)
+        trainer = Trainer(cfg)
+        level = lambda: trainer.env.level  # noqa: E731  (the level the trainer's new episodes use)
+        prior = PriorRunner(level(), args.num_envs, args.threads, cfg.env)
+        sb3 = {"SB3 PPO, residual over the prior": make_sb3(cfg, True, level())} if _sb3_version() else {}
+        if args.sb3_raw and sb3:
+            sb3["SB3 PPO, raw commands (26-D obs)"] = make_sb3(cfg, False, level())
+        run_trainer(trainer, 1)
+        prior.run(level(), args.num_steps)
+        first_1 = level().name
+        one = alternate({"ours": lambda: run_trainer(trainer, args.iterations),
+                         "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
+                         **{name: (lambda m=m: run_sb3(m, sample_steps)) for name, m in sb3.items()},
+                         "probe": lambda: probe(args.probe_steps)},
+                        args.repeats)
+        last_1 = level().name
+        run_trainer(trainer, 1)
+        if trainer.curriculum.stage.name != SCHEDULES["curriculum"][1].name:
+            raise RuntimeError(f"the trainer did not reach stage 2 (it is in {trainer.curriculum.stage.name})")
+        warm = 0  # stage 2: until the replay holds a world-model batch (then the update runs every iteration)
+        while len(trainer.replay) < wm.batch_episodes and warm < 12:
+            run_trainer(trainer, 1)
+            warm += 1
+        wm_running = len(trainer.replay) >= wm.batch_episodes
+        prior.run(level(), args.num_steps)  # its episodes turn over to the stage-2 level
+        first_2 = level().name
+        two = alternate({"ours": lambda: run_trainer(trainer, args.iterations),
+                         "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
+                         "probe": lambda: probe(args.probe_steps)}, args.repeats)
+        last_2 = level().name
+    lat = latency(args.latency_steps)
+    return Results(cfg, one, two, list(sb3), lat, (first_1, last_1, first_2, last_2), warm, wm_running,
+                   time.perf_counter() - started)
+
+
+def report(args: argparse.Namespace, res: Results) -> None:
+    cfg, one, two, lat, warm, sb3 = res.cfg, res.one, res.two, res.latency, res.warm, res.sb3
+    batch = args.num_envs * args.num_steps
+    sample_steps = batch * args.iterations
+
+    load = os.getloadavg()
+    print(f"SwingRL training speed: {args.num_envs} simulations × {args.num_steps} steps per iteration (batch "
+          f"{batch}), {args.threads} MuJoCo threads, torch on 1 thread; {os.cpu_count()} cores visible, load average "
+          f"{load[0]:.1f} / {load[1]:.1f} (1 / 5 min) at the end. Rates: best of {args.repeats} samples of "
+          f"{sample_steps} env steps, (median); ratios: of the best rates, (median of the per-repeat ratios), and "
+          "in process CPU time per env step (all threads; less sensitive to other tenants' bursts, not a wall rate).")
+    ref = reference_probe_rate()
+    speed_now = max(x.rate for x in one["probe"] + two["probe"])
+    factor = speed_now / ref if ref else None
+    print(f"Machine speed now: one-core L4 env {speed_now:.0f} steps/s (best of the sim_speed.py probes run between "
+          "the samples)" + (f"; docs/results/sim_speed.txt has {ref:.0f} on a quiet machine, so this run had "
+                            f"{factor:.2f} of it." if ref else "."))
+    first_1, last_1, first_2, last_2 = res.levels
+    print(f"Training levels: stage 1 {first_1} … {last_1}; stage 2 {first_2} … {last_2}, measured after {warm} "
+          "warm-up iterations" + ("." if res.wm_running else
+                                  " — the replay never held a world-model batch: NO world-model update timed."))
+
+    print("\n1–2. Trainer.iterate() vs the same vector env stepped by the prior alone (env steps/s)\n")
+    rows = []
+    for name, st in (("stage 1", one), ("stage 2", two)):
+        best = max(x.rate for x in st["ours"]) / max(x.rate for x in st["prior"])
+        rows.append([name, best_median(st["ours"]), best_median(st["prior"]), ratios(st["ours"], st["prior"]),
+                     f"{np.median([x.cpu_us for x in st['ours']]):.0f} / "
+                     f"{np.median([x.cpu_us for x in st['prior']]):.0f}",
+                     "met" if best >= TARGET_RATIO else "missed"])
+    table(["stage", "training", "prior alone", "training / prior", "in CPU time", "CPU µs per step (train / prior)",
+           f"≥ {TARGET_RATIO}×"], rows)
+
+    print("\nWhere an iteration's time goes (% of Trainer.iterate() wall time, all samples; agents = prior + "
+          "estimator + trainer bookkeeping, policy = actor/critic forward and sampling in the rollout)\n")
+    rows = []
+    for name, st in (("stage 1", one), ("stage 2", two)):
+        sp = split(st["ours"])
+        rows.append([name, *[f"{sp[k]:.1f}" for k in (*PHASES, "other")],
+                     f"{np.mean([x.epochs for x in st['ours']]):.1f}"])
+    table(["stage", *PHASES, "other", "PPO epochs per update"], rows)
+
+    pol = cfg.policy
+    if not sb3:
+        print("\n3. Stable-Baselines3 reference skipped: stable-baselines3 is not installed")
+    else:
+        print(f"\n3. Stable-Baselines3 {_sb3_version()} PPO on the same HoistVectorEnv (stage-1 level, same MuJoCo "
+              f"threads), {sample_steps} env steps per sample incl. the update; n_steps, minibatch, epochs, target "
+              f"KL as ours; MLP actor {[pol.hidden_size] * 2} tanh in place of our LSTM({pol.hidden_size}) over "
+              f"{pol.window} steps (SB3's PPO has no recurrent policy), critic {list(pol.critic_hidden)} as ours\n")
+        rows = [["SwingRL trainer (stage 1)", best_median(one["ours"]), "1.00 (1.00) | 1.00",
+                 f"{np.mean([x.epochs for x in one['ours']]):.1f}"]]
+        for name in sb3:
+            rows.append([name, best_median(one[name]), ratios(one["ours"], one[name]),
+                         f"{np.mean([x.epochs for x in one[name]]):.1f}"])
+        table(["learner", "env steps/s", "ours / this", "in CPU time", "epochs per update"], rows)
+
+    print(f"\n4. Inference latency per control step at L4, one thread ({args.latency_steps} steps; all three act on "
+          "the same observations; fresh ResidualActor, shipped world model)\n")
+    rows = []
+    for name, us in lat.items():
+        p50, p95 = np.percentile(us, [50, 95])
+        rows.append([name, f"{p50:.0f}", f"{p95:.0f}",
+                     ("met" if p50 <= TARGET_LATENCY_US else "missed") if name.startswith("SwingRL") else ""])
+    table(["agent", "median µs", "p95 µs", f"median ≤ {TARGET_LATENCY_US:.0f} µs"], rows)
+
+    s1, s2 = (s.steps for s in SCHEDULES["curriculum"])
+    print(f"\n5. Projection: minutes for the full schedule ({s1:,} + {s2:,} env steps)\n")
+    rows = []
+    for label, pick in (("best wall rates", np.max), ("median wall rates", np.median)):
+        r1, r2 = pick([x.rate for x in one["ours"]]), pick([x.rate for x in two["ours"]])
+        rows.append([label, f"{r1:.0f}", f"{r2:.0f}", f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = "
+                     f"{(s1 / r1 + s2 / r2) / 60:.0f}"])
+    if factor:
+        r1, r2 = (max(x.rate for x in st["ours"]) / factor for st in (one, two))
+        rows.append([f"best rates ÷ {factor:.2f} (estimate: the quiet machine, if every phase scales like the probe)",
+                     f"{r1:.0f}", f"{r2:.0f}",
+                     f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}"])
+    table(["at", "stage 1 steps/s", "stage 2 steps/s", f"minutes (target ≤ {TARGET_MINUTES:.0f})"], rows)
+    print(f"\n(benchmark wall time {res.elapsed / 60:.1f} min)")
+
+
+def main() -> int:
+    args = parse_args()
+    report(args, measure(args))
+    return 0
+
+
+def _sb3_version() -> str | None:
+    try:
+        import stable_baselines3
+    except ImportError:
+        return None
+    return stable_baselines3.__version__
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
