@@ -1,6 +1,8 @@
 """Training speed: env steps/s of the SwingRL trainer, where its time goes, and three references measured beside it.
 
-    python benchmarks/train_speed.py [--repeats 3] [--num-envs 16] [--threads 2] [--quick]
+    python benchmarks/train_speed.py [--repeats 5] [--num-envs 16] [--threads 2] [--sb3-raw] [--quick]
+
+The default run takes about 5 minutes on the 2-core development machine; ``--quick`` about half a minute.
 
 1. ``Trainer.iterate()`` (rollout, PPO update, world-model update) in stage 1 and in stage 2, env steps/s and
    the trainer's own ``timings`` split as % of the iteration. One trainer runs the whole benchmark: a short
@@ -13,12 +15,16 @@
    the same MuJoCo threads), same batch settings (n_steps, minibatch size, 5 epochs, target KL), critic MLP of
    our critic's widths and an MLP actor of our LSTM's width (SB3's PPO has no recurrent policy). It learns the
    same thing ours does — a bounded residual over the same prior, from the latest o_t — so both sides
-   simulate the same kind of episodes; the row "SB3 raw commands" is the plain route (26-D flat dict
-   observation, the full velocity command from the network), whose episodes end differently.
+   simulate the same kind of episodes. ``--sb3-raw`` adds the plain route (26-D flat dict observation, the full
+   velocity command from the network), whose episodes end differently, so its simulation cost differs.
 4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
    estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
    observation at every step (the deployed agent's command is executed), in rotating order. Target ≤ 1 ms.
 5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 60 min on 2 cores.
+
+Between the samples a one-core L4 probe (``sim_speed.py``'s env rate) says how fast the machine is right now
+against the quiet-machine figure in docs/results/sim_speed.txt; the last projection row divides by that factor
+(an estimate: it assumes every phase slows down like the simulator).
 
 Contenders alternate within every repeat, so a slow phase of a shared machine hits all of them; each rate is
 the best of ``--repeats`` (the least disturbed run, as ``timeit`` recommends) with the median beside it, and
