@@ -94,3 +94,24 @@ def test_only_a_timeout_truncates():
     assert outcome(False, False, "timeout") == (False, False, "timeout", False, True)
     assert outcome(False, True, "resting_on_pin") == (False, False, "resting_on_pin", True, False)
     assert outcome(False, False, None) == (False, False, None, False, False)
+
+
+def test_recorded_swing_energy_of_a_free_swing_matches_the_pendulum_formula():
+    """Every step of a released swing: info's E equals ½m|ṙ|² + mgL(1 − cos θ), θ = arcsin(|r|/L), from the state."""
+    start = StartPose(ee_offset=(0.0, 0.0), swing_tilt=math.radians(4.0), swing_velocity=(0.05, -0.02),
+                      tilt_direction=1.1)
+    scenario = calm("L1", start=start)
+    env = HoistEnv("L1")
+    _, info = env.reset(options={"scenario": scenario})
+    m, length = scenario.physical.payload_mass, scenario.physical.cable_length
+    kinetic_share = []
+    for _ in range(30):  # 3 s of free swing, the end effector held still
+        _, _, terminated, truncated, info = env.step(np.zeros(3))
+        s = info["state"]
+        r, r_dot = np.hypot(*s[0:2]), s[2:4]
+        theta = math.asin(min(r / length, 1.0))
+        expected = 0.5 * m * float(r_dot @ r_dot) + m * GRAVITY * length * (1.0 - math.cos(theta))
+        assert info["swing_energy"] == pytest.approx(expected, rel=0.01)
+        kinetic_share.append(0.5 * m * float(r_dot @ r_dot) / expected)
+        assert not (terminated or truncated)
+    assert min(kinetic_share) < 0.2 and max(kinetic_share) > 0.8  # a real swing: both terms carry the energy
