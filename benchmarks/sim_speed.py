@@ -25,9 +25,18 @@ from swingrl import spaces
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.model import PhysicsOptions, build_model
-from swingrl.sim.render import scripted_action
 from swingrl.sim.scenario import sample
 from swingrl.sim.vector import HoistVectorEnv
+
+
+def scripted_action(state: np.ndarray) -> np.ndarray:
+    """The benchmark's fixed controller: carry the end-effector over the target with swing damping, descend once
+    aligned. Cheap and deterministic, so the env's own cost dominates; not a baseline."""
+    e = -state[spaces.PAYLOAD_OFFSET]
+    r_dot = state[spaces.SWING_RATE]
+    v_xy = 0.6 * e + 0.5 * r_dot
+    aligned = np.linalg.norm(e) < 0.006 and np.linalg.norm(r_dot) < 0.03
+    return np.array([v_xy[0], v_xy[1], -0.05 if aligned else 0.0])
 
 
 def paired_run(level: str, steps: int, substeps: int) -> tuple[float, float]:

@@ -134,7 +134,7 @@ def run_trainer(trainer: Trainer, iterations: int) -> Sample:
 
 
 def probe(steps: int) -> Sample:
-    """One core, L4, the scripted controller: ``sim_speed.py``'s env rate, to compare this machine's speed now
+    """One core, L4, sim_speed.py's scripted controller: ``sim_speed.py``'s env rate, to compare this machine's speed now
     with the quiet-machine figure in docs/results/sim_speed.txt."""
     t_env, _ = paired_run("L4", steps, EnvConfig().substeps)
     return Sample(steps, t_env, float("nan"))

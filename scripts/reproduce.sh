@@ -1,34 +1,54 @@
 #!/usr/bin/env bash
-# Regenerate every result the README shows and copy it under docs/ (about 13 min on 2 cores, no GPU).
+# Regenerate every result the README shows and copy it under docs/ (2 cores, no GPU).
 #
-#   scripts/reproduce.sh            evaluate with the shipped checkpoints/wm_l4
-#   RETRAIN_WM=1 scripts/reproduce.sh   first retrain the world model into checkpoints/wm_l4 (+ 7 min)
+#   scripts/reproduce.sh                 evaluate the shipped checkpoints (world model, SwingRL, Residual-RL)
+#   RETRAIN_WM=1 scripts/reproduce.sh    first retrain the world model into checkpoints/wm_l4 (≈ 18 min)
+#   RETRAIN_POLICIES=1 ...               first retrain SwingRL and Residual-RL into checkpoints/ (see STAGE_STEPS)
 #
-# Run it from a clean checkout: train-wm records the git commit, and the README's numbers should come from
-# one commit. Each step prints its wall time; raw outputs stay in results/ (not committed).
+# Run it from a clean checkout: training records the git commit, and the README's numbers should come from one
+# commit. Each step prints its wall time; raw outputs stay in results/ and runs/ (not committed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export MUJOCO_GL="${MUJOCO_GL:-osmesa}"
+if ldconfig -p 2>/dev/null | grep -q libOSMesa; then export MUJOCO_GL="${MUJOCO_GL:-osmesa}"; fi
 workers="${WORKERS:-2}"
+stage_steps="${STAGE_STEPS:-500000 300000}"   # the shipped policies' budget; the paper's is 1200000 800000
 
 step() { echo; echo "== $*"; local t0=$SECONDS; "$@"; echo "   wall $((SECONDS - t0)) s"; }
 
 if [[ "${RETRAIN_WM:-0}" == 1 ]]; then
   rm -f runs/wm_data_l3l4_final.npz  # recollect the training data with the current simulator
-  step swingrl train-wm --level L3 L4 --episodes 120 --steps 1500 --dataset runs/wm_data_l3l4_final.npz \
-    --out checkpoints/wm_l4
+  step swingrl train-wm --level L3 L4 --episodes 120 --steps 1500 --max-minutes 30 \
+    --dataset runs/wm_data_l3l4_final.npz --out checkpoints/wm_l4
+fi
+if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
+  rm -rf runs/swingrl_s0 runs/swingrl_s0_stage1_end runs/residual-rl_s0
+  # SwingRL's stage 1 stops at its stage end, is copied, and Residual-RL starts its stage 2 from there.
+  step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0 \
+    --max-iterations $(( (${stage_steps%% *} + 2047) / 2048 ))  # 16 envs x 128 steps per iteration
+  cp -r runs/swingrl_s0/checkpoint runs/swingrl_s0_stage1_end
+  step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0 --resume
+  step swingrl train --method residual-rl --seed 0 --stage-steps $stage_steps --out runs/residual-rl_s0 \
+    --init-from runs/swingrl_s0_stage1_end
+  rm -rf checkpoints/swingrl checkpoints/residual_rl
+  cp -r runs/swingrl_s0/policy checkpoints/swingrl
+  cp -r runs/residual-rl_s0/policy checkpoints/residual_rl
 fi
 
-rm -rf results/table2 results/wm_vs_holdlast results/wm_eval_l4
+rm -rf results/table2 results/learned results/wm_vs_holdlast results/wm_eval_l4
 step swingrl eval --methods pid mpc prior --levels L0 L1 L2 L3 L4 --episodes 256 --out results/table2 \
   --traces --workers "$workers"
 step swingrl plot energy --results results/table2 --out docs/fig_energy.png
+step swingrl eval --methods swingrl swingrl-no-wm residual-rl prior-wm --levels L1 L2 L3 L4 --episodes 256 \
+  --out results/learned --workers "$workers" --reference prior-wm
 step swingrl eval --methods prior prior-wm --levels L3 L4 --episodes 256 --out results/wm_vs_holdlast \
-  --workers "$workers"
+  --workers "$workers" --reference prior
 step swingrl eval-wm --level L4 --out results/wm_eval_l4
+python scripts/wind_bands.py results/table2 --level L4 | tee docs/results/wind_bands_l4.md
+python scripts/wind_bands.py results/learned --level L4 | tee -a docs/results/wind_bands_l4.md
 
-mkdir -p docs/results/table2 docs/results/wm_vs_holdlast docs/results/wm_eval_l4
+mkdir -p docs/results/table2 docs/results/learned docs/results/wm_vs_holdlast docs/results/wm_eval_l4
 cp results/table2/{episodes.jsonl,summary.json,summary.md} docs/results/table2/
+cp results/learned/{episodes.jsonl,summary.json,summary.md} docs/results/learned/
 cp results/wm_vs_holdlast/{summary.json,summary.md} docs/results/wm_vs_holdlast/
 cp results/wm_eval_l4/{wm_eval.json,wm_eval.md} docs/results/wm_eval_l4/
 cp results/wm_eval_l4/wm_eval.png docs/fig_wm_error_vs_age.png
@@ -36,4 +56,5 @@ cp results/wm_eval_l4/wm_eval.png docs/fig_wm_error_vs_age.png
 step python benchmarks/sim_speed.py --repeats 7 | tee docs/results/sim_speed.txt
 step python benchmarks/eval_speed.py | tee docs/results/eval_speed.txt
 step python benchmarks/wm_latency.py --checkpoint checkpoints/wm_l4 | tee docs/results/wm_latency.txt
+step python benchmarks/train_speed.py | tee docs/results/train_speed.txt
 echo; echo "done: docs/results/ and docs/*.png updated; put the new numbers into README.md"

@@ -23,6 +23,7 @@ adds a few list appends per step and no copies.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -151,11 +152,12 @@ class EpisodeLog:
 
 
 def play(env, agent: Policy, episode: int | None = None, seed: int | None = None, *, scenario=None,
-         max_steps: int | None = None) -> EpisodeLog:
+         max_steps: int | None = None, on_step: Callable[[], None] | None = None) -> EpisodeLog:
     """Play one episode of ``env`` (a :class:`swingrl.sim.env.HoistEnv`) with ``agent`` to its end.
 
     The episode is ``episode`` under benchmark seed ``seed`` (a pure function of level, episode and seed), or a
     hand-made ``scenario`` (tests, studies). ``max_steps`` stops early (neither terminated nor truncated).
+    ``on_step`` is called after the reset and after every step (e.g. to render a frame of each state).
     """
     if scenario is not None:
         if episode is not None:
@@ -168,6 +170,8 @@ def play(env, agent: Policy, episode: int | None = None, seed: int | None = None
     log = EpisodeLog(level=env.level.name, level_digest=level_digest(env.level), episode=int(info["episode_index"]),
                      seed=int(info["seed"]), control_dt=env.config.control_dt, observations=[obs], infos=[info])
     agent.reset(obs)
+    if on_step is not None:
+        on_step()
     observe = getattr(agent, "observe_privileged", None)
     limit = math.inf if max_steps is None else max_steps
     while log.length < limit:
@@ -180,6 +184,8 @@ def play(env, agent: Policy, episode: int | None = None, seed: int | None = None
         log.observations.append(obs)
         log.infos.append(info)
         log.rewards.append(reward)
+        if on_step is not None:
+            on_step()
         if terminated or truncated:
             log.terminated, log.truncated = terminated, truncated
             break

@@ -1,4 +1,4 @@
-"""`swingrl render`: a video of one episode under a simple scripted controller (offscreen, OSMesa on CPUs).
+"""`swingrl render`: a video of one episode played by any method of the method table (offscreen, OSMesa on CPUs).
 
 This is the one place that asks MuJoCo for OSMesa, and only where the library exists: setting ``MUJOCO_GL=osmesa``
 without it breaks ``import mujoco`` in every process started afterwards (eval workers inherit the environment).
@@ -11,9 +11,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
-from swingrl import spaces
+class MissingLibraryError(FileNotFoundError):
+    """A shared library that offscreen rendering needs is not installed."""
 
 
 @dataclass(frozen=True)
@@ -26,21 +26,10 @@ class RenderConfig:
     """Benchmark seed."""
     out: Path = Path("episode.mp4")
     """Output video (.mp4 or .gif)."""
+    method: str = "prior"
+    """Any method of the method table (`swingrl eval --help`), e.g. swingrl; learned ones load the shipped artifact."""
     width: int = 320
     height: int = 240
-
-
-def scripted_action(state: np.ndarray) -> np.ndarray:
-    """Carry the end-effector over the target with swing damping, descend once aligned. A demo, not a baseline."""
-    e = -state[spaces.PAYLOAD_OFFSET]
-    r_dot = state[spaces.SWING_RATE]
-    v_xy = 0.6 * e + 0.5 * r_dot
-    aligned = np.linalg.norm(e) < 0.006 and np.linalg.norm(r_dot) < 0.03
-    return np.array([v_xy[0], v_xy[1], -0.05 if aligned else 0.0])
-
-
-class MissingLibraryError(FileNotFoundError):
-    """A shared library that offscreen rendering needs is not installed."""
 
 
 def use_offscreen_gl() -> None:
@@ -61,21 +50,17 @@ def main(cfg: RenderConfig) -> int:
     use_offscreen_gl()
     import imageio.v2 as imageio
 
+    from swingrl.agents.methods import make_agent
+    from swingrl.rollout import play
     from swingrl.sim.env import HoistEnv
 
+    agent = make_agent(cfg.method, level)  # a bad method name fails here, before the episode
     env = HoistEnv(level, render_mode="rgb_array", render_size=(cfg.height, cfg.width))
-    obs, info = env.reset(seed=cfg.seed, options={"episode": cfg.episode})
-    frames = [env.render()]
-    done = False
-    while not done:
-        # The demo controller uses the received packet completed with proprioception (no privileged state).
-        state = spaces.complete_with_proprio(obs["packet"], obs["proprio"])
-        obs, _, terminated, truncated, info = env.step(scripted_action(state))
-        frames.append(env.render())
-        done = terminated or truncated
+    frames = []
+    info = play(env, agent, cfg.episode, cfg.seed, on_step=lambda: frames.append(env.render())).infos[-1]
     env.close()
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(cfg.out, frames, fps=env.metadata["render_fps"])
     outcome = "strict success" if info["success_strict"] else ("broad success" if info["success_broad"] else info["failure"])
-    print(f"wrote {cfg.out} ({len(frames)} frames): {level.name} episode {cfg.episode} -> {outcome}")
+    print(f"wrote {cfg.out} ({len(frames)} frames): {cfg.method} on {level.name}, episode {cfg.episode} -> {outcome}")
     return 0
