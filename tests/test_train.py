@@ -198,3 +198,24 @@ def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path)
         Trainer(fork).start_from_stage_checkpoint(fork.out / "checkpoint")  # taken inside stage 2
     with pytest.raises(TrainingError, match="--resume continues this run"):
         train(dataclasses.replace(fork, resume=True))
+
+
+def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
+    from swingrl.agents.methods import make_agent
+    from swingrl.rollout import play
+
+    policy = train(_tiny(tmp_path, max_iterations=2))  # into stage 2: the artifact holds the world model too
+    metadata = json.loads((policy / "metadata.json").read_text())
+    assert metadata["steps"] == 192 and metadata["final_stage"] == "stage2" and metadata["git_commit"]
+    assert {"versions", "command", "gate_history"} <= set(metadata)
+    env = HoistEnv("L3", config=SHORT)
+    logs = {m: play(env, make_agent(m, "L3", policy, SHORT), 7, 0) for m in ("swingrl", "swingrl-no-wm")}
+    for log in logs.values():
+        assert log.length > 0 and all(np.all(np.abs(s.residual) <= np.array([0.1, 0.1, 0.03])) for s in log.agent_steps)
+    assert type(make_agent("swingrl", "L3", policy, SHORT).estimator).__name__ == "WorldModelEstimator"
+    residual_only = train(_tiny(tmp_path, out=tmp_path / "hl", method="residual-rl", max_iterations=1))
+    with pytest.raises(ValueError, match="without a world model"):
+        make_agent("swingrl", "L3", residual_only, SHORT)
+    (policy / "actor.pt").write_bytes(b"damaged")
+    with pytest.raises(ValueError, match="SHA-256|damaged|does not match"):
+        make_agent("swingrl", "L3", policy, SHORT)
