@@ -34,22 +34,22 @@ if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
   cp -r runs/residual-rl_s0/policy checkpoints/residual_rl
 fi
 
-rm -rf results/table2 results/learned results/wm_vs_holdlast results/wm_eval_l4
+rm -rf results/table2 results/learned results/wm_eval_l4
 step swingrl eval --methods pid mpc prior --levels L0 L1 L2 L3 L4 --episodes 256 --out results/table2 \
   --traces --workers "$workers"
 step swingrl plot energy --results results/table2 --out docs/fig_energy.png
-step swingrl eval --methods swingrl swingrl-no-wm residual-rl prior-wm --levels L1 L2 L3 L4 --episodes 256 \
+# The prior's L1-L4 records are the same episodes as in table2 (records are pure functions of their key): reuse them.
+mkdir -p results/learned
+grep '"method": "prior", "level": "L[1-4]"' results/table2/episodes.jsonl > results/learned/episodes.jsonl
+step swingrl eval --methods swingrl swingrl-no-wm residual-rl prior prior-wm --levels L1 L2 L3 L4 --episodes 256 \
   --out results/learned --workers "$workers" --reference prior-wm
-step swingrl eval --methods prior prior-wm --levels L3 L4 --episodes 256 --out results/wm_vs_holdlast \
-  --workers "$workers" --reference prior
 step swingrl eval-wm --level L4 --out results/wm_eval_l4
 python scripts/wind_bands.py results/table2 --level L4 | tee docs/results/wind_bands_l4.md
 python scripts/wind_bands.py results/learned --level L4 | tee -a docs/results/wind_bands_l4.md
 
-mkdir -p docs/results/table2 docs/results/learned docs/results/wm_vs_holdlast docs/results/wm_eval_l4
+mkdir -p docs/results/table2 docs/results/learned docs/results/wm_eval_l4
 cp results/table2/{episodes.jsonl,summary.json,summary.md} docs/results/table2/
 cp results/learned/{episodes.jsonl,summary.json,summary.md} docs/results/learned/
-cp results/wm_vs_holdlast/{summary.json,summary.md} docs/results/wm_vs_holdlast/
 cp results/wm_eval_l4/{wm_eval.json,wm_eval.md} docs/results/wm_eval_l4/
 cp results/wm_eval_l4/wm_eval.png docs/fig_wm_error_vs_age.png
 

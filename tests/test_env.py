@@ -318,3 +318,14 @@ def test_the_executed_command_is_rate_limited():
         speeds.append(info["state"][spaces.EE_VELOCITY][0])
     expected = [0.0] + [min(k * limits.max_accel_xy * dt, limits.max_speed_xy) for k in range(1, 5)]
     np.testing.assert_allclose(speeds, expected, atol=4e-3)
+
+
+def test_reset_rejects_a_non_integer_episode_and_step_a_batched_action():
+    env = HoistEnv("L1")
+    for bad in (1.7, -1, "3", True):
+        with pytest.raises(ValueError, match="whole episode index"):
+            env.reset(options={"episode": bad})
+    env.reset(options={"episode": np.int64(2)})  # NumPy integers are episode indices too
+    with pytest.raises(ValueError, match=r"shape \(3,\)"):
+        env.step([[0.0, 0.0, 0.0]])
+    env.step([0.0, 0.0, 0.0])

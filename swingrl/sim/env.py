@@ -22,6 +22,8 @@ generator;
 
 from __future__ import annotations
 
+import numbers
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces as gym_spaces
@@ -74,7 +76,10 @@ class HoistEnv(gym.Env):
             self.benchmark_seed = int(seed)
         scenario = options.pop("scenario", None)
         if "episode" in options:
-            episode = int(options.pop("episode"))
+            episode = options.pop("episode")
+            if isinstance(episode, bool) or not isinstance(episode, numbers.Integral) or episode < 0:
+                raise ValueError(f"options['episode'] must be a whole episode index >= 0, got {episode!r}")
+            episode = int(episode)
         else:
             episode = int(FRESH.draw(self.np_random))
         if options:
@@ -96,6 +101,9 @@ class HoistEnv(gym.Env):
         if self.core.done[0]:
             raise RuntimeError("the episode has ended; call reset() before step()")
         core = self.core
+        if np.shape(action) != (3,):  # one env, one command; core.step would also take a batch of one
+            raise ValueError(f"action must have shape (3,) (end-effector velocity vx, vy, vz in m/s), "
+                             f"got shape {np.shape(action)}")
         core.step(action)
         terminated, truncated = bool(core.terminated[0]), bool(core.truncated[0])
         info = self._info()
