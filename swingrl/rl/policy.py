@@ -6,7 +6,8 @@ Observation groups (rsl_rl ``obs_groups`` style), declared once here:
   ``spaces.OBS_SCALE`` (:func:`normalise_actor`); shape (B, W, 25), oldest first, newest last. The LSTM reads
   the whole window from a zero recurrent state at every step, so no recurrent state crosses a step and the
   rollout storage needs none (windows are stored instead). At an episode start the window is filled with copies
-  of the first o_t (:func:`initial_window`), then shifted by :func:`push_window`.
+  of the first o_t, then shifted by one per step (``agents.residual.ObservationWindow``, for training and
+  deployment alike).
 * **critic** — ``CRITIC_DIM`` = 25 + 15 + 1 + 1 entries (:func:`critic_observation`), named by the ``CRITIC_*``
   slices: the latest normalised o_t, the privileged true task state / ``spaces.STATE_SCALE``, the observation
   age / ``AGE_SCALE`` and a zero-age indicator. In stage 1 (symmetric critic) the privileged part is
@@ -87,16 +88,6 @@ def critic_observation(actor_obs_si, true_state, observation_age, asymmetric: bo
         out[..., CRITIC_AGE] = (age / AGE_SCALE).unsqueeze(-1)
         out[..., CRITIC_FRESH] = (age == 0).to(torch.float32).unsqueeze(-1)
     return out
-
-
-def initial_window(obs: torch.Tensor, window: int) -> torch.Tensor:
-    """(B, 25) normalised first o_t of an episode → (B, W, 25): the window filled with copies of it."""
-    return obs.unsqueeze(-2).expand(*obs.shape[:-1], window, obs.shape[-1]).clone()
-
-
-def push_window(window: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-    """Drop the oldest entry of (B, W, 25) and append the newest o_t (B, 25); returns a new tensor."""
-    return torch.cat([window[..., 1:, :], obs.unsqueeze(-2)], dim=-2)
 
 
 # --- configuration -------------------------------------------------------------------------------------
