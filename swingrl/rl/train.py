@@ -356,8 +356,7 @@ class Trainer:
             self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
             self.world_model.weights_version = state["wm_weights_version"]
         self._replay_episodes(state)
-        self.agents = BatchedAgent(self._make_agent, self.cfg.num_envs, self.cfg.policy.window)
-        self.agents.agents = state["agents"]
+        self.agents.agents = state["agents"]  # into the batched agent __init__ built: same N and window
         for agent in self.agents.agents:
             if isinstance(agent.estimator, WorldModelEstimator):
                 agent.estimator.model = self.world_model
