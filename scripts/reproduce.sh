@@ -21,14 +21,11 @@ if [[ "${RETRAIN_WM:-0}" == 1 ]]; then
     --dataset runs/wm_data_l3l4_final.npz --out checkpoints/wm_l4
 fi
 if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
-  rm -rf runs/swingrl_s0 runs/swingrl_s0_stage1_end runs/residual-rl_s0
-  # SwingRL's stage 1 stops at its stage end, is copied, and Residual-RL starts its stage 2 from there.
-  step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0 \
-    --max-iterations $(( (${stage_steps%% *} + 2047) / 2048 ))  # 16 envs x 128 steps per iteration
-  cp -r runs/swingrl_s0/checkpoint runs/swingrl_s0_stage1_end
-  step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0 --resume
+  rm -rf runs/swingrl_s0 runs/residual-rl_s0
+  # SwingRL keeps its checkpoint from the start of stage 2; Residual-RL starts its stage 2 from there.
+  step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0
   step swingrl train --method residual-rl --seed 0 --stage-steps $stage_steps --out runs/residual-rl_s0 \
-    --init-from runs/swingrl_s0_stage1_end
+    --init-from runs/swingrl_s0/checkpoint_at_stage2
   rm -rf checkpoints/swingrl checkpoints/residual_rl
   cp -r runs/swingrl_s0/policy checkpoints/swingrl
   cp -r runs/residual-rl_s0/policy checkpoints/residual_rl

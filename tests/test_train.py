@@ -17,7 +17,7 @@ from swingrl.agents.residual import ResidualPolicy
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, GateConfig, stage_level
 from swingrl.rl.policy import PolicyConfig, ResidualActor, validate_residual_bound
-from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, train
+from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, stage_start_dir, train
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.vector import HoistVectorEnv
@@ -183,8 +183,9 @@ def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
 def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path):
     source = _tiny(tmp_path, out=tmp_path / "swingrl", max_iterations=1)  # stage 1 is one iteration: ends there
     train(source)
-    stage1 = torch.load(source.out / "checkpoint" / "trainer.pt", weights_only=True)["ppo"]["actor"]
-    fork = _tiny(tmp_path, out=tmp_path / "residual", method="residual-rl", init_from=source.out / "checkpoint",
+    kept = source.out / stage_start_dir("stage2")  # written by the run itself when stage 2 began
+    stage1 = torch.load(kept / "trainer.pt", weights_only=True)["ppo"]["actor"]
+    fork = _tiny(tmp_path, out=tmp_path / "residual", method="residual-rl", init_from=kept,
                  max_iterations=1)
     trainer = Trainer(fork)
     info = trainer.start_from_stage_checkpoint(fork.init_from)

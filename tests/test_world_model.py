@@ -12,7 +12,7 @@ import torch
 from swingrl import spaces
 from swingrl.rl.wm_train import (
     CollectConfig, RecordedEpisode, UpdateConfig, WorldModelTrainer, branch_rollout, chain_recurrent_states,
-    collect_episodes, make_batch, relative_survival, tail_weights,
+    collect_episodes, make_batch, relative_survival, tail_weights, world_model_loss,
 )
 from swingrl.agents.world_model import (
     NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
@@ -88,6 +88,24 @@ def test_step_shapes_and_batch_masks():
     torch.testing.assert_close(prediction[..., spaces.PROPRIO], batch.branch_next_proprio)
     hs, cs = chain_recurrent_states(model, batch, 7)
     assert hs.shape == cs.shape == (8, b, SMALL.hidden_size)
+
+
+def test_truncated_chain_has_the_same_loss_and_no_gradient_through_the_chain():
+    """``chain_gradient=False`` (stage 2's online update) changes the gradient, never the loss it reports."""
+    rng = np.random.default_rng(1)
+    batch = make_batch([synthetic_episode(rng, length=30), synthetic_episode(rng, length=18)], rng,
+                       rollout_steps=6, anchors_per_episode=5)
+    model = WorldModel(SMALL)
+    losses, gradients = [], []
+    for chain_gradient in (True, False):
+        model.zero_grad()
+        cfg = UpdateConfig(chain_gradient=chain_gradient)
+        loss = world_model_loss(model, batch, cfg, torch.ones(7))[0]
+        loss.backward()
+        losses.append(float(loss))
+        gradients.append(torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None]))
+    assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+    assert not torch.allclose(gradients[0], gradients[1])  # the chain's share of the gradient is gone
 
 
 def test_zero_age_passes_the_measurement_through_with_proprio_replacement():

@@ -49,6 +49,12 @@ from swingrl.sim.vector import HoistVectorEnv
 
 CHECKPOINT_DIR = "checkpoint"
 POLICY_DIR = "policy"
+
+
+def stage_start_dir(stage: str) -> str:
+    """The checkpoint a run keeps from the start of each later stage: ``--init-from OUT/checkpoint_at_stage2``."""
+    return f"checkpoint_at_{stage}"
+
 SHIPPED_WORLD_MODEL = Path(__file__).resolve().parents[2] / "checkpoints" / "wm_l4"
 
 
@@ -60,7 +66,7 @@ class OnlineWorldModelConfig:
     updates_per_iteration: int = 2  # world-model gradient steps after every PPO update
     batch_episodes: int = 16
     replay_episodes: int = 64  # the most recent finished episodes it samples from
-    update: UpdateConfig = field(default_factory=lambda: UpdateConfig(learning_rate=5e-4))
+    update: UpdateConfig = field(default_factory=lambda: UpdateConfig(learning_rate=5e-4, chain_gradient=False))
 
 
 @dataclass(frozen=True)
@@ -96,7 +102,7 @@ class TrainConfig:
     resume: bool = False
     """Continue the run in OUT from its last checkpoint."""
     init_from: Path | None = None
-    """A checkpoint written at the start of stage 2 by another run (e.g. ``runs/swingrl_s0_stage1_end``): start
+    """A checkpoint written at the start of stage 2 by another run (``runs/swingrl_s0/checkpoint_at_stage2``): start
     from its networks, optimiser and curriculum, with fresh episodes. Stage 1 uses neither the world model nor the
     asymmetric critic, so SwingRL and Residual-RL share it; ``--method`` may differ from that run's."""
     max_iterations: int | None = None  # stop after this many PPO updates (tests, benchmarks)
@@ -515,10 +521,12 @@ def train(cfg: TrainConfig) -> Path:
                 for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
                     if result[key] is not None:
                         writer.add_scalar(f"validation/{key}", result[key], trainer.total_steps)
-            if time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes or \
-                    trainer.curriculum.stage_index != stage_before:
+            new_stage = trainer.curriculum.stage_index != stage_before
+            if new_stage or time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes:
                 trainer.save_checkpoint(checkpoint)
                 last_checkpoint = time.time()
+            if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
+                trainer.save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
     trainer.save_checkpoint(checkpoint)
     writer.close()
     metadata = {  # command, git commit and versions are added by artifacts.save

@@ -205,6 +205,10 @@ class UpdateConfig:
     anchors_per_episode: int = 16
     learning_rate: float = 2e-3
     grad_clip: float = 1.0
+    chain_gradient: bool = True
+    """Backpropagate through the filtering chain that carries the LSTM state from the episode start to each
+    anchor. Off: the chain runs without gradient (truncated BPTT over the H open-loop steps), which makes an
+    update several times cheaper; the online stage-2 updates use that."""
 
 
 def chain_recurrent_states(model: WorldModel, batch: SequenceBatch, last_step: int):
@@ -226,9 +230,10 @@ def chain_recurrent_states(model: WorldModel, batch: SequenceBatch, last_step: i
     return torch.stack(hs), torch.stack(cs)
 
 
-def branch_rollout(model: WorldModel, batch: SequenceBatch):
+def branch_rollout(model: WorldModel, batch: SequenceBatch, chain_gradient: bool = True):
     """Open-loop predictions (N, H, 15) and log σ (N, H, 10) from each anchor."""
-    hs, cs = chain_recurrent_states(model, batch, int(batch.branch_anchor.max()))
+    with torch.set_grad_enabled(torch.is_grad_enabled() and chain_gradient):
+        hs, cs = chain_recurrent_states(model, batch, int(batch.branch_anchor.max()))
     recurrent = (hs[batch.branch_anchor, batch.branch_episode], cs[batch.branch_anchor, batch.branch_episode])
     state = batch.branch_start
     predictions, log_sigmas = [], []
@@ -249,7 +254,7 @@ def normalised_error(model: WorldModel, prediction: torch.Tensor, target: torch.
 
 def world_model_loss(model: WorldModel, batch: SequenceBatch, cfg: UpdateConfig, survival: torch.Tensor):
     """Eq. (3) with eq. (4) weights; returns (loss, per-age RMSE of the normalised error, loss terms)."""
-    prediction, log_sigma = branch_rollout(model, batch)
+    prediction, log_sigma = branch_rollout(model, batch, cfg.chain_gradient)
     error = normalised_error(model, prediction, batch.branch_target)
     huber = F.huber_loss(error, torch.zeros_like(error), delta=cfg.huber_delta, reduction="none").mean(-1)
     nll = (0.5 * (error * torch.exp(-log_sigma)) ** 2 + log_sigma).mean(-1)
