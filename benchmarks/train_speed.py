@@ -7,7 +7,9 @@ The default run takes about 5 minutes on the 2-core development machine; ``--qui
 1. ``Trainer.iterate()`` (rollout, PPO update, world-model update) in stage 1 and in stage 2, env steps/s and
    the trainer's own ``timings`` split as % of the iteration. One trainer runs the whole benchmark: a short
    ``stage_steps[0]`` moves it to stage 2 after the stage-1 measurements, and stage 2 is measured once its
-   replay holds enough episodes for the world-model update to run (warm-up iterations are not timed).
+   replay holds enough episodes for the world-model update to run (warm-up iterations are not timed). Both
+   stages are measured at ramp position ``--ramp-position`` (default 1: stage 1's full wind and randomisation,
+   stage 2's full delay and loss), where a run spends nearly all of each stage.
 2. The same vector env (same level, N, MuJoCo threads) stepped by the prior alone (hold-last + anti-swing
    prior per simulation, ``BatchedAgent.finish(None)``): the rate the simulator allows. Target: training
    ≥ 0.6× this rate.
@@ -297,6 +299,14 @@ def latency(steps: int, level: str = "L4") -> dict[str, np.ndarray]:
     return {name: 1e6 * np.asarray(s) for name, s in samples.items()}
 
 
+def at_ramp_position(trainer: Trainer, position: float) -> None:
+    """Move the trainer's current stage to ramp ``position`` (the gate would get there by itself) and start fresh
+    episodes of that level in every simulation, as the trainer does at a stage switch."""
+    curriculum = trainer.curriculum
+    curriculum.position_index = int(round(min(max(position, 0.0), 1.0) * curriculum.gate.increments))
+    trainer._start_episodes(reset_env=True)
+
+
 # ------------------------------------------------------------------------------------------ reporting
 def best_median(samples: list[Sample]) -> str:
     rates = [x.rate for x in samples]
@@ -338,6 +348,9 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--probe-steps", type=int, default=300, help="one-core L4 env steps of the speed probe")
     parser.add_argument("--sb3-raw", action="store_true",
                         help="add SB3 on the plain route: 26-D flat observation, the network gives the command")
+    parser.add_argument("--ramp-position", type=float, default=1.0,
+                        help="curriculum ramp position both stages are measured at (1: the endpoint, where a run "
+                             "spends most of each stage; the gate reaches it within ~70 k steps)")
     parser.add_argument("--quick", action="store_true", help="a small configuration (~1 min), to check the script")
     args = parser.parse_args()
     if args.quick:
@@ -372,6 +385,7 @@ def measure(args: argparse.Namespace) -> Results:
                           progress=False)
         trainer = Trainer(cfg)
         level = lambda: trainer.env.level  # noqa: E731  (the level the trainer's new episodes use)
+        at_ramp_position(trainer, args.ramp_position)
         prior = PriorRunner(level(), args.num_envs, args.threads, cfg.env)
         sb3 = {"SB3 PPO, residual over the prior": make_sb3(cfg, True, level())} if _sb3_version() else {}
         if args.sb3_raw and sb3:
@@ -388,6 +402,7 @@ def measure(args: argparse.Namespace) -> Results:
         run_trainer(trainer, 1)
         if trainer.curriculum.stage.name != SCHEDULES["curriculum"][1].name:
             raise RuntimeError(f"the trainer did not reach stage 2 (it is in {trainer.curriculum.stage.name})")
+        at_ramp_position(trainer, args.ramp_position)
         warm = 0  # stage 2: until the replay holds a world-model batch (then the update runs every iteration)
         while len(trainer.replay) < wm.batch_episodes and warm < 12:
             run_trainer(trainer, 1)

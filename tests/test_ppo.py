@@ -288,3 +288,14 @@ def test_export_round_trip():
                                rtol=0, atol=1e-6)
     np.testing.assert_allclose(numpy_actor.deterministic(window[1].numpy()), actor.deterministic(window)[1].numpy(),
                                rtol=0, atol=1e-6)
+
+
+def test_the_deployed_window_normalises_exactly_as_the_actor_group():
+    """ObservationWindow divides in NumPy (no torch call per control step); it must give normalise_actor's bits."""
+    from swingrl.agents.residual import ObservationWindow
+
+    obs_si = np.random.default_rng(0).standard_normal((3, spaces.OBS_DIM)) * spaces.OBS_SCALE * 3.0
+    window = ObservationWindow(3, 4).push(obs_si)
+    np.testing.assert_array_equal(window[:, -1], normalise_actor(obs_si).numpy())
+    with pytest.raises(ValueError, match="25 entries"):
+        ObservationWindow(1, 4).push(np.zeros((1, 24)))

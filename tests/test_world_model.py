@@ -156,6 +156,25 @@ def test_estimator_follows_capture_order_and_reanchors():
     assert episode.observation_age[t] == 2 and not received[10:15].any()
 
 
+def test_estimating_a_step_again_uses_its_newest_proprioception():
+    """The estimator keeps its open-loop rollout between calls; a second estimate() in the same step must not
+    reuse the entry computed from that step's first proprioception."""
+    rng = np.random.default_rng(5)
+    episode = synthetic_episode(rng)
+    model = random_model()
+    twice, once = WorldModelEstimator(model), WorldModelEstimator(model)
+    twice.reset(episode.observation(0))
+    once.reset(episode.observation(0))
+    for t in range(episode.length + 1):
+        obs = episode.observation(t)
+        if episode.observation_age[t] > 0:
+            stale = dict(obs, proprio=obs["proprio"] + 0.05)
+            assert not np.allclose(twice.estimate(stale), once.estimate(obs))
+        np.testing.assert_array_equal(twice.estimate(obs), once.estimate(obs))
+        twice.record_command(episode.command[t])
+        once.record_command(episode.command[t])
+
+
 def test_estimator_refreshes_its_weights_after_training():
     model = random_model()
     estimator = WorldModelEstimator(model)

@@ -11,7 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from swingrl import spaces
-from swingrl.rl.policy import NumpyActor, ResidualActor, export_actor, normalise_actor
+from swingrl.rl.policy import NumpyActor, ResidualActor, export_actor
+
+_OBS_SCALE = np.asarray(spaces.OBS_SCALE, dtype=np.float32)
 
 
 class ObservationWindow:
@@ -27,7 +29,10 @@ class ObservationWindow:
 
     def push(self, actor_obs: np.ndarray) -> np.ndarray:
         """Append o_t (N, 25) in SI units; returns the window (N, W, 25), normalised."""
-        o = normalise_actor(np.asarray(actor_obs, dtype=np.float64)).numpy()
+        o = np.asarray(actor_obs, dtype=np.float32)  # as normalise_actor: float32, then ÷ the float32 scale
+        if o.shape[-1] != spaces.OBS_DIM:
+            raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {o.shape}")
+        o = o / _OBS_SCALE
         self.data[:, :-1] = self.data[:, 1:]
         self.data[:, -1] = o
         if self.fresh.any():

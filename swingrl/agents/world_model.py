@@ -172,12 +172,14 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 class WorldModelEstimator:
     """ŝ_t from the newest packet rolled forward to step t by the world model (Estimator protocol).
 
-    Kept between steps: the recurrent state *entering* the anchor step (the newest received capture step),
-    the anchor packet, and the proprioception, context and commands of every step so far. A newer packet
-    advances the anchor through the lost frames in between on the model's own predictions; the rollout from
-    the anchor to the current step is recomputed at every call and never stored, so no prediction outlives
-    the arrival of a newer measurement. With a constant per-episode delay frames arrive in capture order, so
-    a frame older than the anchor can never arrive later.
+    Kept between steps: the open-loop rollout from the anchor (the newest received capture step) — the anchor
+    packet with the recurrent state *entering* its step, then (s̃, recurrent) of every later step reached —
+    and the proprioception, context and commands of every step so far. Each call extends the rollout by the
+    steps since the last call (one, normally). A newer packet takes the bridged recurrent state at its capture
+    step from the rollout (the lost frames in between were bridged on the model's own predictions), becomes
+    the anchor, and the old rollout is dropped, so no prediction outlives the arrival of a newer measurement.
+    With a constant per-episode delay frames arrive in capture order, so a frame older than the anchor can
+    never arrive later.
     """
 
     def __init__(self, model: WorldModel, control_dt: float | None = None):
@@ -196,20 +198,18 @@ class WorldModelEstimator:
             self._net = NumpyWorldModel(self.model)
         self._proprio, self._context, self._commands = [], [], []
         self._anchor_step = int(obs["capture_step"][0])
-        self._anchor_packet = np.asarray(obs["packet"], dtype=float)
-        self._anchor_recurrent = self._net.initial_recurrent_state()
+        self._rollout = [(np.asarray(obs["packet"], dtype=float), self._net.initial_recurrent_state())]
         self._record(obs)
 
     def estimate(self, obs: dict) -> np.ndarray:
         step, capture = self._record(obs)
         packet = np.asarray(obs["packet"], dtype=float)
         if capture > self._anchor_step:  # a newer packet: bridge the lost frames and move the anchor
-            _, self._anchor_recurrent = self._roll(self._anchor_step, capture)
-            self._anchor_step, self._anchor_packet = capture, packet
+            _, recurrent = self._rolled(capture)
+            self._anchor_step, self._rollout = capture, [(packet, recurrent)]
         if step == capture:
             return spaces.complete_with_proprio(packet, self._proprio[step])
-        state, _ = self._roll(self._anchor_step, step)
-        return state
+        return self._rolled(step)[0]
 
     def record_command(self, action: np.ndarray) -> None:
         """The command issued at the step of the last ``estimate`` (the network clips it to the limits)."""
@@ -226,22 +226,26 @@ class WorldModelEstimator:
         if step == len(self._proprio):
             self._proprio.append(proprio)
             self._context.append(context)
-        else:  # estimate() called again within the same step
+        else:  # estimate() called again within the same step: the rollout's entry for it used the old proprio
             self._proprio[step], self._context[step] = proprio, context
+            del self._rollout[max(step - self._anchor_step, 1):]
         return step, capture
 
-    def _roll(self, start: int, stop: int):
-        """s̃ at ``stop`` and the recurrent state entering ``stop``, rolled from the anchor packet at ``start``."""
+    def _rolled(self, stop: int):
+        """(s̃ at ``stop``, the recurrent state entering ``stop``) on the rollout from the anchor, extended to
+        ``stop`` if it does not reach it yet."""
+        start = self._anchor_step
         if len(self._commands) < stop:
             raise ValueError(f"rolling to step {stop} needs the commands of steps {start}…{stop - 1}, but only "
                              f"{len(self._commands)} were recorded; call record_command() after every step")
-        state, recurrent = self._anchor_packet, self._anchor_recurrent
         zero = np.zeros(COMMAND_DIM)
-        for k in range(start, stop):
+        while len(self._rollout) <= stop - start:
+            k = start + len(self._rollout) - 1
+            state, recurrent = self._rollout[-1]
             prev_command = self._commands[k - 1] if k > 0 else zero
-            state, recurrent = self._net.step(state, self._commands[k], prev_command, self._context[k], k - start,
-                                              self._proprio[k + 1], recurrent)
-        return state, recurrent
+            self._rollout.append(self._net.step(state, self._commands[k], prev_command, self._context[k], k - start,
+                                                self._proprio[k + 1], recurrent))
+        return self._rollout[stop - start]
 
 
 # ---------------------------------------------------------------------------------------------------- artifacts
