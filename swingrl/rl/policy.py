@@ -281,7 +281,8 @@ class NumpyActor:
         n = self.hidden
         for t in range(x.shape[1]):
             y = np.tanh(inputs[:, t] + h @ self.w_hh)
-            c = 0.5 * ((1.0 + y[:, n:2 * n]) * c + (1.0 + y[:, :n]) * y[:, 2 * n:3 * n])
-            h = 0.5 * (1.0 + y[:, 3 * n:]) * np.tanh(c)
+            y1 = 1.0 + y  # 2σ of the gates i, f, o (one op for all three)
+            c = 0.5 * (y1[:, n:2 * n] * c + y1[:, :n] * y[:, 2 * n:3 * n])
+            h = 0.5 * y1[:, 3 * n:] * np.tanh(c)
         a_res = self.bound * np.tanh(h @ self.w_out + self.b_out)
         return a_res[0] if single else a_res
