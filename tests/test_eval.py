@@ -387,8 +387,8 @@ def test_the_lock_goes_with_a_killed_process(reference, tmp_path):
     out, summaries = reference
     shutil.copy(out / RECORDS_FILE, tmp_path / RECORDS_FILE)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from pathlib import Path; from swingrl.eval.evaluate import _locked\n"
-         f"with _locked(Path({str(tmp_path)!r})):\n    print('held', flush=True); sys.stdin.read()"],
+        [sys.executable, "-c", "import sys; from pathlib import Path; from swingrl.eval.evaluate import locked\n"
+         f"with locked(Path({str(tmp_path)!r})):\n    print('held', flush=True); sys.stdin.read()"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     try:

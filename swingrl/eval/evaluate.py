@@ -10,8 +10,10 @@ A record also carries the digest of its level's fields: a record whose level was
 level now evaluated under its name (a changed ladder, another variant) is an error, never reused. One run at a
 time writes to a results directory (a lock on ``OUT/.lock``, released when the process ends, however it ends).
 
-Each pool worker (one per core) holds one HoistEnv per level and builds a fresh agent per episode, so an
-episode's result never depends on which episodes the same worker played before.
+Episodes run on a backend (:mod:`swingrl.eval.backends`): the local process pool by default, or Ray tasks with
+``--backend ray`` (``--address`` for an existing cluster). Each worker holds one HoistEnv per level and builds a
+fresh agent per episode, so an episode's result never depends on which episodes the same worker played before,
+nor on the backend: the records are the same either way.
 """
 
 from __future__ import annotations
@@ -20,20 +22,12 @@ import fcntl
 import functools
 import itertools
 import json
-import multiprocessing
 import os
-import shutil
-import signal
 import sys
-import threading
-import time
-import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Callable, Iterator, TextIO
+from typing import Annotated, Callable, Iterable, Iterator, TextIO
 
 import tyro
 from rich.console import Console
@@ -42,16 +36,17 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from swingrl import versions
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import make_agent, method_names
+from swingrl.eval.backends import (AgentFactory, Backend, BackendName, EpisodeError, EpisodeTask, make_backend,
+                                   run_episode)
 from swingrl.eval.episodes import EpisodeSet, paired_episodes
-from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, EpisodeTrace, RecordKey, Summary,
-                                   compare, load_records, load_traces, summarize)
+from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, RecordKey, Summary, compare,
+                                   load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
-from swingrl.rollout import play
-from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
-AgentFactory = Callable[[str, Level], Agent]  # (method name, level) -> a fresh agent; unknown name: ValueError
+__all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory"]
+
 LOCK_FILE = ".lock"  # in a results directory: held by the run writing to it
 SHIPPED_SUMMARY = Path(__file__).resolve().parents[2] / "docs" / "results" / "table2" / "summary.json"
 
@@ -81,27 +76,15 @@ class EvalConfig:
     checkpoints: dict[str, Path] = field(default_factory=dict)
     """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
     Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
+    backend: BackendName = "local"
+    """Where episodes run: local (a process pool of --workers) or ray (Ray tasks; needs `pip install -e .[ray]`)."""
+    address: str | None = None
+    """--backend ray: the cluster to join (e.g. auto, ray://head:10001); default: start a local Ray instance with
+    --workers CPUs."""
 
 
 class RunLocked(RuntimeError):
     """Another process is writing to the results directory."""
-
-
-class EpisodeError(RuntimeError):
-    """An episode failed in a worker (raised, or the worker died); the message names (method, level, episode)."""
-
-
-@dataclass(frozen=True)
-class EpisodeTask:
-    method: str
-    level: Level
-    episode: int
-    seed: int
-    trace: bool
-
-    @property
-    def name(self) -> str:
-        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed})"
 
 
 def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
@@ -111,70 +94,6 @@ def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
 
 def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> Agent:
     return make_agent(method, level, checkpoints.get(method))
-
-
-def run_episode(env: HoistEnv, agent: Agent, method: str, episode: int, seed: int,
-                trace: bool = False) -> tuple[EpisodeRecord, EpisodeTrace | None]:
-    """Play one paired episode to its end (``rollout.play``); the record and the trace are views of its log."""
-    log = play(env, agent, episode, seed)
-    return log.record(method), (log.trace(method) if trace else None)
-
-
-# ---------------------------------------------------------------------------------------------- pool workers
-class _Worker:
-    """Per-process state: the agent factory and one HoistEnv per level (building a MuJoCo batch is not free).
-
-    While it plays an episode, a worker keeps the episode's name in ``playing_dir/<pid>``: a worker that dies
-    (a segfault in native code, an OOM kill) cannot report, and this file is how the parent names its episode.
-    """
-
-    def __init__(self, factory: AgentFactory, playing_dir: Path):
-        self.factory = factory
-        self.envs: dict[Level, HoistEnv] = {}
-        self.playing = playing_dir / str(os.getpid())
-
-    def run(self, task: EpisodeTask) -> tuple[EpisodeRecord, EpisodeTrace | None]:
-        self.playing.write_text(task.name)
-        try:
-            if task.level not in self.envs:
-                self.envs[task.level] = HoistEnv(task.level)
-            agent = self.factory(task.method, task.level)
-            _one_torch_thread()
-            return run_episode(self.envs[task.level], agent, task.method, task.episode, task.seed, task.trace)
-        except Exception as err:  # re-raised with the episode's name; the parent stops the run
-            raise EpisodeError(f"{task.name} failed: {type(err).__name__}: {err}\n"
-                               f"--- worker traceback ---\n{traceback.format_exc()}") from None
-        finally:
-            self.playing.unlink(missing_ok=True)
-
-
-def _one_torch_thread() -> None:
-    """There is one worker per core already: if a learned agent has loaded torch, its intra-op thread pool would
-    oversubscribe the cores."""
-    torch = sys.modules.get("torch")
-    if torch is not None and torch.get_num_threads() != 1:
-        torch.set_num_threads(1)
-
-
-_worker: _Worker | None = None
-
-
-def _init_worker(factory: AgentFactory, parent_pid: int, playing_dir: Path) -> None:
-    global _worker
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the pool
-    threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True).start()
-    _worker = _Worker(factory, playing_dir)
-
-
-def _exit_when_orphaned(parent_pid: int) -> None:
-    """A parent killed with -9 cannot stop its pool; without this its workers would wait on the queue forever."""
-    while os.getppid() == parent_pid:
-        time.sleep(1.0)
-    os._exit(1)
-
-
-def _run_task(task: EpisodeTask) -> tuple[EpisodeRecord, EpisodeTrace | None]:
-    return _worker.run(task)
 
 
 # ---------------------------------------------------------------------------------------------- JSON Lines
@@ -213,13 +132,13 @@ def _check_numbers(cfg: EvalConfig) -> None:
 
 
 @contextmanager
-def _locked(out: Path) -> Iterator[None]:
+def locked(out: Path, command: str = "swingrl eval") -> Iterator[None]:
     """Hold ``OUT/.lock`` (flock) for the run; the kernel releases it when the process ends, however it ends."""
     with open(out / LOCK_FILE, "a") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise RunLocked(f"another `swingrl eval` is writing to {out} (it holds {out / LOCK_FILE}); "
+            raise RunLocked(f"another `{command}` is writing to {out} (it holds {out / LOCK_FILE}); "
                             "wait for it to end or choose another --out") from None
         yield
 
@@ -235,6 +154,37 @@ def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet]) ->
                              f"{item.level} is now defined otherwise (digest {digests[item.level]}); evaluate "
                              "into another --out, or remove that level's lines to rerun them")
     return stored
+
+
+def adopt_records(cfg: EvalConfig, sources: Iterable[Path]) -> int:
+    """Copy into ``cfg.out`` the records that ``cfg`` needs and other results directories already hold, line for
+    line, so that the evaluation plays only the episodes none of them has; returns how many were copied.
+
+    Sound because an episode is a pure function of its key and its level's definition: only records of the same
+    key (method, level, seed, episode) and level digest are taken. The sources must have been made with the same
+    checkpoints (one checkpoint set per results directory, as for ``--out``)."""
+    sets = _episode_sets(cfg)
+    digests = {s.level.name: level_digest(s.level) for s in sets}
+    wanted = {(m, s.level.name, s.seed, e) for m in dict.fromkeys(cfg.methods) for s in sets for e in s.indices}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    have = set(load_records(out / RECORDS_FILE))
+    adopted = []
+    for source in sources:
+        path = Path(source) / RECORDS_FILE
+        if Path(source).resolve() == out.resolve() or not path.exists():
+            continue
+        for line in path.read_text(encoding="utf-8").splitlines(keepends=True):
+            if not line.endswith("\n"):
+                continue  # cut short by a kill
+            record = EpisodeRecord.from_json(json.loads(line))
+            if record.key in wanted and record.key not in have and record.level_digest == digests[record.level]:
+                adopted.append(line)
+                have.add(record.key)
+    if adopted:
+        with locked(out), _open_for_append(out / RECORDS_FILE) as file:
+            file.write("".join(adopted))
+    return len(adopted)
 
 
 def warn_on_other_versions(out: Path) -> None:
@@ -253,10 +203,12 @@ def warn_on_other_versions(out: Path) -> None:
             print(f"swingrl eval: warning: {path} was made with {changes}; records may differ", file=sys.stderr)
 
 
-def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Console | None = None) -> list[Summary]:
+def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Console | None = None,
+             backend: Backend | None = None) -> list[Summary]:
     """Run the missing episodes of ``cfg`` (all of them on a fresh ``out``), then write the summaries.
 
-    Returns one Summary per (method, level), methods outer, in the order given."""
+    Episodes run on ``backend`` (default: the one ``cfg.backend`` names). Returns one Summary per (method,
+    level), methods outer, in the order given."""
     methods = tuple(dict.fromkeys(cfg.methods))
     if not methods:
         raise ValueError("no methods given (e.g. --methods pid mpc prior)")
@@ -267,6 +219,7 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
     unused = sorted(set(cfg.checkpoints) - set(methods))
     if unused:
         raise ValueError(f"--checkpoints names methods that are not evaluated: {', '.join(unused)}")
+    backend = backend or make_backend(cfg.backend, cfg.workers, cfg.address)
     factory = factory or default_factory(cfg.checkpoints)
     for method in methods:  # unknown method names fail here, before any episode runs
         for episode_set in sets:
@@ -274,13 +227,13 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    with _locked(out):
+    with locked(out):
         warn_on_other_versions(out)
-        return _evaluate_locked(cfg, methods, sets, out, factory, console)
+        return _evaluate_locked(cfg, methods, sets, out, factory, backend, console)
 
 
 def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[EpisodeSet], out: Path,
-                     factory: AgentFactory, console: Console | None) -> list[Summary]:
+                     factory: AgentFactory, backend: Backend, console: Console | None) -> list[Summary]:
     records = _stored(out / RECORDS_FILE, load_records, sets)
     traced = set(_stored(out / TRACES_FILE, load_traces, sets)) if cfg.traces else set()
     tasks, total = [], 0
@@ -293,7 +246,7 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
                 if key not in records or need_trace:
                     tasks.append(EpisodeTask(method, episode_set.level, episode, episode_set.seed, need_trace))
     if tasks:
-        _run(tasks, total, records, out, factory, cfg.workers or os.cpu_count() or 1, console or Console(stderr=True))
+        _run(tasks, total, records, out, factory, backend, console or Console(stderr=True))
 
     def played(method: str, s: EpisodeSet) -> list[EpisodeRecord]:
         return [records[(method, s.level.name, s.seed, e)] for e in s.indices]
@@ -308,62 +261,27 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
 
 
 def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeRecord], out: Path,
-         factory: AgentFactory, workers: int, console: Console) -> None:
-    """Play ``tasks`` on a process pool, appending each record (and trace) to disk the moment it arrives.
-
-    A process pool executor rather than ``multiprocessing.Pool``: a worker that dies (segfault, OOM kill, a
-    failing initializer) breaks the run with ``BrokenProcessPool`` instead of hanging it, and the run stops
-    with an EpisodeError naming the episodes the pool's workers were playing."""
-    context = multiprocessing.get_context("spawn")  # no fork of a parent that may hold torch/MuJoCo threads
-    workers = min(workers, len(tasks))
-    playing_dir = out / ".playing"
-    shutil.rmtree(playing_dir, ignore_errors=True)
-    playing_dir.mkdir()
+         factory: AgentFactory, backend: Backend, console: Console) -> None:
+    """Play ``tasks`` on ``backend``, appending each record (and trace) to disk the moment it arrives."""
     traces_file = _open_for_append(out / TRACES_FILE) if any(t.trace for t in tasks) else nullcontext()
     progress = progress_bars(console)
     with _open_for_append(out / RECORDS_FILE) as records_file, traces_file, progress, \
-            ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                initargs=(factory, os.getpid(), playing_dir)) as pool:
+            backend.episodes(tasks, factory, out) as results:
         bar = progress.add_task(f"eval → {out}", total=total, completed=total - len(tasks))
-        futures = {pool.submit(_run_task, task) for task in tasks}
-        try:
-            for future in as_completed(futures):
-                record, trace = future.result()
-                futures.discard(future)  # the result is on disk once written below; hold no traces in memory
-                # Trace before record: a kill in between leaves a trace whose episode reruns, never a lost trace.
-                if trace is not None:
-                    _append(traces_file, trace.to_json())
-                if record.key not in records:
-                    _append(records_file, record.to_json())
-                    records[record.key] = record
-                progress.advance(bar)
-        except BrokenProcessPool:
-            playing = _episodes_playing(playing_dir)
-            raise EpisodeError(
-                f"a worker process died (a crash in native code, or killed) while playing "
-                f"{'; '.join(playing) or 'an episode'}" + (" (one of them died; --workers 1 tells which)"
-                                                            if len(playing) > 1 else "")) from None
-        except BaseException:  # an episode failed or Ctrl-C: drop the queued episodes, let running ones end
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        finally:
-            shutil.rmtree(playing_dir, ignore_errors=True)
+        for record, trace in results:
+            # Trace before record: a kill in between leaves a trace whose episode reruns, never a lost trace.
+            if trace is not None:
+                _append(traces_file, trace.to_json())
+            if record.key not in records:
+                _append(records_file, record.to_json())
+                records[record.key] = record
+            progress.advance(bar)
 
 
 def progress_bars(console: Console) -> Progress:
     """Progress with counts and time left, for the commands that run for minutes."""
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=console)
-
-
-def _episodes_playing(playing_dir: Path) -> list[str]:
-    names = []
-    for path in sorted(playing_dir.iterdir()):
-        try:
-            names.append(path.read_text())
-        except FileNotFoundError:  # that worker finished its episode meanwhile
-            pass
-    return names
 
 
 def _caption(episode_set: EpisodeSet) -> str:
