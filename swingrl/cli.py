@@ -30,6 +30,10 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
               "Train a residual policy over the anti-swing prior (SwingRL or Residual-RL) with the curriculum.", "dir"),
     "eval-wm": ("swingrl.eval.wm_eval", "EvalWMConfig", "main",
                 "World-model prediction error vs observation age against hold-last and constant velocity.", "dir"),
+    "reproduce": ("swingrl.eval.reproduce", "ReproduceConfig", "main",
+                  "Run every experiment of the paper (Tables II-IV, Figs. 3-4) and write OUT/REPORT.md.", "dir"),
+    "sweep": ("swingrl.rl.sweep", "SweepConfig", "main",
+              "Train several seeds (swingrl train --seed …) locally or as Ray tasks; publish each final artifact.", "dir"),
 }
 
 

@@ -16,7 +16,7 @@ from swingrl.sim import render
 
 # command -> the arguments it needs besides --out
 REQUIRED = {"eval": ["--methods", "pid", "--levels", "L0"], "train-wm": [], "train": [], "eval-wm": [],
-            "plot": ["energy", "--results", "."], "render": []}
+            "plot": ["energy", "--results", "."], "render": [], "reproduce": [], "sweep": []}
 DIR_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "dir"]
 FILE_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "file"]
 
@@ -36,7 +36,8 @@ def _one_error_line(capsys, name: str) -> str:
 
 
 def test_every_command_is_covered():
-    assert set(REQUIRED) == set(cli._COMMANDS) and set(DIR_COMMANDS) == {"eval", "train-wm", "train", "eval-wm"}
+    assert set(REQUIRED) == set(cli._COMMANDS) and set(DIR_COMMANDS) == {
+        "eval", "train-wm", "train", "eval-wm", "reproduce", "sweep"}
 
 
 @pytest.mark.parametrize("name", DIR_COMMANDS)

@@ -1,8 +1,8 @@
 """The paper's methods as compositions (DESIGN.md, method table): name → factory of an :class:`Agent`.
 
 A method is registered once with :func:`register`; the evaluation harness and the CLI only ever call
-:func:`make_agent`, so a learned method (``residual-rl``, ``swingrl``, ``swingrl-no-wm``, ``prior-wm``) plugs in
-by registering a factory that loads its checkpoint. Classical controllers are tuned once and identical on every
+:func:`make_agent`, so a learned method (``residual-rl``, ``swingrl``, ``swingrl-no-wm``, ``prior-wm``,
+``swingrl-no-curriculum``) plugs in by registering a factory that loads its checkpoint. Classical controllers are tuned once and identical on every
 level; the level is passed so that learned methods can pick level-dependent pieces. Every factory receives the
 :class:`EnvConfig` of the env the agent will run in, and builds every piece for its control period and
 actuation limits (a learned piece trained for another period refuses to load).
@@ -127,3 +127,10 @@ def _swingrl_no_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Age
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "residual_rl")
 def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return _residual_agent(checkpoint, env, with_world_model=False)
+
+
+@register("swingrl-no-curriculum",
+          "SwingRL trained without the stage-1 curriculum (`swingrl train --no-curriculum`; Table III(a) w/o curriculum)",
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl_no_curriculum")
+def _swingrl_no_curriculum(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=True)

@@ -64,3 +64,44 @@ def main(cfg: RenderConfig) -> int:
     outcome = "strict success" if info["success_strict"] else ("broad success" if info["success_broad"] else info["failure"])
     print(f"wrote {cfg.out} ({len(frames)} frames): {cfg.method} on {level.name}, episode {cfg.episode} -> {outcome}")
     return 0
+
+
+def episode_frames(method: str, level: str, episode: int = 0, seed: int = 0, count: int = 10,
+                   size: tuple[int, int] = (240, 320), checkpoint: Path | None = None) -> dict:
+    """``count`` uniformly time-sampled frames of one episode played by ``method``, and the payload's swing
+    offset r = p_payload − p_ee (horizontal, m) at every step: what a frame strip with its swing envelope needs.
+
+    The episode is played twice (it is a pure function of its key): once to learn its length and the swing
+    offsets, once rendering only the sampled steps. Returns ``frames`` (count, H, W, 3) uint8, ``steps`` (count,),
+    ``swing_offset`` (T+1, 2), ``dt`` and ``outcome``. Raises MissingLibraryError without OSMesa; call it in a
+    process that has not imported mujoco yet (MUJOCO_GL is read at import)."""
+    import numpy as np
+
+    from swingrl import spaces
+    from swingrl.levels import get_level
+
+    use_offscreen_gl()
+    from swingrl.agents.methods import make_agent
+    from swingrl.rollout import play
+    from swingrl.sim.env import HoistEnv
+
+    level_ = get_level(level)
+    env = HoistEnv(level_, render_mode="rgb_array", render_size=size)
+    log = play(env, make_agent(method, level_, checkpoint), episode, seed)
+    offsets = log.column("state")[:, spaces.SWING_OFFSET]
+    steps = np.unique(np.linspace(0, log.length, count).round().astype(int))
+    frames, step = [], iter(range(log.length + 1))
+
+    def grab() -> None:
+        if next(step) in steps:
+            frames.append(env.render())
+
+    replay = play(env, make_agent(method, level_, checkpoint), episode, seed, on_step=grab)
+    env.close()
+    if replay.length != log.length:  # episodes are deterministic; a mismatch is a bug worth a loud error
+        raise RuntimeError(f"{method} on {level_.name} episode {episode}: replay took {replay.length} steps, "
+                           f"not {log.length}")
+    final = log.outcome
+    outcome = ("strict success" if final["success_strict"] else
+               "broad success" if final["success_broad"] else str(final["failure"]))
+    return dict(frames=np.stack(frames), steps=steps, swing_offset=offsets, dt=log.control_dt, outcome=outcome)

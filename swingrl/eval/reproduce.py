@@ -1,0 +1,688 @@
+"""`swingrl reproduce`: every experiment of the paper's Sec. IV from the shipped checkpoints, into one REPORT.md.
+
+The experiments are data (:data:`EXPERIMENTS`): methods × levels (or level variants) × paired episodes, and the
+method the others are compared with. Each is one :func:`swingrl.eval.evaluate.evaluate` into its own folder
+``OUT/<experiment>/`` (records, summary.json, summary.md), so its per-episode records are kept, an interrupted
+run resumes by rerunning the same command, and records an earlier experiment already holds (Table III(a)'s
+SwingRL rows are Table II's) are adopted instead of replayed. ``OUT/REPORT.md`` is a rendering of those records
+only, beside the paper's numbers (:mod:`swingrl.eval.paper_numbers`): ``--render-only`` writes the same file from
+the records on disk without simulating anything.
+
+* Table II: PID, MPC, Residual-RL, SwingRL (and the prior with and without the world model) on L0–L4.
+* Table III (a) ours / w/o residual (prior-wm) / w/o curriculum (swingrl-no-curriculum) on L1–L4; (b) SwingRL vs
+  w/o WM on L4 with the delay (1 or 2 control periods = 100 or 200 ms) and loss (0.3, 0.5) pinned; (c) mean-wind
+  bands of L4, 128 episodes each, and an 8–10 m/s band beyond the paper.
+* Table IV counterpart on the rig proxy L5: natural loss ≈ 0.03 and injected loss 0.3, 0.5.
+* Seeds: L4 of every extra training seed found under ``--seeds-dir`` (``swingrl sweep --publish``), mean ± std.
+* Fig. 3 from Table II's traces; Fig. 4 counterpart: a frame strip of one L5 episode per method (needs OSMesa).
+
+A learned method whose checkpoint is missing is reported as not available, with the command that trains it;
+the rest of the report is complete. ``--quick`` plays 16 episodes per cell (the same first 16 episodes: a later
+full run into the same OUT keeps them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import shlex
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Annotated, Iterable
+
+import tyro
+from rich.console import Console
+
+from swingrl import artifacts, versions
+from swingrl.agents.methods import METHODS, SHIPPED_CHECKPOINTS, make_agent
+from swingrl.eval import paper_numbers as paper
+from swingrl.eval.backends import Backend, BackendName, EpisodeError, make_backend
+from swingrl.eval.evaluate import EvalConfig, RunLocked, adopt_records, evaluate, locked
+from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, Comparison, EpisodeRecord, Summary, compare,
+                                  load_records, load_traces, summarize)
+from swingrl.eval.report import _interval, _millijoule, _percent, _readable, _seat_time, energy_figure
+from swingrl.levels import LEVELS, get_level
+from swingrl.sim.scenario import BENCHMARK_SEED
+
+QUICK_EPISODES = 16
+REPORT_FILE = "REPORT.md"
+RUN_FILE = "reproduce.json"  # OUT/: provenance and wall time of every session that simulated into OUT
+TIMING_FILE = "timing.json"  # OUT/<experiment>/: episodes played and seconds, per session
+FIG3_FILE = "fig3_energy.png"
+FIG4_DIR = "fig4"  # OUT/fig4/: strip.png, status.json
+FIG3_METHODS = ("pid", "mpc", "residual-rl", "swingrl")  # the four methods of the paper's Fig. 3 and Fig. 4
+FIG4_LEVEL, FIG4_EPISODE = "L5", 0
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One evaluation: ``methods`` × ``levels`` × ``episodes`` paired episodes into ``OUT/<name>/``."""
+
+    name: str
+    title: str
+    methods: tuple[str, ...]
+    levels: tuple[str, ...]
+    episodes: int  # per cell in the full run (--quick: QUICK_EPISODES)
+    reference: str | None = None  # paired McNemar: the reference against every other method, per level
+    traces: bool = False
+
+
+_BANDS = ((0, 2), (2, 4), (4, 6), (6, 8), (8, 10))
+BEYOND_PAPER = {"L4:wind=8-10"}  # levels the report marks as beyond the paper
+EXPERIMENTS: tuple[Experiment, ...] = (
+    Experiment("table2", "Table II: baseline comparison",
+               ("pid", "mpc", "residual-rl", "swingrl", "prior", "prior-wm"), ("L0", "L1", "L2", "L3", "L4"), 256,
+               reference="swingrl", traces=True),
+    Experiment("table3a", "Table III (a): residual and curriculum",
+               ("swingrl", "prior-wm", "swingrl-no-curriculum"), ("L1", "L2", "L3", "L4"), 256, reference="swingrl"),
+    Experiment("table3b", "Table III (b): world model under pinned delay and loss", ("swingrl", "swingrl-no-wm"),
+               tuple(f"L4:delay={d},loss={p}" for d in (1, 2) for p in (0.3, 0.5)), 256, reference="swingrl"),
+    Experiment("table3c", "Table III (c): mean-wind bands", ("swingrl",),
+               tuple(f"L4:wind={lo}-{hi}" for lo, hi in _BANDS), 128),
+    Experiment("table4", "Table IV counterpart: the rig proxy L5", ("swingrl", "swingrl-no-wm"),
+               ("L5", "L5:injected_loss=0.3", "L5:injected_loss=0.5"), 256, reference="swingrl"),
+)
+EXTRA_STEPS = ("seeds", "fig4")  # selectable with --experiments besides the evaluations above
+SEED_METHODS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> artifact folder stem
+
+_TRAIN_HINTS = {  # how to make a missing checkpoint (what the report says instead of the row)
+    "swingrl-no-curriculum": "swingrl train --method swingrl --no-curriculum --out runs/swingrl_no_curriculum && "
+                             "cp -r runs/swingrl_no_curriculum/policy checkpoints/swingrl_no_curriculum",
+    "swingrl": "RETRAIN_POLICIES=1 scripts/reproduce.sh (or swingrl train --method swingrl --out runs/swingrl_s0)",
+    "swingrl-no-wm": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's policy with hold-last)",
+    "residual-rl": "RETRAIN_POLICIES=1 scripts/reproduce.sh",
+    "prior-wm": "RETRAIN_WM=1 scripts/reproduce.sh",
+}
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Run every experiment of the paper from the shipped checkpoints and write OUT/REPORT.md."""
+
+    out: Path = Path("results")
+    """Results directory: one folder per experiment, REPORT.md; rerunning into the same one resumes."""
+    quick: bool = False
+    """16 paired episodes per cell instead of 256 (128 for the wind bands): the same report in minutes."""
+    episodes: int | None = None
+    """Paired episodes per cell for every experiment (overrides --quick and the table's counts; tests)."""
+    experiments: Annotated[tuple[str, ...], tyro.conf.arg(
+        help="Run only these steps (default all): " + ", ".join([e.name for e in EXPERIMENTS] + list(EXTRA_STEPS))
+             + ". The report still shows every table, the others as not run.")] = ()
+    render_only: bool = False
+    """Rewrite REPORT.md (and Fig. 3) from the records on disk; simulate nothing."""
+    workers: int | None = None
+    """Processes (>= 1), or local Ray CPUs with --backend ray; default: all cores."""
+    backend: BackendName = "local"
+    """Where episodes run: local (process pool) or ray (`pip install -e .[ray]`)."""
+    address: str | None = None
+    """--backend ray: the cluster to join (e.g. auto); default a local Ray instance."""
+    seeds_dir: Path = SHIPPED_CHECKPOINTS / "seeds"
+    """Extra training seeds, as <stem>_s<seed>/ artifact folders (swingrl_s1, residual_rl_s2, …)."""
+    extra_seeds: tuple[int, ...] = (1, 2)
+    """The seeds expected beside the shipped one (3 seeds in all, issue: mean ± std across seeds)."""
+    figures: bool = True
+    """Render Fig. 4's frame strip (needs OSMesa); --no-figures skips it."""
+    seed: int = BENCHMARK_SEED
+    """Benchmark seed of the paired episode sets."""
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+    """Artifact directory per learned method (default: the shipped ones); one OUT per checkpoint set."""
+
+
+def episodes_per_cell(cfg: ReproduceConfig, experiment: Experiment) -> int:
+    if cfg.episodes is not None:
+        return cfg.episodes
+    return QUICK_EPISODES if cfg.quick else experiment.episodes
+
+
+def _selected(cfg: ReproduceConfig, experiments: tuple[Experiment, ...]) -> set[str]:
+    names = [e.name for e in experiments] + list(EXTRA_STEPS)
+    unknown = [n for n in cfg.experiments if n not in names]
+    if unknown:
+        raise ValueError(f"--experiments: unknown {', '.join(unknown)}; valid are {', '.join(names)}")
+    return set(cfg.experiments or names)
+
+
+# ---------------------------------------------------------------------------------------------- availability
+def unavailable_methods(methods: Iterable[str], checkpoints: dict[str, Path]) -> dict[str, str]:
+    """{method: why it cannot run} for the learned methods whose checkpoint is missing or does not load."""
+    missing = {}
+    for method in dict.fromkeys(methods):
+        if not METHODS[method].needs_checkpoint:
+            continue
+        try:
+            make_agent(method, "L4", checkpoints.get(method))
+        except (ValueError, FileNotFoundError) as err:
+            missing[method] = str(err)
+    return missing
+
+
+def _not_available(method: str) -> str:
+    return f"not available (no shipped checkpoint: train with `{_TRAIN_HINTS.get(method, 'swingrl train')}`)"
+
+
+# ---------------------------------------------------------------------------------------------- running
+def _seed_runs(cfg: ReproduceConfig) -> list[tuple[str, int, Path]]:
+    """(method, seed, artifact folder) of every expected extra seed, found or not."""
+    return [(method, s, cfg.seeds_dir / f"{stem}_s{s}") for method, stem in SEED_METHODS.items()
+            for s in cfg.extra_seeds]
+
+
+def _timed_evaluate(eval_cfg: EvalConfig, backend: Backend, console: Console, sources: Iterable[Path] = ()) -> None:
+    """evaluate() with the records of ``sources`` adopted first, and the session's cost appended to timing.json."""
+    out = Path(eval_cfg.out)
+    adopt_records(eval_cfg, sources)
+    before = len(load_records(out / RECORDS_FILE))
+    start = time.perf_counter()
+    evaluate(eval_cfg, console=console, backend=backend)
+    seconds = time.perf_counter() - start
+    played = len(load_records(out / RECORDS_FILE)) - before
+    timing = _read_json(out / TIMING_FILE, {"sessions": []})
+    timing["sessions"].append({"episodes_played": played, "seconds": round(seconds, 1),
+                               "backend": eval_cfg.backend, "workers": eval_cfg.workers})
+    (out / TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
+
+
+def _run_experiments(cfg: ReproduceConfig, experiments: tuple[Experiment, ...], selected: set[str],
+                     console: Console) -> None:
+    backend = make_backend(cfg.backend, cfg.workers, cfg.address)
+    missing = unavailable_methods([m for e in experiments for m in e.methods] + list(SEED_METHODS), cfg.checkpoints)
+    folders = [cfg.out / e.name for e in experiments]
+    for experiment in experiments:
+        if experiment.name not in selected:
+            continue
+        methods = tuple(m for m in experiment.methods if m not in missing)
+        for method in experiment.methods:
+            if method in missing:
+                console.print(f"reproduce: {experiment.name}: skipping {method}: {missing[method]}")
+        if not methods:
+            continue
+        n = episodes_per_cell(cfg, experiment)
+        reference = experiment.reference if experiment.reference in methods else None
+        console.print(f"reproduce: {experiment.title}: {len(methods)} methods × {len(experiment.levels)} levels × "
+                      f"{n} episodes")
+        eval_cfg = EvalConfig(methods=methods, levels=experiment.levels, episodes=n, seed=cfg.seed,
+                              out=cfg.out / experiment.name, workers=cfg.workers, traces=experiment.traces,
+                              reference=reference, backend=cfg.backend, address=cfg.address,
+                              checkpoints={m: p for m, p in cfg.checkpoints.items() if m in methods})
+        _timed_evaluate(eval_cfg, backend, console, sources=folders)
+    if "seeds" in selected:
+        n = episodes_per_cell(cfg, EXPERIMENTS[0])
+        for method, seed, path in _seed_runs(cfg):
+            if path.is_dir():
+                console.print(f"reproduce: seeds: {method} seed {seed} ({path}) on L4 × {n} episodes")
+                _timed_evaluate(EvalConfig(methods=(method,), levels=("L4",), episodes=n, seed=cfg.seed,
+                                           out=cfg.out / "seeds" / path.name, workers=cfg.workers,
+                                           backend=cfg.backend, address=cfg.address, checkpoints={method: path}),
+                                backend, console)
+    if "fig4" in selected and cfg.figures:
+        _figure4(cfg, missing, console)
+
+
+# ---------------------------------------------------------------------------------------------- Fig. 4
+def _figure4(cfg: ReproduceConfig, missing: dict[str, str], console: Console) -> None:
+    """One L5 episode per method as ten time-sampled frames, and its swing envelope (OUT/fig4/)."""
+    folder = cfg.out / FIG4_DIR
+    status = _read_json(folder / "status.json", {})
+    methods = [m for m in FIG3_METHODS if m not in missing]
+    if status.get("rendered") and status.get("methods") and list(status["methods"]) == methods \
+            and (folder / "strip.png").exists():
+        return  # resumed: drawn before
+    import mujoco
+
+    from swingrl.sim.render import MissingLibraryError, episode_frames  # a light module: the child imports it first
+
+    folder.mkdir(parents=True, exist_ok=True)
+    console.print(f"reproduce: Fig. 4: rendering {FIG4_LEVEL} episode {FIG4_EPISODE} for {', '.join(methods)}")
+    runs, status = {}, {"rendered": False, "reason": "none of the methods has a checkpoint"}
+    # A fresh process: MUJOCO_GL is read when mujoco is imported, and this one imported it long ago.
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        try:
+            for method in methods:
+                runs[method] = pool.submit(episode_frames, method, FIG4_LEVEL, FIG4_EPISODE, cfg.seed, count=10,
+                                           checkpoint=cfg.checkpoints.get(method)).result()
+        except (MissingLibraryError, mujoco.FatalError, BrokenProcessPool) as err:  # no OSMesa, no GL context, a crash
+            runs, status = {}, {"rendered": False, "reason": f"{type(err).__name__}: {err}"}
+    if runs:
+        _strip_figure(runs).savefig(folder / "strip.png", dpi=110)
+        status = {"rendered": True, "level": FIG4_LEVEL, "episode": FIG4_EPISODE, "seed": cfg.seed,
+                  "methods": {m: {"outcome": r["outcome"], "steps": int(r["swing_offset"].shape[0] - 1),
+                                  "max_swing_offset_mm": round(1e3 * float(_radius(r["swing_offset"]).max()), 1)}
+                              for m, r in runs.items()}}
+    (folder / "status.json").write_text(json.dumps(status, indent=2) + "\n", encoding="utf-8")
+
+
+def _radius(offsets):
+    import numpy as np
+
+    return np.linalg.norm(offsets, axis=1)
+
+
+def _strip_figure(runs: dict[str, dict]):
+    """A row per method: ten frames, then the swing envelope (the horizontal swing offset, top view, from light to
+    dark over time, the ten sampled instants marked)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(16, 1.45 * len(runs)), layout="constrained")
+    grid = fig.subplots(len(runs), 11, squeeze=False, gridspec_kw={"width_ratios": [1] * 10 + [1.2]})
+    limit = 1e3 * max(float(_radius(r["swing_offset"]).max()) for r in runs.values()) * 1.1 or 1.0
+    for row, (method, run) in zip(grid, runs.items()):
+        for ax, frame, step in zip(row[:10], run["frames"], run["steps"]):
+            ax.imshow(frame)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_xlabel(f"{step * run['dt']:.1f} s", fontsize=6, labelpad=1)
+        row[0].set_ylabel(f"{method}\n{run['outcome']}", fontsize=7)
+        r = 1e3 * run["swing_offset"]
+        ax = row[10]
+        ax.scatter(r[:, 0], r[:, 1], c=np.linspace(0.15, 1.0, len(r)), cmap="Blues", vmin=0, vmax=1, s=4)
+        ax.scatter(r[run["steps"], 0], r[run["steps"], 1], facecolors="none", edgecolors="C3", s=14, linewidths=0.7)
+        ax.set_xlim(-limit, limit)
+        ax.set_ylim(-limit, limit)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=5)
+        ax.set_title("swing envelope r (mm)", fontsize=6)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------- the report
+def _read_json(path: Path, default):
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else default
+
+
+Cell = Summary | str  # a summary, or why there is none
+
+
+class _Results:
+    """The records of OUT, read once per folder, as summaries and comparisons of complete cells."""
+
+    def __init__(self, cfg: ReproduceConfig, missing: dict[str, str]):
+        self.cfg, self.missing, self._records = cfg, missing, {}
+
+    def records(self, folder: str) -> dict:
+        if folder not in self._records:
+            self._records[folder] = load_records(self.cfg.out / folder / RECORDS_FILE)
+        return self._records[folder]
+
+    def played(self, folder: str, method: str, level: str, n: int) -> list[EpisodeRecord] | str:
+        name = get_level(level).name
+        stored = self.records(folder)
+        keys = [(method, name, self.cfg.seed, e) for e in range(n)]
+        found = [stored[k] for k in keys if k in stored]
+        if len(found) == n:
+            return found
+        if method in self.missing:
+            return _not_available(method)
+        return "not run" if not found else f"incomplete: {len(found)} of {n} episodes"
+
+    def cell(self, folder: str, method: str, level: str, n: int) -> Cell:
+        played = self.played(folder, method, level, n)
+        return played if isinstance(played, str) else summarize(played)
+
+    def comparison(self, folder: str, a: str, b: str, level: str, n: int) -> Comparison | None:
+        ra, rb = self.played(folder, a, level, n), self.played(folder, b, level, n)
+        return None if isinstance(ra, str) or isinstance(rb, str) else compare(ra, rb)
+
+
+def _p(value: float | None, decimals: int = 1) -> str:
+    return "–" if value is None else f"{value:.{decimals}f}"
+
+
+def _with_ci(s: Summary, strict: bool) -> str:
+    rate, ci = (s.sr_strict, s.sr_strict_ci) if strict else (s.sr_broad, s.sr_broad_ci)
+    return f"{_percent(rate)} {_interval(ci)}"
+
+
+def _inside(s: Summary, paper_pct: float | None, strict: bool = True) -> str:
+    if paper_pct is None:
+        return "–"
+    lo, hi = s.sr_strict_ci if strict else s.sr_broad_ci
+    return "yes" if lo - 1e-9 <= paper_pct / 100 <= hi + 1e-9 else "no"
+
+
+def _comparison_text(c: Comparison | None) -> str:
+    if c is None:
+        return "–"
+    return (f"{100 * c.sr_strict_diff:+.1f} {_interval(c.sr_strict_diff_ci)}, {c.a_only}/{c.b_only}, "
+            f"p = {c.mcnemar_p:.3g}")
+
+
+def _level_title(level: str) -> str:
+    return f"{level} {LEVELS[level].title}" if level in LEVELS else level
+
+
+def _table2(res: _Results, experiment: Experiment, n: int) -> list[str]:
+    levels = experiment.levels
+    lines = [f"## {experiment.title}", "",
+             f"{n} paired episodes per level (episodes 0–{n - 1}, seed {res.cfg.seed}); paper: 256. Each metric: "
+             "ours, then the paper's (`·` separates them; – where the paper has no such row). SR with 95 % Wilson "
+             "intervals; θ_s and E averaged over every control step, failures included; t_seat: median [IQR] over "
+             "strict successes (not in the paper).", "",
+             "| Method | Metric | " + " | ".join(_level_title(lv) for lv in levels) + " |",
+             "|---|---|" + "---|" * len(levels)]
+    for method in experiment.methods:
+        cells = [res.cell(experiment.name, method, lv, n) for lv in levels]
+        papers = [paper.TABLE_II.get((method, lv)) for lv in levels]
+        has_paper = any(papers)
+
+        def row(metric: str, ours, theirs=None) -> str:
+            values = []
+            for c, pc in zip(cells, papers):
+                text = ours(c) if isinstance(c, Summary) else (c if metric.startswith("SR_s / SR_b") else "–")
+                if theirs is not None and has_paper:
+                    text += f" · {theirs(pc) if pc else '–'}"
+                values.append(text)
+            return f"| {method if metric.startswith('SR_s / SR_b') else ''} | {metric} | " + " | ".join(values) + " |"
+
+        paper_suffix = " · paper" if has_paper else ""
+        lines.append(row(f"SR_s / SR_b (%){paper_suffix}", lambda s: f"{_percent(s.sr_strict)} / {_percent(s.sr_broad)}",
+                         lambda pc: f"{_p(pc.sr_strict)} / {_p(pc.sr_broad)}"))
+        lines.append(row("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"))
+        if has_paper:
+            lines.append(row("paper SR_s in our CI", lambda s: _inside(s, paper.TABLE_II.get((method, s.level)).sr_strict)
+                             if paper.TABLE_II.get((method, s.level)) else "–"))
+        lines.append(row(f"θ_s (°){paper_suffix}", lambda s: _readable(math.degrees(s.swing_angle), 2),
+                         lambda pc: _p(pc.swing_angle_deg, 2)))
+        lines.append(row(f"E (mJ){paper_suffix}", lambda s: _millijoule(s.swing_energy),
+                         lambda pc: _readable(pc.swing_energy_mj, 1) if pc.swing_energy_mj < 100
+                         else f"{pc.swing_energy_mj:.0f}"))
+        lines.append(row("t_seat (s)", _seat_time))
+    lines += ["", *_comparisons(res, experiment, n)]
+    return lines
+
+
+def _comparisons(res: _Results, experiment: Experiment, n: int) -> list[str]:
+    ref = experiment.reference
+    if ref is None:
+        return []
+    rows = [(lv, m, res.comparison(experiment.name, ref, m, lv, n)) for lv in experiment.levels
+            for m in experiment.methods if m != ref]
+    lines = [f"Paired comparison with {ref} by strict success on the same episodes: ΔSR_s = {ref} − other (%) with "
+             "its 95 % Newcombe interval, discordant episodes (only ours / only other seats), exact McNemar p.", "",
+             "| Level | other | ΔSR_s [95 % CI], discordant, McNemar p |", "|---|---|---|"]
+    lines += [f"| {lv} | {m} | {_comparison_text(c) if c else 'not available (a side is not run)'} |"
+              for lv, m, c in rows]
+    return lines + [""]
+
+
+def _ablation(res: _Results, experiment: Experiment, n: int, rows: list[tuple[str, str, str, str]],
+              numbers: dict, note: str) -> list[str]:
+    """Table III style: a row per (setting, variant) with ours beside the paper's SR_s, SR_b, θ_s."""
+    lines = [f"## {experiment.title}", "", f"{n} paired episodes per setting (paper: {experiment.episodes}). {note}",
+             "", "| Setting | Variant | SR_s ours [95 % CI] | SR_s paper | paper in CI | SR_b ours [95 % CI] | "
+                 "SR_b paper | θ_s (°) ours | θ_s paper | vs ours: ΔSR_s [CI], discordant, McNemar p |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for setting, variant, method, level in rows:
+        pc = numbers.get((method, get_level(level).name))
+        c = res.cell(experiment.name, method, level, n)
+        ref = experiment.reference
+        comparison = ("–" if ref is None or method == ref
+                      else _comparison_text(res.comparison(experiment.name, ref, method, level, n)))
+        if isinstance(c, Summary):
+            ours = [_with_ci(c, True), _p(pc and pc.sr_strict), _inside(c, pc and pc.sr_strict), _with_ci(c, False),
+                    _p(pc and pc.sr_broad), _readable(math.degrees(c.swing_angle), 2), _p(pc and pc.swing_angle_deg, 2)]
+        else:
+            ours = [c, _p(pc and pc.sr_strict), "–", "–", _p(pc and pc.sr_broad), "–", _p(pc and pc.swing_angle_deg, 2)]
+        lines.append(f"| {setting} | {variant} | " + " | ".join(ours) + f" | {comparison} |")
+    return lines + [""]
+
+
+_VARIANT_NAMES = {"swingrl": "ours", "prior-wm": "w/o residual", "swingrl-no-curriculum": "w/o curriculum",
+                  "swingrl-no-wm": "w/o WM"}
+
+
+def _table3a(res, e, n):
+    rows = [(_level_title(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    return _ablation(res, e, n, rows, paper.TABLE_IIIA, "w/o residual = the prior with the world model (prior-wm); "
+                     "w/o curriculum = SwingRL trained with `--no-curriculum`.")
+
+
+def _table3b(res, e, n):
+    def setting(level: str) -> str:
+        lv = get_level(level)
+        return f"d = {100 * lv.channel.delays[0]:.0f} ms, p = {lv.channel.loss_rate[0]:g}"
+
+    rows = [(setting(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    return _ablation(res, e, n, rows, paper.TABLE_IIIB, "L4 with the per-episode delay (control periods of 0.1 s) "
+                     "and the bursty loss rate pinned; w/o WM holds the newest received frame (swingrl-no-wm).")
+
+
+def _table3c(res, e, n):
+    def setting(level: str) -> str:
+        lo, hi = get_level(level).wind_speed
+        return f"{lo:g}–{hi:g} m/s" + (" (**beyond the paper**)" if get_level(level).name in BEYOND_PAPER else "")
+
+    rows = [(setting(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    return _ablation(res, e, n, rows, paper.TABLE_IIIC, "L4 with only the mean-wind band changed (gusts on); the "
+                     "8–10 m/s band is beyond the paper's table and has no paper numbers.")
+
+
+def _table4(res: _Results, e: Experiment, n: int) -> list[str]:
+    lines = [f"## {e.title}", "",
+             f"{n} simulated episodes per cell on the rig proxy L5 (the paper: 20 trials on the physical rig, success "
+             "judged by the operator, closest to our broad success SR_b). The paired test is on strict success.", "",
+             "| Setting | Variant | SR_b ours [95 % CI] | SR_s ours [95 % CI] | paper SR (successes) | θ_s (°) ours | "
+             "vs ours: ΔSR_s [CI], discordant, McNemar p |", "|---|---|---|---|---|---|---|"]
+    for level in e.levels:
+        lv = get_level(level)
+        inj = lv.name.partition("injected_loss=")[2]
+        setting = (f"p ≈ {lv.channel.loss_rate[0]:.2f} ({inj} injected)" if inj
+                   else f"p ≈ {lv.channel.loss_rate[0]:.2f} (natural)")
+        for method in e.methods:
+            pc = paper.TABLE_IV.get((method, lv.name))
+            theirs = f"{100 * pc.successes[0] / pc.successes[1]:.0f} ({pc.successes[0]}/{pc.successes[1]})" if pc else "–"
+            c = res.cell(e.name, method, level, n)
+            comparison = "–" if method == e.reference else _comparison_text(res.comparison(e.name, e.reference, method,
+                                                                                          level, n))
+            ours = ([_with_ci(c, False), _with_ci(c, True)] if isinstance(c, Summary) else [c, "–"])
+            theta = _readable(math.degrees(c.swing_angle), 2) if isinstance(c, Summary) else "–"
+            lines.append(f"| {setting} | {_VARIANT_NAMES[method]} | {' | '.join(ours)} | {theirs} | {theta} | "
+                         f"{comparison} |")
+    return lines + [""]
+
+
+_RENDERERS = {"table2": _table2, "table3a": _table3a, "table3b": _table3b, "table3c": _table3c, "table4": _table4}
+
+
+def _shipped_seed(method: str, checkpoints: dict[str, Path]) -> str:
+    path = checkpoints.get(method) or METHODS[method].default_checkpoint
+    meta = _read_json(Path(path) / "metadata.json", {}) if path else {}
+    return str(meta.get("seed", "?"))
+
+
+def _seeds(res: _Results, n: int) -> list[str]:
+    cfg = res.cfg
+    lines = ["## Seeds", "",
+             f"L4 strict success of every training seed, {n} paired episodes each: the shipped checkpoint (Table II's "
+             "row) and the extra seeds found under the seeds folder; mean ± sample std across the seeds found.", "",
+             "| Method | seeds | SR_s per seed (%) | mean ± std (%) | missing |", "|---|---|---|---|---|"]
+    commands = []
+    for method, stem in SEED_METHODS.items():
+        rates, labels, missing = [], [], []
+        shipped = res.cell("table2", method, "L4", n)
+        if isinstance(shipped, Summary):
+            rates.append(shipped.sr_strict)
+            labels.append(f"s{_shipped_seed(method, cfg.checkpoints)} (shipped)")
+        for m, seed, path in _seed_runs(cfg):
+            if m != method:
+                continue
+            stored = load_records(cfg.out / "seeds" / path.name / RECORDS_FILE)
+            keys = [(method, "L4", cfg.seed, e) for e in range(n)]
+            if path.is_dir() and all(k in stored for k in keys):
+                s = summarize([stored[k] for k in keys])
+                rates.append(s.sr_strict)
+                labels.append(f"s{seed}")
+            else:
+                missing.append(f"s{seed} ({'not evaluated' if path.is_dir() else 'no artifact at ' + _show(path)})")
+        if any("no artifact" in x for x in missing):
+            seeds = " ".join(str(s) for m, s, p in _seed_runs(cfg) if m == method and not p.is_dir())
+            init = (" --init-from 'runs/sweep/swingrl_s{seed}/checkpoint_at_stage2'" if method == "residual-rl" else "")
+            commands.append(f"swingrl sweep --train.method {method} --seeds {seeds} --out runs/sweep{init} "
+                            f"--publish {_show(cfg.seeds_dir)}")
+        spread = (f"{100 * statistics.mean(rates):.1f} ± {100 * statistics.stdev(rates):.1f}" if len(rates) > 1
+                  else "– (one seed)" if rates else "–")
+        lines.append(f"| {method} | {', '.join(labels) or '–'} | {', '.join(_percent(r) for r in rates) or '–'} | "
+                     f"{spread} | {'; '.join(missing) or '–'} |")
+    if commands:
+        lines += ["", "Train the missing seeds (each run publishes only its final artifact and metadata), then rerun "
+                  "`swingrl reproduce`:", "", "```", *commands, "```"]
+    return lines + [""]
+
+
+def _show(path: Path) -> str:
+    """A path relative to the repository (or the working directory) where it lies below it."""
+    path = Path(path).resolve()
+    for base in (SHIPPED_CHECKPOINTS.parent, Path.cwd()):
+        try:
+            return str(path.relative_to(base))
+        except ValueError:
+            continue
+    return str(path)
+
+
+def _figures(res: _Results, n: int, draw: bool) -> list[str]:
+    cfg = res.cfg
+    lines = ["## Fig. 3: swing energy over time", ""]
+    traces = [t for t in load_traces(cfg.out / "table2" / TRACES_FILE).values() if t.episode < n and t.seed == cfg.seed]
+    methods = tuple(m for m in FIG3_METHODS if any(t.method == m for t in traces))
+    levels = tuple(lv for lv in EXPERIMENTS[0].levels if any(t.level == lv for t in traces))
+    if methods and levels:
+        if draw:
+            energy_figure([t for t in traces if t.method in methods], methods, levels).savefig(cfg.out / FIG3_FILE,
+                                                                                             dpi=150)
+        lines += [f"![Fig. 3]({FIG3_FILE})", "",
+                  f"Mean swing energy of the running episodes of {', '.join(methods)} per level (episodes 0–{n - 1}); "
+                  "dots mark episode ends."]
+    else:
+        lines.append("Not drawn: Table II has no traces yet (run the table2 experiment).")
+    lines += ["", "## Fig. 4 counterpart: one L5 episode per method", ""]
+    status = _read_json(cfg.out / FIG4_DIR / "status.json", None)
+    if status is None:
+        lines.append("Not rendered (run the fig4 step).")
+    elif not status.get("rendered"):
+        lines.append(f"Not rendered: {status.get('reason')}. The rest of the report is complete.")
+    else:
+        lines += [f"![Fig. 4]({FIG4_DIR}/strip.png)", "",
+                  f"{status['level']} episode {status['episode']} (seed {status['seed']}): ten uniformly time-sampled "
+                  "frames per method; the right column is the swing envelope, the payload's horizontal offset from "
+                  "the end-effector over the episode (light to dark in time, red rings at the frames shown).", "",
+                  "| Method | outcome | steps | max swing offset (mm) |", "|---|---|---|---|"]
+        lines += [f"| {m} | {v['outcome']} | {v['steps']} | {v['max_swing_offset_mm']} |"
+                  for m, v in status["methods"].items()]
+    return lines + [""]
+
+
+def _provenance(cfg: ReproduceConfig, experiments: tuple[Experiment, ...]) -> list[str]:
+    run = _read_json(cfg.out / RUN_FILE, {"sessions": []})
+    lines = ["## Runs, wall time and versions", ""]
+    if not run["sessions"]:
+        return lines + ["No simulating session recorded in this folder.", ""]
+    last = run["sessions"][-1]
+    total = sum(s["wall_s"] for s in run["sessions"])
+    lines += [f"Command (last session): `{last['command']}`", "",
+              f"Wall time: {total / 60:.1f} min over {len(run['sessions'])} session(s) "
+              f"({', '.join(_minutes(s) for s in run['sessions'])} min), last on {last['cpu_count']} "
+              f"CPUs ({last['versions'].get('cpu')}), backend {last['backend']}, workers {last['workers'] or 'all'}.",
+              "", "| Experiment | episodes simulated | seconds |", "|---|---|---|"]
+    folders = [e.name for e in experiments] + sorted(
+        f"seeds/{p.name}" for p in (cfg.out / "seeds").glob("*") if p.is_dir())
+    for name in folders:
+        timing = _read_json(cfg.out / name / TIMING_FILE, None)
+        if timing:
+            played = sum(s["episodes_played"] for s in timing["sessions"])
+            seconds = sum(s["seconds"] for s in timing["sessions"])
+            lines.append(f"| {name} | {played} | {seconds:.0f} |")
+    lines += ["", f"Git commit: {last['git_commit']}; versions: "
+              + ", ".join(f"{k} {v}" for k, v in last["versions"].items() if k != "cpu"), "",
+              "Checkpoints: " + "; ".join(f"{m}: {p}" for m, p in last["checkpoints"].items()), ""]
+    return lines
+
+
+def _minutes(session: dict) -> str:
+    return f"{session['wall_s'] / 60:.1f}"
+
+
+def render_report(cfg: ReproduceConfig, experiments: tuple[Experiment, ...] = EXPERIMENTS,
+                  draw_figures: bool = True) -> str:
+    """REPORT.md from what OUT holds: records, timing, Fig. 4's status, and the paper's numbers. Simulates nothing."""
+    missing = unavailable_methods([m for e in experiments for m in e.methods], cfg.checkpoints)
+    res = _Results(cfg, missing)
+    n_main = episodes_per_cell(cfg, experiments[0])
+    lines = ["# SwingRL: reproduction of the paper's experiments (Sec. IV)", "",
+             "Generated by `swingrl reproduce` from the per-episode records in this folder (re-render with "
+             "`swingrl reproduce --render-only` with the same options). Our numbers come first, the paper's beside "
+             "them; success rates carry 95 % Wilson intervals; paired comparisons use the same episodes for both "
+             "methods (Newcombe interval, exact McNemar test).", ""]
+    if missing:
+        lines += ["Not available here: " + "; ".join(f"{m}, {_not_available(m)}" for m in missing), ""]
+    for experiment in experiments:
+        lines += _RENDERERS[experiment.name](res, experiment, episodes_per_cell(cfg, experiment))
+    lines += _seeds(res, n_main)
+    lines += _figures(res, n_main, draw_figures)
+    lines += _provenance(cfg, experiments)
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def _record_session(cfg: ReproduceConfig, seconds: float) -> None:
+    run = _read_json(cfg.out / RUN_FILE, {"sessions": []})
+    provenance = artifacts.provenance()
+    checkpoints = {}
+    for method in (m for m in METHODS if METHODS[m].needs_checkpoint):
+        path = Path(cfg.checkpoints.get(method) or METHODS[method].default_checkpoint)
+        checkpoints[method] = _show(path) + ("" if path.is_dir() else " (missing)")
+    command = provenance["command"]
+    if Path(sys.argv[0]).name in ("swingrl", "cli.py"):  # the console script, or python -m swingrl.cli
+        command = shlex.join(["swingrl", *sys.argv[1:]])
+    run["sessions"].append({"command": command, "git_commit": provenance["git_commit"],
+                            "versions": versions.environment(), "created": provenance["created"],
+                            "wall_s": round(seconds, 1), "cpu_count": multiprocessing.cpu_count(),
+                            "backend": cfg.backend, "workers": cfg.workers, "checkpoints": checkpoints,
+                            "config": json.loads(json.dumps(asdict(cfg), default=str))})
+    (cfg.out / RUN_FILE).write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
+
+
+def reproduce(cfg: ReproduceConfig, experiments: tuple[Experiment, ...] = EXPERIMENTS,
+              console: Console | None = None) -> Path:
+    """Run the selected experiments (missing episodes only) unless ``render_only``, then write REPORT.md."""
+    console = console or Console(stderr=True)
+    if cfg.episodes is not None and cfg.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+    selected = _selected(cfg, experiments)
+    out = Path(cfg.out)
+    if cfg.render_only:
+        if not out.is_dir():
+            raise FileNotFoundError(f"{out} holds no results; run `swingrl reproduce --out {out}` first")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        with locked(out, "swingrl reproduce"):
+            start = time.perf_counter()
+            try:
+                _run_experiments(cfg, experiments, selected, console)
+            finally:  # an interrupted session's cost counts too
+                _record_session(cfg, time.perf_counter() - start)
+    report = out / REPORT_FILE
+    report.write_text(render_report(cfg, experiments), encoding="utf-8")
+    return report
+
+
+def main(cfg: ReproduceConfig) -> int:
+    try:
+        report = reproduce(cfg)
+    except EpisodeError as err:
+        print(f"swingrl reproduce: error: {err}\nrecords finished so far are kept in {cfg.out}", file=sys.stderr)
+        return 1
+    except RunLocked as err:
+        print(f"swingrl reproduce: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\nswingrl reproduce: interrupted; records so far are kept in {cfg.out}. "
+              "Rerun the same command to resume.", file=sys.stderr)
+        return 130
+    print(f"wrote {report}")
+    return 0
