@@ -4,6 +4,10 @@
 #   scripts/reproduce.sh                 evaluate the shipped checkpoints (world model, SwingRL, Residual-RL)
 #   RETRAIN_WM=1 scripts/reproduce.sh    first retrain the world model into checkpoints/wm_l4 (≈ 18 min)
 #   RETRAIN_POLICIES=1 ...               first retrain SwingRL and Residual-RL into checkpoints/ (see STAGE_STEPS)
+#   QUICK=1 scripts/reproduce.sh         16 episodes per cell in `swingrl reproduce` (minutes; not for docs/)
+#
+# The paper's experiments (Tables II-IV, Figs. 3-4) are one command, `swingrl reproduce`, whose records the
+# README's result folders below reuse line for line instead of replaying them.
 #
 # Run it from a clean checkout: training records the git commit, and the README's numbers should come from one
 # commit. Each step prints its wall time; raw outputs stay in results/ and runs/ (not committed).
@@ -32,12 +36,23 @@ if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
 fi
 
 rm -rf results/table2 results/learned results/wm_eval_l4
+# Every experiment of the paper from the checkpoints above; rerunning resumes (records are kept per experiment).
+quick=(); if [[ "${QUICK:-0}" == 1 ]]; then quick=(--quick); fi
+step swingrl reproduce --out results/reproduce --workers "$workers" "${quick[@]}"
+if [[ "${QUICK:-0}" == 1 ]]; then echo "QUICK=1: see results/reproduce/REPORT.md; docs/ left as it is"; exit 0; fi
+mkdir -p docs/results/reproduce/fig4
+cp results/reproduce/{REPORT.md,reproduce.json,fig3_energy.png} docs/results/reproduce/
+cp results/reproduce/fig4/* docs/results/reproduce/fig4/ 2>/dev/null || true  # absent without OSMesa
+
+# The README's classical table and learned table are views of the same records: take them from reproduce's.
+mkdir -p results/table2 results/learned
+grep -E '"method": "(pid|mpc|prior)", ' results/reproduce/table2/episodes.jsonl > results/table2/episodes.jsonl
+grep -E '"method": "(pid|mpc|prior)", ' results/reproduce/table2/traces.jsonl > results/table2/traces.jsonl
 step swingrl eval --methods pid mpc prior --levels L0 L1 L2 L3 L4 --episodes 256 --out results/table2 \
   --traces --workers "$workers"
 step swingrl plot energy --results results/table2 --out docs/fig_energy.png
-# The prior's L1-L4 records are the same episodes as in table2 (records are pure functions of their key): reuse them.
-mkdir -p results/learned
-grep '"method": "prior", "level": "L[1-4]"' results/table2/episodes.jsonl > results/learned/episodes.jsonl
+grep -E '"method": "(swingrl|residual-rl|prior|prior-wm)", "level": "L[1-4]"' results/reproduce/table2/episodes.jsonl \
+  > results/learned/episodes.jsonl
 step swingrl eval --methods swingrl swingrl-no-wm residual-rl prior prior-wm --levels L1 L2 L3 L4 --episodes 256 \
   --out results/learned --workers "$workers" --reference prior-wm
 step swingrl eval-wm --level L4 --out results/wm_eval_l4
