@@ -53,9 +53,16 @@ class Level:
         return dataclasses.replace(self, **changes)
 
 
-def level_digest(level: Level) -> str:
-    """12 hex digits of SHA-256 over every field of the level: records of two different levels never mix."""
-    fields = json.dumps(dataclasses.asdict(level), sort_keys=True, separators=(",", ":"))
+def level_digest(level: Level, end_effector: str = "gantry") -> str:
+    """12 hex digits of SHA-256 over every field of the level: records of two different levels never mix.
+
+    An episode played with another end-effector than the default slide gantry (``EnvConfig.end_effector``, e.g.
+    the iiwa14 arm) has the end-effector's name in its digest too, so records of the arm and of the gantry never
+    mix either; the gantry's digests are those of the level alone."""
+    obj = dataclasses.asdict(level)
+    if end_effector != "gantry":
+        obj["end_effector"] = end_effector
+    fields = json.dumps(obj, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(fields.encode()).hexdigest()[:12]
 
 

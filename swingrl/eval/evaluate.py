@@ -33,7 +33,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Callable, Iterator, TextIO
+from typing import Annotated, Callable, Iterator, Literal, TextIO
 
 import tyro
 from rich.console import Console
@@ -48,6 +48,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Epis
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
 from swingrl.rollout import play
+from swingrl.sim.config import EnvConfig
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
@@ -81,6 +82,9 @@ class EvalConfig:
     checkpoints: dict[str, Path] = field(default_factory=dict)
     """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
     Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
+    robot: Literal["gantry", "iiwa14"] = "gantry"
+    """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm (differential IK). Records
+    carry it in their level digest, so one results directory never mixes the two."""
 
 
 class RunLocked(RuntimeError):
@@ -98,10 +102,12 @@ class EpisodeTask:
     episode: int
     seed: int
     trace: bool
+    robot: str = "gantry"
 
     @property
     def name(self) -> str:
-        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed})"
+        robot = "" if self.robot == "gantry" else f", {self.robot}"
+        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed}{robot})"
 
 
 def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
@@ -130,17 +136,18 @@ class _Worker:
 
     def __init__(self, factory: AgentFactory, playing_dir: Path):
         self.factory = factory
-        self.envs: dict[Level, HoistEnv] = {}
+        self.envs: dict[tuple[Level, str], HoistEnv] = {}
         self.playing = playing_dir / str(os.getpid())
 
     def run(self, task: EpisodeTask) -> tuple[EpisodeRecord, EpisodeTrace | None]:
         self.playing.write_text(task.name)
         try:
-            if task.level not in self.envs:
-                self.envs[task.level] = HoistEnv(task.level)
+            key = (task.level, task.robot)
+            if key not in self.envs:
+                self.envs[key] = HoistEnv(task.level, config=EnvConfig(end_effector=task.robot))
             agent = self.factory(task.method, task.level)
             _one_torch_thread()
-            return run_episode(self.envs[task.level], agent, task.method, task.episode, task.seed, task.trace)
+            return run_episode(self.envs[key], agent, task.method, task.episode, task.seed, task.trace)
         except Exception as err:  # re-raised with the episode's name; the parent stops the run
             raise EpisodeError(f"{task.name} failed: {type(err).__name__}: {err}\n"
                                f"--- worker traceback ---\n{traceback.format_exc()}") from None
@@ -224,15 +231,17 @@ def _locked(out: Path) -> Iterator[None]:
         yield
 
 
-def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet]) -> dict:
+def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet], robot: str = "gantry") -> dict:
     """The records (or traces) in ``path``, by key. One of a level name now defined otherwise (a changed ladder,
-    another variant under the same name) is not an episode of the level evaluated now: refuse to mix the two."""
+    another variant under the same name, another --robot) is not an episode of the level evaluated now: refuse to
+    mix the two."""
     stored = load(path)
-    digests = {s.level.name: level_digest(s.level) for s in sets}
+    digests = {s.level.name: level_digest(s.level, robot) for s in sets}
     for item in stored.values():
         if item.level in digests and item.level_digest != digests[item.level]:
             raise ValueError(f"{path} holds episodes of {item.level} with level digest {item.level_digest}, but "
-                             f"{item.level} is now defined otherwise (digest {digests[item.level]}); evaluate "
+                             f"{item.level} is now defined otherwise or played with another --robot (digest "
+                             f"{digests[item.level]}); evaluate "
                              "into another --out, or remove that level's lines to rerun them")
     return stored
 
@@ -281,8 +290,8 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
 
 def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[EpisodeSet], out: Path,
                      factory: AgentFactory, console: Console | None) -> list[Summary]:
-    records = _stored(out / RECORDS_FILE, load_records, sets)
-    traced = set(_stored(out / TRACES_FILE, load_traces, sets)) if cfg.traces else set()
+    records = _stored(out / RECORDS_FILE, load_records, sets, cfg.robot)
+    traced = set(_stored(out / TRACES_FILE, load_traces, sets, cfg.robot)) if cfg.traces else set()
     tasks, total = [], 0
     for method in methods:
         for episode_set in sets:
@@ -291,7 +300,8 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
                 need_trace = cfg.traces and key not in traced
                 total += 1
                 if key not in records or need_trace:
-                    tasks.append(EpisodeTask(method, episode_set.level, episode, episode_set.seed, need_trace))
+                    tasks.append(EpisodeTask(method, episode_set.level, episode, episode_set.seed, need_trace,
+                                             cfg.robot))
     if tasks:
         _run(tasks, total, records, out, factory, cfg.workers or os.cpu_count() or 1, console or Console(stderr=True))
 
@@ -303,7 +313,7 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
              else list(itertools.combinations(methods, 2)))
     comparisons = [compare(played(a, s), played(b, s)) for s in sets for a, b in pairs]
     write_summary_json(summaries, comparisons, versions.environment(), out / "summary.json")
-    write_summary_md(summaries, comparisons, out / "summary.md", caption=_caption(sets[0]))
+    write_summary_md(summaries, comparisons, out / "summary.md", caption=_caption(sets[0], cfg.robot))
     return summaries
 
 
@@ -366,9 +376,10 @@ def _episodes_playing(playing_dir: Path) -> list[str]:
     return names
 
 
-def _caption(episode_set: EpisodeSet) -> str:
+def _caption(episode_set: EpisodeSet, robot: str = "gantry") -> str:
     last = episode_set.first + episode_set.count - 1
-    return (f"{episode_set.count} paired episodes per level (episodes {episode_set.first}–{last}, "
+    arm = "" if robot == "gantry" else f"end-effector: {robot} arm; "
+    return (f"{arm}{episode_set.count} paired episodes per level (episodes {episode_set.first}–{last}, "
             f"seed {episode_set.seed}); θ_s and E averaged over every control step, failures included; "
             "t_seat: time from the start to seating, median and interquartile range over strict successes.")
 

@@ -9,6 +9,7 @@ from here instead of copying numbers. :class:`EnvConfig` is what an env is built
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -121,6 +122,8 @@ class RewardConfig:
 
 
 DEFAULT_CONTROL_DT = 0.1  # s (10 Hz); read it through EnvConfig().control_dt or an env's config
+END_EFFECTORS = ("gantry", "iiwa14")  # what carries the cable anchors (swingrl.sim.end_effector)
+EndEffectorName = Literal["gantry", "iiwa14"]
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,13 @@ class EnvConfig:
     limits: ActuationLimits = field(default_factory=ActuationLimits)
     outcome: OutcomeConfig = field(default_factory=OutcomeConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    end_effector: EndEffectorName = "gantry"
+    """What carries the cable anchors: the ideal x/y/z slide gantry, or the KUKA LBR iiwa 14 arm (swingrl.sim.iiwa14)
+    driven by differential IK; both take the same limited, delayed Cartesian velocity command."""
+
+    def __post_init__(self):
+        if self.end_effector not in END_EFFECTORS:
+            raise ValueError(f"end_effector must be one of {', '.join(END_EFFECTORS)}, got {self.end_effector!r}")
 
     @property
     def substeps(self) -> int:

@@ -35,7 +35,7 @@ import numpy as np
 
 from swingrl import spaces
 from swingrl.levels import Level
-from swingrl.sim.end_effector import EndEffector, SlideGantry
+from swingrl.sim.end_effector import EndEffector, make_end_effector
 from swingrl.sim import task
 from swingrl.sim.config import ActuationLimits, EnvConfig, OutcomeConfig, RewardConfig
 from swingrl.sim.model import GRAVITY, build_model
@@ -109,7 +109,7 @@ class HoistCore:
     def reset(self, ids, scenarios: list[Scenario]) -> None:
         ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
         for i, scen in zip(ids, scenarios):
-            model = build_model(scen.physical, self.config.physics)
+            model = build_model(scen.physical, self.config.physics, self.config.end_effector)
             self._check_structure(model, scen.level)
             self.models[i] = model
             self._model_wind[i] = model.opt.wind
@@ -120,7 +120,7 @@ class HoistCore:
         self.batch.reset(ids, keyframe=0, stage=mujoco.mjtStage.mjSTAGE_NONE)  # "home"; the start state follows
         oc, T = self.config.outcome, self.horizon
         for i, scen in zip(ids.tolist(), scenarios):
-            qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector)
+            qpos, qvel, act = _initial_state(self.models[i], scen, self._adr, self.end_effector, i)
             self._qpos[i], self._qvel[i], self._act[i] = qpos, qvel, act
             self._ctrl[i] = 0.0
             self.capture_table[i] = scen.channel_draws.capture[: T + 1]
@@ -155,7 +155,7 @@ class HoistCore:
         if self._structure is None:
             self._structure = structure
             self._adr = _Addresses(model)
-            self.end_effector: EndEffector = SlideGantry(model)
+            self.end_effector: EndEffector = make_end_effector(model, self.config)
         elif structure != self._structure:
             raise ValueError(
                 f"level {level.name} has a different model structure from the other simulations in this batch "
@@ -165,6 +165,7 @@ class HoistCore:
         b = self.batch
         self._qpos, self._qvel, self._act, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("act"), b.bind("ctrl")
         self._time = b.bind("time")
+        self.end_effector.bind(b)
 
     # ------------------------------------------------------------------ step
     def _select(self, ids) -> tuple[np.ndarray, slice | np.ndarray]:
@@ -200,7 +201,7 @@ class HoistCore:
         v = v_prev + np.minimum(np.maximum(applied - v_prev, self._min_dv), self._max_dv)
         self.v_cmd[sel] = v
         ctrl = self._ctrl[sel]  # a view for a slice, a copy for fancy ids
-        self.end_effector.command(ctrl, v)
+        self.end_effector.command(ctrl, v, ids)
         if not everyone:
             self._ctrl[sel] = ctrl
         t = self.t[sel]
@@ -319,8 +320,7 @@ class HoistCore:
         qpos, qvel = self._qpos[i].tolist(), self._qvel[i].tolist()
         x_pl, y_pl, z_pl, qw, qx, qy, qz = qpos[a.payload_qpos : a.payload_qpos + 7]
         vx_pl, vy_pl, vz_pl = qvel[a.payload_qvel : a.payload_qvel + 3]
-        x_ee, y_ee, z_ee = self.end_effector.position(qpos)
-        v_ee = self.end_effector.velocity(qvel)
+        (x_ee, y_ee, z_ee), v_ee = self.end_effector.kinematics(qpos, qvel)
         s = [0.0] * spaces.STATE_DIM
         s[spaces.SWING_OFFSET] = x_pl - x_ee, y_pl - y_ee
         s[spaces.SWING_RATE] = vx_pl - v_ee[0], vy_pl - v_ee[1]
@@ -382,14 +382,14 @@ class _Addresses:
                              for c in range(4)]
 
 
-def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses, end_effector: EndEffector):
+def _initial_state(model: mujoco.MjModel, scen: Scenario, adr: _Addresses, end_effector: EndEffector, i: int):
     """qpos, qvel, act for the scenario's start: offset end-effector, swung and moving payload, straight cables."""
     data = mujoco.MjData(model)
     start = scen.start
     qpos = model.qpos0.copy()
     act = np.zeros(model.na)
-    nominal = model.body("end_effector").pos
-    end_effector.place(qpos, act, np.array([start.ee_offset[0], start.ee_offset[1], nominal[2]]))
+    nominal = end_effector.home(model)
+    end_effector.place(i, qpos, act, np.array([start.ee_offset[0], start.ee_offset[1], nominal[2]]))
     # Top hinges rotate every cable by the swing angle towards tilt_direction (rotation Rx(qa)·Ry(qb)).
     # Scalar math and a hand-solved 2x2 system below, not NumPy/LAPACK, whose kernels vary with the CPU.
     alpha, phi = float(start.swing_tilt), float(start.tilt_direction)

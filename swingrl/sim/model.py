@@ -9,10 +9,11 @@ irrelevant for a thin cable); the chain tip is tied to the payload by a ``connec
 the four loops. The cables are parallel at rest, so the payload swings as a translating pendulum of the cable
 length — the analytic reference in the physics tests.
 
-The end-effector has three slide joints driven by ``intvelocity`` actuators: ``ctrl`` is the commanded
+The end-effector (by default) has three slide joints driven by ``intvelocity`` actuators: ``ctrl`` is the commanded
 Cartesian velocity (m/s) and the actuator servos the joint to its integral. It is reached only through
 :class:`swingrl.sim.end_effector.SlideGantry`; the limits, latency and acceleration bounds live in
-:mod:`swingrl.sim.core`.
+:mod:`swingrl.sim.core`. With ``end_effector="iiwa14"`` the same plate hangs under the flange of a KUKA LBR iiwa 14
+on a pedestal instead (:mod:`swingrl.sim.iiwa14`), reached through :class:`swingrl.sim.iiwa14.Iiwa14Arm`.
 
 Wind is MuJoCo's inertia-box fluid model: with ``density`` set and ``viscosity`` zero every body feels a
 quadratic drag ``½ ρ A_i |v_i - w_i| (v_i - w_i)`` per axis of its equivalent inertia box, relative to
@@ -27,7 +28,8 @@ import mujoco
 import numpy as np
 
 from swingrl.levels import NOMINAL_CABLE_LENGTH, NOMINAL_PAYLOAD_MASS
-from swingrl.sim.config import PhysicsOptions
+from swingrl.sim import iiwa14
+from swingrl.sim.config import EndEffectorName, PhysicsOptions
 
 __all__ = ["AIR_DENSITY", "GRAVITY", "Geometry", "PhysicalParams", "PhysicsOptions", "build_model", "build_spec"]
 
@@ -126,8 +128,10 @@ def _box_inertia(mass: float, size: tuple[float, float, float]) -> list[float]:
     return [mass * (y * y + z * z) / 12.0, mass * (x * x + z * z) / 12.0, mass * (x * x + y * y) / 12.0]
 
 
-def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjSpec:
-    """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0."""
+def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(),
+               end_effector: EndEffectorName = "gantry") -> mujoco.MjSpec:
+    """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0 (the gantry) or at the
+    "home" keyframe (both)."""
     _check_params(params)
     spec = mujoco.MjSpec()
     spec.modelname = "swingrl_hoist"
@@ -138,15 +142,25 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
     # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
     payload_z0 = g.seated_center_z() + g.start_height
     ee_z0 = g.hanging_ee_z(payload_z0, params.cable_length)
-    ee = _add_end_effector(spec, g, ee_z0)
+    if end_effector == "iiwa14":
+        ee_q0 = list(iiwa14.kinematics().solve((0.0, 0.0, ee_z0), iiwa14.reference_configuration()))
+        ee = iiwa14.add_arm(spec, iiwa14.ARM, g.ee_size, EE_MASS, _box_inertia(EE_MASS, g.ee_size))
+        ee_act0 = ee_q0
+    else:
+        ee = _add_end_effector(spec, g, ee_z0)
+        ee_q0, ee_act0 = [0.0, 0.0, ee_z0], [0.0, 0.0, ee_z0]
     _add_cables(ee, params)
     _add_payload(spec, params, payload_z0, contact_solref, options)
     _add_pin_sensors(spec)
     # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
     # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
-    spec.add_key(name="home", qpos=list(_nominal_qpos(spec, params, ee_z0)), act=[0.0, 0.0, ee_z0])
-    spec.worldbody.add_camera(name="side", pos=[1.4, -1.4, 1.05],
-                              xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
+    spec.add_key(name="home", qpos=list(_nominal_qpos(params, ee_q0)), act=ee_act0)
+    if end_effector == "iiwa14":  # farther back and higher, so the whole arm is in view
+        spec.worldbody.add_camera(name="side", pos=[1.3, -2.1, 1.7],
+                                  xyaxes=[0.8046, 0.5939, -0.0, -0.2031, 0.2752, 0.9397])
+    else:
+        spec.worldbody.add_camera(name="side", pos=[1.4, -1.4, 1.05],
+                                  xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
     return spec
 
 
@@ -273,13 +287,15 @@ def _add_pin_sensors(spec: mujoco.MjSpec) -> None:
                         reftype=mujoco.mjtObj.mjOBJ_SITE, refname=f"pin{k}_top")
 
 
-def _nominal_qpos(spec: mujoco.MjSpec, params: PhysicalParams, ee_z0: float) -> np.ndarray:
-    """qpos0 of the spec: the slides at their refs, straight cables, the payload free joint at its body pose."""
+def _nominal_qpos(params: PhysicalParams, ee_q0: list[float]) -> np.ndarray:
+    """The nominal pose: end-effector joints at ``ee_q0`` (the slides at their refs), straight cables, the payload
+    free joint at its body pose."""
     g = params.geometry
     payload_z0 = g.seated_center_z() + g.start_height
     hinges = 2 * 4 * params.cable_links
-    return np.concatenate([[0.0, 0.0, ee_z0], np.zeros(hinges), [0.0, 0.0, payload_z0, 1.0, 0.0, 0.0, 0.0]])
+    return np.concatenate([ee_q0, np.zeros(hinges), [0.0, 0.0, payload_z0, 1.0, 0.0, 0.0, 0.0]])
 
 
-def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions()) -> mujoco.MjModel:
-    return build_spec(params, options).compile()
+def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(),
+                end_effector: EndEffectorName = "gantry") -> mujoco.MjModel:
+    return build_spec(params, options, end_effector).compile()

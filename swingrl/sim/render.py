@@ -10,6 +10,7 @@ import ctypes.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 
 class MissingLibraryError(FileNotFoundError):
@@ -30,6 +31,8 @@ class RenderConfig:
     """Any method of the method table (`swingrl eval --help`), e.g. swingrl; learned ones load the shipped artifact."""
     width: int = 320
     height: int = 240
+    robot: Literal["gantry", "iiwa14"] = "gantry"
+    """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm."""
 
 
 def use_offscreen_gl() -> None:
@@ -52,15 +55,18 @@ def main(cfg: RenderConfig) -> int:
 
     from swingrl.agents.methods import make_agent
     from swingrl.rollout import play
+    from swingrl.sim.config import EnvConfig
     from swingrl.sim.env import HoistEnv
 
     agent = make_agent(cfg.method, level)  # a bad method name fails here, before the episode
-    env = HoistEnv(level, render_mode="rgb_array", render_size=(cfg.height, cfg.width))
+    env = HoistEnv(level, config=EnvConfig(end_effector=cfg.robot), render_mode="rgb_array",
+                   render_size=(cfg.height, cfg.width))
     frames = []
     info = play(env, agent, cfg.episode, cfg.seed, on_step=lambda: frames.append(env.render())).infos[-1]
     env.close()
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(cfg.out, frames, fps=env.metadata["render_fps"])
     outcome = "strict success" if info["success_strict"] else ("broad success" if info["success_broad"] else info["failure"])
-    print(f"wrote {cfg.out} ({len(frames)} frames): {cfg.method} on {level.name}, episode {cfg.episode} -> {outcome}")
+    print(f"wrote {cfg.out} ({len(frames)} frames): {cfg.method} on {level.name} ({cfg.robot}), episode {cfg.episode} "
+          f"-> {outcome}")
     return 0

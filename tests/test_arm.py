@@ -1,0 +1,177 @@
+"""The iiwa14 arm behind the end-effector interface: tracking, limits, saturation, determinism, placement, gantry
+unchanged."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import swingrl  # noqa: F401  (registers the environments)
+from swingrl.levels import LEVELS, level_digest
+from swingrl.sim import iiwa14
+from swingrl.sim.config import EnvConfig, OutcomeConfig
+from swingrl.sim.end_effector import SlideGantry
+from swingrl.sim.env import HoistEnv
+from swingrl.sim.iiwa14 import ARM, Iiwa14Arm
+from swingrl.sim.model import Geometry, build_model
+from swingrl.sim.scenario import sample
+from swingrl.sim.vector import HoistVectorEnv
+
+from helpers import calm
+
+ARM_CONFIG = EnvConfig(end_effector="iiwa14")
+# Tracking bounds of the flange (plate centre) against the integral of the executed command, over a smooth profile
+# of up to 0.2 m/s per axis in the central workspace. The gantry's servo lag and sag give it ~4 mm on the same test.
+TRACKING_POSITION_ERROR = 0.005  # m, max
+TRACKING_VELOCITY_RMS = 0.010  # m/s
+
+
+def _profile(k: int, dt: float = 0.1) -> np.ndarray:
+    t = k * dt
+    return np.array([0.2 * np.sin(2 * np.pi * t / 4 + 1.5), 0.2 * np.sin(2 * np.pi * t / 3 + 1),
+                     0.08 * np.sin(2 * np.pi * t / 5)])
+
+
+def _plate(core) -> tuple[np.ndarray, np.ndarray]:
+    js = core.joint_state(0)
+    p, v = core.end_effector.kinematics(js.qpos.tolist(), js.qvel.tolist())
+    return np.array(p), np.array(v)
+
+
+def _tracking(robot: str) -> tuple[float, float]:
+    env = HoistEnv("L1", config=EnvConfig(end_effector=robot))
+    env.reset(options={"scenario": calm("L1")})
+    core = env.core
+    reference = _plate(core)[0]
+    position_error, velocity_error = [], []
+    for k in range(80):
+        _, _, terminated, truncated, _ = env.step(_profile(k))
+        assert not (terminated or truncated)
+        reference = reference + core.v_cmd[0] * env.config.control_dt  # the executed command's integral
+        p, v = _plate(core)
+        position_error.append(np.linalg.norm(p - reference))
+        velocity_error.append(np.linalg.norm(v - core.v_cmd[0]))
+    return max(position_error), float(np.sqrt(np.mean(np.square(velocity_error))))
+
+
+def test_flange_tracks_a_cartesian_velocity_profile():
+    position_error, velocity_rms = _tracking("iiwa14")
+    assert position_error < TRACKING_POSITION_ERROR, position_error
+    assert velocity_rms < TRACKING_VELOCITY_RMS, velocity_rms
+    gantry_position_error, _ = _tracking("gantry")
+    assert position_error < 1.5 * gantry_position_error  # the arm tracks about as well as the ideal gantry
+
+
+def test_plate_stays_level_and_at_zero_yaw_while_moving():
+    env = HoistEnv("L1", config=ARM_CONFIG)
+    env.reset(options={"scenario": calm("L1")})
+    for k in range(40):
+        env.step(_profile(k))
+    model, data = env.core.mj_data(0)
+    xmat = data.site("ee_center").xmat.reshape(3, 3)
+    assert np.abs(xmat - np.eye(3)).max() < 2e-3  # < 0.1°: flange pointing down, no yaw
+
+
+SATURATING = OutcomeConfig(max_tilt=10.0, workspace_radius=10.0, min_cable_height=-10.0, rest_on_pin_steps=10**6)
+
+
+def _saturating_commands() -> np.ndarray:
+    """Full speed out of reach (+x), back past the base (−x), sideways, up, then random bang-bang."""
+    rng = np.random.default_rng(0)
+    dirs = ([(1, 0, 0)] * 40 + [(-1, 0, 0)] * 70 + [(0, 1, 0)] * 30 + [(0, -1, 0)] * 40 + [(0, 0, 1)] * 20
+            + [(1, 1, -1)] * 30 + [tuple(rng.choice([-1.0, 1.0], 3)) for _ in range(50)])
+    return np.array(dirs, dtype=float) * ARM_CONFIG.limits.max_speed
+
+
+def test_saturating_commands_keep_joints_in_limits_and_the_simulation_stable():
+    config = EnvConfig(end_effector="iiwa14", outcome=SATURATING, episode_steps=400)
+    env = HoistEnv("L4", config=config)
+    env.reset(seed=0, options={"episode": 1})
+    core, arm = env.core, env.core.end_effector
+    low, high = ARM.target_range
+    positions = []
+    for action in _saturating_commands():
+        _, _, terminated, truncated, info = env.step(action)
+        assert info.get("failure") != "simulator_unstable" and not (terminated or truncated)
+        js = core.joint_state(0)
+        q, qd, act = js.qpos[arm.qpos_adr], js.qvel[arm.dof_adr], js.act[arm.act_adr]
+        assert np.isfinite(js.qpos).all() and np.isfinite(js.qvel).all()
+        assert (np.abs(q) < ARM.joint_range).all()  # datasheet ranges
+        assert (act >= low - 1e-12).all() and (act <= high + 1e-12).all()  # targets inside the margins
+        assert (np.abs(qd) <= ARM.joint_speed).all(), np.degrees(qd)  # datasheet speeds
+        assert (np.abs(core._ctrl[0, arm.ctrl_adr]) <= ARM.joint_speed * ARM.speed_fraction + 1e-12).all()
+        positions.append(_plate(core)[0])
+    positions = np.array(positions)
+    reach = np.linalg.norm(positions[:40] + [0, 0, ARM.a6_to_flange + 0.01] - np.array(ARM.base_pos)
+                           - [0, 0, ARM.base_to_a2], axis=1)
+    assert reach.max() < ARM.a2_to_a4 + ARM.a4_to_a6  # +x: the arm stops short of full stretch, not past it
+    assert positions[39, 0] < 0.3 and np.ptp(positions[20:40, 0]) < 0.01  # … and stays there while commanded on
+    # the reference waits at the boundary: the arm comes back as soon as the command reverses
+    assert positions[50, 0] < positions[39, 0] - 0.1
+
+
+def test_episodes_are_deterministic_and_the_vector_env_agrees():
+    def trajectory(env, k0=0):
+        out = []
+        for k in range(30):
+            obs, r, term, trunc, info = env.step(np.array([0.2 * np.sin(k / 3), 0.1, -0.02]))
+            out.append(np.concatenate([obs["packet"], info["state"], [r]]))
+            if term or trunc:
+                break
+        return np.array(out)
+
+    runs = []
+    for _ in range(2):
+        env = HoistEnv("L4", config=ARM_CONFIG)
+        env.reset(seed=3, options={"episode": 9})
+        runs.append(trajectory(env))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+    venv = HoistVectorEnv("L4", num_envs=2, config=ARM_CONFIG)
+    venv.reset(seed=3, options={"episodes": [4, 9]})
+    rows = []
+    for k in range(len(runs[0])):
+        a = np.array([0.2 * np.sin(k / 3), 0.1, -0.02])
+        obs, r, term, trunc, infos = venv.step(np.stack([-a, a]))
+        rows.append(np.concatenate([obs["packet"][1], infos["state"][1], [r[1]]]))
+    np.testing.assert_array_equal(np.array(rows), runs[0])
+
+
+def test_every_start_and_target_of_the_ladder_is_inside_the_joint_margins():
+    kin, g = iiwa14.kinematics(), Geometry()
+    low, high = ARM.target_range
+    shoulder = np.array(ARM.base_pos) + [0, 0, ARM.base_to_a2]
+    reach = []
+    for name in LEVELS:
+        for episode in range(64):
+            scen = sample(name, episode)
+            length = scen.physical.cable_length
+            z_start = g.hanging_ee_z(g.seated_center_z() + g.start_height, length)
+            z_seated = g.hanging_ee_z(g.seated_center_z(), length)
+            for p in ((*scen.start.ee_offset, z_start), (0.0, 0.0, z_start), (0.0, 0.0, z_seated)):
+                q = kin.solve(p, iiwa14.reference_configuration())
+                assert (q > low + np.radians(5)).all() and (q < high - np.radians(5)).all(), (name, episode, p)
+                reach.append(np.linalg.norm(np.array(p) + [0, 0, ARM.a6_to_flange + 0.01] - shoulder))
+    assert 0.45 < min(reach) and max(reach) < 0.78  # of the 0.82 m shoulder-to-wrist reach
+
+
+def test_registered_arm_ids_and_records_keep_arm_and_gantry_apart():
+    env = gym.make("SwingRL/Hoist-L4-iiwa14-v0")
+    assert env.unwrapped.config.end_effector == "iiwa14"
+    env.reset(seed=0, options={"episode": 0})
+    assert isinstance(env.unwrapped.core.end_effector, Iiwa14Arm)
+    assert gym.make("SwingRL/Hoist-L4-v0").unwrapped.config.end_effector == "gantry"
+    level = LEVELS["L4"]
+    assert level_digest(level, "iiwa14") != level_digest(level) == level_digest(level, "gantry")
+    with pytest.raises(ValueError, match="end_effector"):
+        EnvConfig(end_effector="ur5")
+
+
+def test_the_gantry_stays_the_default_and_its_model_unchanged():
+    assert EnvConfig().end_effector == "gantry"
+    scen = sample("L4", 0)
+    model = build_model(scen.physical)
+    assert (model.nq, model.nv, model.nu, model.na, model.nbody) == (90, 89, 3, 3, 43)
+    assert "iiwa_a1" not in [model.joint(j).name for j in range(model.njnt)]
+    env = HoistEnv("L4")
+    env.reset(seed=0, options={"episode": 0})
+    assert isinstance(env.core.end_effector, SlideGantry)
