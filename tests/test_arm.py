@@ -1,6 +1,8 @@
 """The iiwa14 arm behind the end-effector interface: tracking, limits, saturation, determinism, placement, gantry
 unchanged."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -175,3 +177,53 @@ def test_the_gantry_stays_the_default_and_its_model_unchanged():
     env = HoistEnv("L4")
     env.reset(seed=0, options={"episode": 0})
     assert isinstance(env.core.end_effector, SlideGantry)
+
+
+_ARM_DIGEST = """
+import hashlib, numpy as np
+from swingrl.sim.core import EnvConfig
+from swingrl.sim.env import HoistEnv
+digest = hashlib.sha256()
+env = HoistEnv("L4", config=EnvConfig(end_effector="iiwa14"))
+obs, info = env.reset(seed=0, options={"episode": 3})
+for k in range(30):
+    obs, reward, term, trunc, info = env.step([0.25 * np.sin(k / 5), 0.2, -0.05])
+    digest.update(np.concatenate([obs["packet"], info["state"], [reward]]).tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_arm_episodes_do_not_depend_on_numpys_simd_dispatch():
+    """The IK runs on MuJoCo's functions and IEEE-exact elementwise NumPy, never on NumPy's dispatched kernels
+    (transcendentals, BLAS): an arm episode is the same on every machine too."""
+    import os
+    import subprocess
+    import sys
+
+    from numpy._core import _multiarray_umath as umath
+
+    dispatched = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
+    if not dispatched:
+        pytest.skip("this CPU runs NumPy's baseline kernels only: nothing to switch off")
+
+    def digest(disabled: str) -> str:
+        env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=disabled)
+        return subprocess.run([sys.executable, "-c", _ARM_DIGEST], env=env, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    assert digest("") == digest(" ".join(dispatched))
+
+
+def test_an_arm_results_directory_refuses_gantry_records(tmp_path):
+    from swingrl.eval.episodes import paired_episodes
+    from swingrl.eval.evaluate import _stored
+    from swingrl.eval.metrics import RECORDS_FILE, EpisodeRecord, load_records
+
+    level = LEVELS["L1"]
+    record = EpisodeRecord("prior", "L1", 0, 0, True, True, None, 60, 0.1, 0.2, 6.0, level_digest(level))
+    path = tmp_path / RECORDS_FILE
+    path.write_text(json.dumps(record.to_json()) + "\n")
+    sets = [paired_episodes("L1", 1, 0, 0)]
+    assert len(_stored(path, load_records, sets)) == 1  # the gantry's own directory
+    with pytest.raises(ValueError, match="another --robot"):
+        _stored(path, load_records, sets, "iiwa14")

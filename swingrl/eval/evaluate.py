@@ -33,7 +33,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Callable, Iterator, Literal, TextIO
+from typing import Annotated, Callable, Iterator, TextIO
 
 import tyro
 from rich.console import Console
@@ -48,7 +48,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Epis
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
 from swingrl.rollout import play
-from swingrl.sim.config import EnvConfig
+from swingrl.sim.config import EndEffectorName, EnvConfig
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
@@ -82,7 +82,7 @@ class EvalConfig:
     checkpoints: dict[str, Path] = field(default_factory=dict)
     """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
     Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
-    robot: Literal["gantry", "iiwa14"] = "gantry"
+    robot: EndEffectorName = "gantry"
     """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm (differential IK). Records
     carry it in their level digest, so one results directory never mixes the two."""
 

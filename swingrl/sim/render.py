@@ -10,7 +10,8 @@ import ctypes.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+
+from swingrl.sim.config import EndEffectorName, EnvConfig
 
 
 class MissingLibraryError(FileNotFoundError):
@@ -31,7 +32,7 @@ class RenderConfig:
     """Any method of the method table (`swingrl eval --help`), e.g. swingrl; learned ones load the shipped artifact."""
     width: int = 320
     height: int = 240
-    robot: Literal["gantry", "iiwa14"] = "gantry"
+    robot: EndEffectorName = "gantry"
     """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm."""
 
 
@@ -55,7 +56,6 @@ def main(cfg: RenderConfig) -> int:
 
     from swingrl.agents.methods import make_agent
     from swingrl.rollout import play
-    from swingrl.sim.config import EnvConfig
     from swingrl.sim.env import HoistEnv
 
     agent = make_agent(cfg.method, level)  # a bad method name fails here, before the episode
