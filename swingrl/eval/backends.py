@@ -52,10 +52,12 @@ class EpisodeTask:
     episode: int
     seed: int
     trace: bool
+    robot: str = "gantry"  # sim.config.EndEffectorName: what carries the payload
 
     @property
     def name(self) -> str:
-        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed})"
+        robot = "" if self.robot == "gantry" else f", {self.robot}"
+        return f"{self.method} on {self.level.name}, episode {self.episode} (seed {self.seed}{robot})"
 
 
 def run_episode(env: "HoistEnv", agent: "Agent", method: str, episode: int, seed: int,
@@ -77,20 +79,22 @@ class EpisodePlayer:
     names its episode."""
 
     def __init__(self, playing_dir: Path | None = None):
-        self.envs: dict[Level, "HoistEnv"] = {}
+        self.envs: dict[tuple[Level, str], "HoistEnv"] = {}
         self.playing = None if playing_dir is None else playing_dir / str(os.getpid())
 
     def run(self, factory: AgentFactory, task: EpisodeTask) -> Result:
+        from swingrl.sim.config import EnvConfig
         from swingrl.sim.env import HoistEnv
 
         if self.playing is not None:
             self.playing.write_text(task.name)
         try:
-            if task.level not in self.envs:
-                self.envs[task.level] = HoistEnv(task.level)
+            key = (task.level, task.robot)
+            if key not in self.envs:
+                self.envs[key] = HoistEnv(task.level, config=EnvConfig(end_effector=task.robot))
             agent = factory(task.method, task.level)
             _one_torch_thread()
-            return run_episode(self.envs[task.level], agent, task.method, task.episode, task.seed, task.trace)
+            return run_episode(self.envs[key], agent, task.method, task.episode, task.seed, task.trace)
         except Exception as err:  # re-raised with the episode's name; the parent stops the run
             raise EpisodeError(f"{task.name} failed: {type(err).__name__}: {err}\n"
                                f"--- worker traceback ---\n{traceback.format_exc()}") from None

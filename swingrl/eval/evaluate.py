@@ -43,6 +43,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Reco
                                    load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
+from swingrl.sim.config import EndEffectorName
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
 __all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory"]
@@ -81,6 +82,9 @@ class EvalConfig:
     address: str | None = None
     """--backend ray: the cluster to join (e.g. auto, ray://head:10001); default: start a local Ray instance with
     --workers CPUs."""
+    robot: EndEffectorName = "gantry"
+    """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm (differential IK). Records
+    carry it in their level digest, so one results directory never mixes the two."""
 
 
 class RunLocked(RuntimeError):
@@ -143,15 +147,17 @@ def locked(out: Path, command: str = "swingrl eval") -> Iterator[None]:
         yield
 
 
-def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet]) -> dict:
+def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet], robot: str = "gantry") -> dict:
     """The records (or traces) in ``path``, by key. One of a level name now defined otherwise (a changed ladder,
-    another variant under the same name) is not an episode of the level evaluated now: refuse to mix the two."""
+    another variant under the same name, another --robot) is not an episode of the level evaluated now: refuse to
+    mix the two."""
     stored = load(path)
-    digests = {s.level.name: level_digest(s.level) for s in sets}
+    digests = {s.level.name: level_digest(s.level, robot) for s in sets}
     for item in stored.values():
         if item.level in digests and item.level_digest != digests[item.level]:
             raise ValueError(f"{path} holds episodes of {item.level} with level digest {item.level_digest}, but "
-                             f"{item.level} is now defined otherwise (digest {digests[item.level]}); evaluate "
+                             f"{item.level} is now defined otherwise or played with another --robot (digest "
+                             f"{digests[item.level]}); evaluate "
                              "into another --out, or remove that level's lines to rerun them")
     return stored
 
@@ -234,8 +240,8 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
 
 def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[EpisodeSet], out: Path,
                      factory: AgentFactory, backend: Backend, console: Console | None) -> list[Summary]:
-    records = _stored(out / RECORDS_FILE, load_records, sets)
-    traced = set(_stored(out / TRACES_FILE, load_traces, sets)) if cfg.traces else set()
+    records = _stored(out / RECORDS_FILE, load_records, sets, cfg.robot)
+    traced = set(_stored(out / TRACES_FILE, load_traces, sets, cfg.robot)) if cfg.traces else set()
     tasks, total = [], 0
     for method in methods:
         for episode_set in sets:
@@ -244,7 +250,8 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
                 need_trace = cfg.traces and key not in traced
                 total += 1
                 if key not in records or need_trace:
-                    tasks.append(EpisodeTask(method, episode_set.level, episode, episode_set.seed, need_trace))
+                    tasks.append(EpisodeTask(method, episode_set.level, episode, episode_set.seed, need_trace,
+                                             cfg.robot))
     if tasks:
         _run(tasks, total, records, out, factory, backend, console or Console(stderr=True))
 
@@ -256,7 +263,7 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
              else list(itertools.combinations(methods, 2)))
     comparisons = [compare(played(a, s), played(b, s)) for s in sets for a, b in pairs]
     write_summary_json(summaries, comparisons, versions.environment(), out / "summary.json")
-    write_summary_md(summaries, comparisons, out / "summary.md", caption=_caption(sets[0]))
+    write_summary_md(summaries, comparisons, out / "summary.md", caption=_caption(sets[0], cfg.robot))
     return summaries
 
 
@@ -284,9 +291,10 @@ def progress_bars(console: Console) -> Progress:
                     TimeRemainingColumn(), console=console)
 
 
-def _caption(episode_set: EpisodeSet) -> str:
+def _caption(episode_set: EpisodeSet, robot: str = "gantry") -> str:
     last = episode_set.first + episode_set.count - 1
-    return (f"{episode_set.count} paired episodes per level (episodes {episode_set.first}–{last}, "
+    arm = "" if robot == "gantry" else f"end-effector: {robot} arm; "
+    return (f"{arm}{episode_set.count} paired episodes per level (episodes {episode_set.first}–{last}, "
             f"seed {episode_set.seed}); θ_s and E averaged over every control step, failures included; "
             "t_seat: time from the start to seating, median and interquartile range over strict successes.")
 
