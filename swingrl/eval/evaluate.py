@@ -46,7 +46,8 @@ from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
 from swingrl.sim.config import EndEffectorName
 from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
 
-__all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory"]
+__all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory",
+           "run_resumable"]
 
 LOCK_FILE = ".lock"  # in a results directory: held by the run writing to it
 SHIPPED_SUMMARY = Path(__file__).resolve().parents[2] / "docs" / "results" / "table2" / "summary.json"
@@ -299,19 +300,27 @@ def _caption(episode_set: EpisodeSet, robot: str = "gantry") -> str:
             "t_seat: time from the start to seating, median and interquartile range over strict successes.")
 
 
-def main(cfg: EvalConfig) -> int:
+def run_resumable(command: str, out: Path, run: Callable[[], object]) -> tuple[int, object]:
+    """(exit code, result) of a command that appends records to ``out`` (``swingrl eval``, ``swingrl reproduce``):
+    a failed episode, a locked directory or Ctrl-C becomes one line saying the records are kept, not a traceback."""
     try:
-        evaluate(cfg)
+        return 0, run()
     except EpisodeError as err:
-        print(f"swingrl eval: error: {err}\nrecords finished so far are kept in {cfg.out}", file=sys.stderr)
-        return 1
+        print(f"swingrl {command}: error: {err}\nrecords finished so far are kept in {out}", file=sys.stderr)
+        return 1, None
     except RunLocked as err:
-        print(f"swingrl eval: error: {err}", file=sys.stderr)
-        return 2
+        print(f"swingrl {command}: error: {err}", file=sys.stderr)
+        return 2, None
     except KeyboardInterrupt:
-        print(f"\nswingrl eval: interrupted; records so far are kept in {cfg.out}. "
+        print(f"\nswingrl {command}: interrupted; records so far are kept in {out}. "
               "Rerun the same command to resume.", file=sys.stderr)
-        return 130
+        return 130, None
+
+
+def main(cfg: EvalConfig) -> int:
+    code, _ = run_resumable("eval", cfg.out, lambda: evaluate(cfg))
+    if code:
+        return code
     print((Path(cfg.out) / "summary.md").read_text(encoding="utf-8"), end="")
     print(f"\nwrote {cfg.out / RECORDS_FILE}, summary.json, summary.md")
     return 0

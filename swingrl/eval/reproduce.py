@@ -42,8 +42,8 @@ from rich.console import Console
 from swingrl import artifacts, versions
 from swingrl.agents.methods import METHODS, SHIPPED_CHECKPOINTS, make_agent
 from swingrl.eval import paper_numbers as paper
-from swingrl.eval.backends import Backend, BackendName, EpisodeError, make_backend
-from swingrl.eval.evaluate import EvalConfig, RunLocked, adopt_records, evaluate, locked
+from swingrl.eval.backends import Backend, BackendName, make_backend
+from swingrl.eval.evaluate import EvalConfig, adopt_records, evaluate, locked, run_resumable
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, Comparison, EpisodeRecord, Summary, compare,
                                   load_records, load_traces, summarize)
 from swingrl.eval.report import _interval, _millijoule, _percent, _readable, _seat_time, energy_figure
@@ -672,17 +672,8 @@ def reproduce(cfg: ReproduceConfig, experiments: tuple[Experiment, ...] = EXPERI
 
 
 def main(cfg: ReproduceConfig) -> int:
-    try:
-        report = reproduce(cfg)
-    except EpisodeError as err:
-        print(f"swingrl reproduce: error: {err}\nrecords finished so far are kept in {cfg.out}", file=sys.stderr)
-        return 1
-    except RunLocked as err:
-        print(f"swingrl reproduce: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\nswingrl reproduce: interrupted; records so far are kept in {cfg.out}. "
-              "Rerun the same command to resume.", file=sys.stderr)
-        return 130
+    code, report = run_resumable("reproduce", cfg.out, lambda: reproduce(cfg))
+    if code:
+        return code
     print(f"wrote {report}")
     return 0
