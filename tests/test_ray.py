@@ -8,6 +8,9 @@ except the one checking that asking for Ray without it is a clear error.
 from __future__ import annotations
 
 import dataclasses
+import re
+import socket
+import time
 
 import pytest
 from rich.console import Console
@@ -86,3 +89,32 @@ def test_a_sweep_on_ray_publishes_the_artifact_a_local_run_makes(local_ray, tmp_
                                backend="ray"))
     for name in ("actor.pt", "critic.pt", "normalisation.json"):
         assert (on_ray[5] / name).read_bytes() == (local[5] / name).read_bytes()
+
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@needs_ray
+def test_an_address_nobody_answers_is_one_line_within_the_deadline(tmp_path, capsys, monkeypatch):
+    """A refused port, and a head that accepts the connection but never speaks Ray (a bare listening socket,
+    like the proxies that made ray.init hang for good): each fails by the deadline, before any episode runs."""
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        for address in (f"127.0.0.1:{_closed_port()}", f"127.0.0.1:{silent.getsockname()[1]}"):
+            start = time.monotonic()
+            with pytest.raises(ValueError, match=f"(no Ray cluster answered|cannot join a Ray cluster) at "
+                                                 f"--address {re.escape(address)}"):
+                backends.check_ray_address(address, timeout_s=8.0)
+            assert time.monotonic() - start < 12.0, address
+        monkeypatch.setattr(backends, "RAY_CONNECT_TIMEOUT_S", 8.0)
+        address = f"127.0.0.1:{silent.getsockname()[1]}"
+        assert cli.main(["eval", "--methods", "pid", "--levels", "L0", "--episodes", "1", "--backend", "ray",
+                         "--address", address, "--out", str(tmp_path / "eval")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("swingrl eval: error: ") and address in err[0]
+    assert not (tmp_path / "eval" / RECORDS_FILE).exists()

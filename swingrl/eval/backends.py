@@ -17,6 +17,7 @@ import multiprocessing
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -208,6 +209,25 @@ def require_ray():
     return ray
 
 
+RAY_CONNECT_TIMEOUT_S = 60.0  # how long joining the cluster at --address may take before it counts as down
+
+
+def check_ray_address(address: str, timeout_s: float | None = None) -> None:
+    """ValueError unless a Ray driver joins the cluster at ``address`` within ``timeout_s``. ray.init can wait
+    without end for a head that never answers (seen behind a proxy that accepts every connection), so a throwaway
+    process joins first and is killed at the deadline; this process joins only once that worked."""
+    timeout_s = RAY_CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
+    probe = f"import ray; ray.init(address={address!r}, log_to_driver=False); ray.shutdown()"
+    try:
+        joined = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise ValueError(f"no Ray cluster answered at --address {address} within {timeout_s:g} s; "
+                         "start one with `ray start --head` or check the address") from None
+    if joined.returncode != 0:
+        reason = (joined.stderr.strip().splitlines() or [f"exit code {joined.returncode}"])[-1]
+        raise ValueError(f"cannot join a Ray cluster at --address {address}: {reason}")
+
+
 def init_ray(address: str | None, num_cpus: int | None = None):
     """Connect to the cluster at ``address`` (e.g. ``auto`` or ``ray://head:10001``), or start a local Ray
     instance with ``num_cpus`` CPUs; a Ray already initialised in this process is used as it is. Workers of a
@@ -277,5 +297,7 @@ def make_backend(name: BackendName, workers: int | None = None, address: str | N
         return LocalBackend(workers)
     if name == "ray":
         require_ray()
+        if address is not None:
+            check_ray_address(address)  # before any work starts, and within a deadline
         return RayBackend(address, workers)
     raise ValueError(f"unknown backend {name!r}; valid backends are local, ray")
