@@ -85,7 +85,27 @@ def test_records_are_adopted_across_experiments_not_replayed(run):
 
 def test_seeds_section_names_the_missing_seeds_and_the_command(run):
     _, report, _ = run
-    assert "s1 (no artifact at" in report and "swingrl sweep --train.method swingrl --seeds 1 2" in report
+    assert "swingrl seed 1 (no artifact at" in report and "swingrl sweep --train.method swingrl --seeds 1 2" in report
+
+
+def test_seeds_found_are_evaluated_on_l4_and_averaged(tmp_path):
+    """Two extra 'seeds' that are copies of the shipped policy: each gets its own L4 records, identical to each
+    other, so the mean is that value and the std zero; the missing Residual-RL seeds keep their command."""
+    import shutil
+
+    seeds = tmp_path / "seeds"
+    for seed in (1, 2):
+        shutil.copytree(METHODS["swingrl"].default_checkpoint, seeds / f"swingrl_s{seed}")
+    cfg = _config(tmp_path / "results", tmp_path, seeds_dir=seeds, experiments=("seeds",))
+    report = rep.reproduce(cfg, SMALL).read_text(encoding="utf-8")
+    one, two = (load_records(cfg.out / "seeds" / f"swingrl_s{s}" / RECORDS_FILE) for s in (1, 2))
+    assert len(one) == 2 and list(one.values()) == list(two.values())
+    strict = 100 * sum(r.success_strict for r in one.values()) / 2
+    section = report.split("## Seeds")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith(("| swingrl | ", "| **swingrl** | "))]
+    assert [row.split(" | ")[1] for row in rows] == ["1", "2", "**mean ± std (2 seeds)**"]
+    assert rows[0].split(" | ")[2] == f"{strict:.1f}" and rows[2].split(" | ")[2] == f"{strict:.1f} ± 0.0"
+    assert "residual-rl seed 1 (no artifact at" in report and "--train.method residual-rl --seeds 1 2" in report
 
 
 def test_rerun_resumes_and_render_only_rewrites_the_same_report(run, tmp_path):

@@ -499,36 +499,49 @@ def _shipped_seed(method: str, checkpoints: dict[str, Path]) -> str:
 def _seeds(res: _Results, n: int) -> list[str]:
     cfg = res.cfg
     lines = ["## Seeds", "",
-             f"L4 strict success of every training seed, {n} paired episodes each: the shipped checkpoint (Table II's "
-             "row) and the extra seeds found under the seeds folder; mean ± sample std across the seeds found.", "",
-             "| Method | seeds | SR_s per seed (%) | mean ± std (%) | missing |", "|---|---|---|---|---|"]
-    commands = []
+             f"L4 of every training seed, {n} paired episodes each: the shipped checkpoint (Table II's row) and the "
+             "extra seeds found under the seeds folder, then mean ± sample std across the seeds found (θ_s, E: "
+             "mean over every control step; t_seat: median over strict successes).", "",
+             "| Method | seed | SR_s (%) | SR_b (%) | θ_s (°) | E (mJ) | t_seat (s) |", "|---|---|---|---|---|---|---|"]
+    commands, missing = [], []
     for method, stem in SEED_METHODS.items():
-        rates, labels, missing = [], [], []
+        found: list[tuple[str, Summary]] = []
         shipped = res.cell("table2", method, "L4", n)
         if isinstance(shipped, Summary):
-            rates.append(shipped.sr_strict)
-            labels.append(f"s{_shipped_seed(method, cfg.checkpoints)} (shipped)")
+            found.append((f"{_shipped_seed(method, cfg.checkpoints)} (shipped)", shipped))
         for m, seed, path in _seed_runs(cfg):
             if m != method:
                 continue
             stored = load_records(cfg.out / "seeds" / path.name / RECORDS_FILE)
             keys = [(method, "L4", cfg.seed, e) for e in range(n)]
             if path.is_dir() and all(k in stored for k in keys):
-                s = summarize([stored[k] for k in keys])
-                rates.append(s.sr_strict)
-                labels.append(f"s{seed}")
+                found.append((str(seed), summarize([stored[k] for k in keys])))
             else:
-                missing.append(f"s{seed} ({'not evaluated' if path.is_dir() else 'no artifact at ' + _show(path)})")
-        if any("no artifact" in x for x in missing):
+                missing.append(f"{method} seed {seed} "
+                               f"({'not evaluated' if path.is_dir() else 'no artifact at ' + _show(path)})")
+        if any(f"{method} seed" in x and "no artifact" in x for x in missing):
             seeds = " ".join(str(s) for m, s, p in _seed_runs(cfg) if m == method and not p.is_dir())
             init = (" --init-from 'runs/sweep/swingrl_s{seed}/checkpoint_at_stage2'" if method == "residual-rl" else "")
             commands.append(f"swingrl sweep --train.method {method} --seeds {seeds} --out runs/sweep{init} "
                             f"--publish {_show(cfg.seeds_dir)}")
-        spread = (f"{100 * statistics.mean(rates):.1f} ± {100 * statistics.stdev(rates):.1f}" if len(rates) > 1
-                  else "– (one seed)" if rates else "–")
-        lines.append(f"| {method} | {', '.join(labels) or '–'} | {', '.join(_percent(r) for r in rates) or '–'} | "
-                     f"{spread} | {'; '.join(missing) or '–'} |")
+        metrics = [(lambda s: 100 * s.sr_strict, 1), (lambda s: 100 * s.sr_broad, 1),
+                   (lambda s: math.degrees(s.swing_angle), 2), (lambda s: 1e3 * s.swing_energy, 1),
+                   (lambda s: s.time_to_seat, 1)]
+        for label, s in found:
+            values = [get(s) for get, _ in metrics]
+            lines.append(f"| {method} | {label} | " + " | ".join("–" if v is None else f"{v:.{d}f}"
+                                                                 for v, (_, d) in zip(values, metrics)) + " |")
+        if len(found) > 1:
+            spread = []
+            for get, d in metrics:
+                values = [get(s) for _, s in found if get(s) is not None]
+                spread.append(f"{statistics.mean(values):.{d}f} ± {statistics.stdev(values):.{d}f}"
+                              if len(values) > 1 else "–")
+            lines.append(f"| **{method}** | **mean ± std ({len(found)} seeds)** | " + " | ".join(spread) + " |")
+        elif not found:
+            lines.append(f"| {method} | – | – | – | – | – | – |")
+    if missing:
+        lines += ["", "Missing: " + "; ".join(missing) + "."]
     if commands:
         lines += ["", "Train the missing seeds (each run publishes only its final artifact and metadata), then rerun "
                   "`swingrl reproduce`:", "", "```", *commands, "```"]
