@@ -56,11 +56,6 @@ class PPO:
     def parameters(self) -> list[nn.Parameter]:
         return [p for group in self.optimizer.param_groups for p in group["params"]]
 
-    def set_learning_rate(self, lr: float) -> None:
-        """For an annealing schedule run by the trainer (the optimiser state keeps the current value)."""
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-
     def update(self, buffer: RolloutBuffer, generator: torch.Generator | None) -> dict[str, float]:
         """Compute GAE into ``buffer`` (cfg.gamma, cfg.gae_lambda), then run the epochs; return the statistics.
 
