@@ -497,7 +497,16 @@ def report(args: argparse.Namespace, res: Results) -> None:
         rows.append([f"best rates ÷ {factor:.2f} (estimate: the quiet machine, if every phase scales like the probe)",
                      f"{r1:.0f}", f"{r2:.0f}",
                      f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}"])
+    cores = os.cpu_count() or 1
+    for label, key in (("training", "ours"), ("the simulator with the prior alone", "prior")):
+        r1, r2 = (cores * 1e6 / np.median([x.cpu_us for x in st[key]]) for st in (one, two))
+        rows.append([f"floor: {label} with all {cores} cores busy throughout (median CPU µs per step / {cores})",
+                     f"{r1:.0f}", f"{r2:.0f}",
+                     f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}"])
     table(["at", "stage 1 steps/s", "stage 2 steps/s", f"minutes (target ≤ {TARGET_MINUTES:.0f})"], rows)
+    print("\nThe floors are what no scheduling can beat on this machine: the work itself, in CPU time, spread over "
+          "every core with none idle. The gap between a wall rate and its floor is time when a core waited "
+          "(the single-threaded policy, agents and updates beside the MuJoCo thread pool).")
     print(f"\n(benchmark wall time {res.elapsed / 60:.1f} min)")
 
 
