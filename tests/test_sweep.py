@@ -46,3 +46,16 @@ def test_cli_and_bad_input():
     assert cfg.seeds == (0, 1) and cfg.train.method == "residual-rl" and cfg.backend == "ray"
     with pytest.raises(ValueError, match="no seeds"):
         sweep(SweepConfig(seeds=()))
+
+
+def test_a_run_stopped_early_is_resumed_not_skipped(tmp_path):
+    """--max-iterations writes a policy with finished: false; the next sweep without it trains on from the
+    checkpoint to the end of the schedule instead of publishing the unfinished artifact."""
+    import dataclasses
+
+    capped = SweepConfig(seeds=(3,), out=tmp_path / "runs", train=dataclasses.replace(TINY, max_iterations=1))
+    sweep(capped)
+    metadata = tmp_path / "runs" / "residual-rl_s3" / "policy" / "metadata.json"
+    assert json.loads(metadata.read_text())["finished"] is False
+    sweep(dataclasses.replace(capped, train=TINY))
+    assert json.loads(metadata.read_text())["finished"] is True

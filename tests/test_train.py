@@ -147,22 +147,28 @@ def test_a_smoke_run_switches_stage_trains_the_world_model_online_and_writes_a_p
     assert trainer.buffer.truncated.any()  # 40-step episodes time out inside a rollout
 
 
-def test_resume_from_a_checkpoint_gives_the_same_next_update(tmp_path):
-    straight = _tiny(tmp_path, out=tmp_path / "straight", max_iterations=4)
-    train(straight)
-    interrupted = _tiny(tmp_path, out=tmp_path / "interrupted", max_iterations=3)  # ends inside stage 2
-    train(interrupted)
-    resumed = dataclasses.replace(interrupted, max_iterations=4, resume=True)
-    train(resumed)
+def test_resume_after_a_kill_gives_the_run_an_uninterrupted_one_gives(tmp_path):
+    """A run killed after an iteration it had not checkpointed yet resumes from its last checkpoint, replays that
+    iteration, and ends with the uninterrupted run's weights and the same validation log, without duplicate rows."""
+    straight = _tiny(tmp_path, out=tmp_path / "straight", validate_every=1)
+    train(straight)  # 3 iterations: 1 in stage 1, 2 in stage 2
+    killed = _tiny(tmp_path, out=tmp_path / "killed", validate_every=1, max_iterations=1)
+    train(killed)
+    shutil.copytree(killed.out / "checkpoint", tmp_path / "after_iteration_1")
+    train(dataclasses.replace(killed, resume=True, max_iterations=2))  # iteration 2 logs and checkpoints …
+    shutil.rmtree(killed.out / "checkpoint")  # … and the kill -9 came just before that checkpoint was written
+    shutil.copytree(tmp_path / "after_iteration_1", killed.out / "checkpoint")
+    train(dataclasses.replace(killed, resume=True, max_iterations=None))
     a = torch.load(straight.out / "checkpoint" / "trainer.pt", weights_only=True)
-    b = torch.load(interrupted.out / "checkpoint" / "trainer.pt", weights_only=True)
+    b = torch.load(killed.out / "checkpoint" / "trainer.pt", weights_only=True)
     for part in ("actor", "critic"):
         for name, value in a["ppo"][part].items():
             assert torch.equal(value, b["ppo"][part][name]), f"{part}.{name} differs after resume"
     for name, value in a["world_model"].items():
         assert torch.equal(value, b["world_model"][name])
-    lines = (straight.out / "validation.jsonl").read_text().splitlines()
-    assert len(lines) == 1 and json.loads(lines[0])["iteration"] == 2  # the run ends at 3 iterations (its budget)
+    rows = [json.loads(line) for line in (killed.out / "validation.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert rows == [json.loads(line) for line in (straight.out / "validation.jsonl").read_text().splitlines()]
 
 
 def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
@@ -172,7 +178,19 @@ def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
         train(cfg)
     with pytest.raises(TrainingError, match="num-envs"):
         train(dataclasses.replace(cfg, resume=True, num_envs=2))
-    (cfg.out / "checkpoint" / "state.pkl").write_bytes(b"garbage")
+    with pytest.raises(TrainingError, match="ppo"):  # a resumed run keeps its optimiser: no new learning rate
+        train(dataclasses.replace(cfg, resume=True, ppo=dataclasses.replace(cfg.ppo, learning_rate=1e-3)))
+    import pickle
+
+    state_file = cfg.out / "checkpoint" / "state.pkl"
+    state = pickle.loads(state_file.read_bytes())
+    state_file.write_bytes(pickle.dumps({**state, "format": 99}))
+    with pytest.raises(TrainingError, match="format 99"):
+        train(dataclasses.replace(cfg, resume=True))
+    state_file.write_bytes(pickle.dumps({k: v for k, v in state.items() if k != "curriculum"}))
+    with pytest.raises(TrainingError, match="incomplete .missing curriculum"):
+        train(dataclasses.replace(cfg, resume=True))
+    state_file.write_bytes(b"garbage")
     with pytest.raises(TrainingError, match="damaged"):
         train(dataclasses.replace(cfg, resume=True))
     shutil.rmtree(cfg.out / "checkpoint")
@@ -199,6 +217,15 @@ def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path)
         Trainer(fork).start_from_stage_checkpoint(fork.out / "checkpoint")  # taken inside stage 2
     with pytest.raises(TrainingError, match="--resume continues this run"):
         train(dataclasses.replace(fork, resume=True))
+    with pytest.raises(TrainingError, match="--seed 5 differs"):  # the checkpoint's RNG streams are seed 0's
+        Trainer(dataclasses.replace(fork, seed=5)).start_from_stage_checkpoint(kept)
+
+
+def test_bad_settings_fail_before_any_training(tmp_path):
+    with pytest.raises(TrainingError, match="--validation-level: unknown level 'L7'"):
+        Trainer(_tiny(tmp_path, validation_level="L7"))
+    with pytest.raises(TrainingError, match="num-minibatches must be in"):
+        Trainer(_tiny(tmp_path, ppo=dataclasses.replace(TrainConfig().ppo, num_minibatches=10_000)))
 
 
 def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
@@ -217,6 +244,11 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
     residual_only = train(_tiny(tmp_path, out=tmp_path / "hl", method="residual-rl", max_iterations=1))
     with pytest.raises(ValueError, match="without a world model"):
         make_agent("swingrl", "L3", residual_only, SHORT)
+    scales = json.loads((policy / "normalisation.json").read_text())
+    assert scales["world_model"]["steps_scale"] == 10.0  # the online world model's scales travel with it
+    (policy / "normalisation.json").write_text(json.dumps({**scales, "observation_scale": [1.0] * 25}))
+    with pytest.raises(ValueError, match="other actor observation scales"):
+        make_agent("swingrl", "L3", policy, SHORT)
     (policy / "actor.pt").write_bytes(b"damaged")
     with pytest.raises(ValueError, match="SHA-256|damaged|does not match"):
         make_agent("swingrl", "L3", policy, SHORT)

@@ -369,3 +369,18 @@ def test_loss_matches_a_hand_computation_with_the_papers_weights():
     assert float(loss) == pytest.approx(expected, rel=1e-5)
     assert terms["huber"] == pytest.approx(np.sum(weights * huber), rel=1e-5)
     assert terms["nll"] == pytest.approx(np.sum(weights * nll), rel=1e-5)
+
+
+def test_a_cached_dataset_is_reused_only_for_the_settings_that_collected_it(tmp_path, monkeypatch, real_episodes):
+    from swingrl.rl import wm_train
+
+    monkeypatch.setattr(wm_train, "collect_episodes", lambda cfg, seed, progress=None: real_episodes)
+    cfg = wm_train.TrainWMConfig(dataset=str(tmp_path / "data.npz"), collect=CollectConfig(levels=("L3",), episodes=2))
+    first = wm_train.load_or_collect(cfg, None)  # collected and saved
+    again = wm_train.load_or_collect(cfg, None)  # read back from the cache
+    assert [e.length for e in again] == [e.length for e in first]
+    np.testing.assert_array_equal(again[0].true_state, first[0].true_state)
+    with pytest.raises(ValueError, match="was collected with"):
+        wm_train.load_or_collect(dataclasses.replace(cfg, collect=CollectConfig(levels=("L4",), episodes=2)), None)
+    with pytest.raises(ValueError, match="was collected with"):
+        wm_train.load_or_collect(dataclasses.replace(cfg, seed=1), None)

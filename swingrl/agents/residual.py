@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from swingrl import spaces
-from swingrl.rl.policy import NumpyActor, ResidualActor, export_actor
+from swingrl.rl.policy import NumpyActor, PolicyConfig, ResidualActor, export_actor
 
 _OBS_SCALE = np.asarray(spaces.OBS_SCALE, dtype=np.float32)
 
@@ -65,16 +65,20 @@ POLICY_ARTIFACT = "swingrl-policy"  # the artifact kind `swingrl train` writes (
 def load_policy(directory):
     """(actor, world model or None, artifact) from a policy artifact directory; damaged or foreign: ValueError."""
     from swingrl import artifacts
-    from swingrl.agents.world_model import WorldModel, WorldModelConfig
-    from swingrl.rl.policy import PolicyConfig
+    from swingrl.agents.world_model import Normalisation, WorldModel, WorldModelConfig
 
     art = artifacts.load(directory, POLICY_ARTIFACT)
+    scales = art.normalisation or {}
+    if "observation_scale" in scales and [float(x) for x in scales["observation_scale"]] != list(spaces.OBS_SCALE):
+        raise ValueError(f"{directory} was trained with other actor observation scales than this swingrl's "
+                         "spaces.OBS_SCALE; retrain it, or use the swingrl version it was made with")
     try:
         actor = ResidualActor(PolicyConfig.from_dict(art.config["policy"]))
         actor.load_state_dict(art.weights["actor"])
         world_model = None
         if art.config.get("world_model") is not None:
-            world_model = WorldModel(WorldModelConfig(**art.config["world_model"]))
+            wm_scales = {k: tuple(v) if isinstance(v, list) else v for k, v in scales.get("world_model", {}).items()}
+            world_model = WorldModel(WorldModelConfig(**art.config["world_model"]), Normalisation(**wm_scales))
             world_model.load_state_dict(art.weights["world_model"])
             world_model.eval()
     except (KeyError, TypeError, RuntimeError) as err:

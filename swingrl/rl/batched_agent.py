@@ -45,8 +45,9 @@ class BatchedAgent:
         return self.actor_obs.copy(), self.window.push(self.actor_obs).copy()
 
     def peek(self, obs: dict, ids) -> np.ndarray:
-        """o_t of ``obs`` for simulations ``ids`` without advancing anything (the final observation of an episode,
-        for the value that a truncated episode bootstraps from)."""
+        """o_t of ``obs`` for simulations ``ids`` (the final observation of an episode, for the value that a truncated
+        episode bootstraps from). It runs those agents' ``prepare``, which moves their estimators on a step: call
+        it only for agents that ``restart`` next, as the trainer does for every ended episode."""
         out = np.zeros((len(ids), self.actor_obs.shape[1]))
         for k, (i, o) in enumerate(zip(ids, split_observations(obs, ids))):
             out[k] = self.agents[i].prepare(o).actor_observation

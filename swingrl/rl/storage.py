@@ -99,8 +99,8 @@ class RolloutBuffer:
 
     def insert(self, actor_obs: torch.Tensor, critic_obs: torch.Tensor, raw_actions: torch.Tensor,
                log_probs: torch.Tensor, values: torch.Tensor, rewards: torch.Tensor, terminated: torch.Tensor,
-               truncated: torch.Tensor, next_values: torch.Tensor | None = None) -> None:
-        """Write one step for all N environments (``next_values`` now, or all at once via ``set_next_values``)."""
+               truncated: torch.Tensor) -> None:
+        """Write one step for all N environments (``next_values`` follow after the rollout: ``set_next_values``)."""
         if self.full:
             raise RuntimeError("rollout buffer is full; call clear() after the update")
         t = self.step
@@ -112,8 +112,6 @@ class RolloutBuffer:
         self.rewards[t] = rewards
         self.terminated[t] = terminated
         self.truncated[t] = truncated
-        if next_values is not None:
-            self.next_values[t] = next_values
         self.step += 1
 
     def set_next_values(self, last_values: torch.Tensor, final_values: torch.Tensor) -> None:

@@ -19,6 +19,7 @@ cores two runs at once would only share them; ``--workers N`` runs N at a time i
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -62,7 +63,12 @@ def run_config(cfg: SweepConfig, seed: int) -> TrainConfig:
 
 
 def _finished(run: TrainConfig) -> bool:
-    return (run.out / POLICY_DIR / "metadata.json").exists()
+    """Whether the run has trained its whole schedule (a run stopped by --max-iterations writes a policy too)."""
+    metadata = run.out / POLICY_DIR / "metadata.json"
+    try:
+        return bool(json.loads(metadata.read_text(encoding="utf-8")).get("finished"))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
 
 
 def train_run(run: TrainConfig) -> dict[str, bytes]:

@@ -34,8 +34,9 @@ from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
+from swingrl.agents.residual import POLICY_ARTIFACT
 from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
-from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch
+from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch, relative_survival
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
 from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_observation, log_prob, sample, squash,
@@ -43,11 +44,13 @@ from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_obser
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.eval.episodes import RL_TRAINING, VALIDATION
+from swingrl.levels import get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
 
 CHECKPOINT_DIR = "checkpoint"
+CHECKPOINT_FORMAT = 1  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
 POLICY_DIR = "policy"
 
 
@@ -118,6 +121,13 @@ class Trainer:
         validate_residual_bound(cfg.policy, PriorGateConfig().descent_speed)
         if cfg.num_envs < 1 or cfg.num_steps < 1:
             raise TrainingError(f"num_envs and num_steps must be >= 1, got {cfg.num_envs} and {cfg.num_steps}")
+        try:
+            get_level(cfg.validation_level)
+        except ValueError as err:
+            raise TrainingError(f"--validation-level: {err}") from None
+        if not 1 <= cfg.ppo.num_minibatches <= cfg.num_envs * cfg.num_steps:
+            raise TrainingError(f"--ppo.num-minibatches must be in [1, {cfg.num_envs * cfg.num_steps}] (the batch), "
+                                f"got {cfg.ppo.num_minibatches}")
         self.cfg = cfg
         torch.set_num_threads(cfg.torch_threads)
         stages = SCHEDULES["curriculum" if cfg.curriculum else "no-curriculum"]
@@ -143,7 +153,7 @@ class Trainer:
         self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
         self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
-        self._start_episodes(reset_env=True)
+        self._start_episodes()
 
     # ----------------------------------------------------------------------------------------------- set-up
     def _initial_world_model(self) -> WorldModel:
@@ -163,16 +173,15 @@ class Trainer:
                      if self._uses_world_model() else HoldLast())
         return Agent(estimator, AntiSwingPrior(env=self.cfg.env))
 
-    def _start_episodes(self, reset_env: bool) -> None:
-        """Fresh agents (the estimator follows the stage); with ``reset_env`` fresh episodes in every simulation."""
+    def _start_episodes(self) -> None:
+        """Fresh agents (the estimator follows the stage) and fresh episodes of the current level everywhere."""
         n = self.cfg.num_envs
         self.agents = BatchedAgent(self._make_agent, n, self.cfg.policy.window)
-        if reset_env:
-            self.env.set_level(self.curriculum.level())
-            seed = int(self.wm_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
-            self.obs, _ = self.env.reset(seed=seed)
-            self.episode_levels = [self.env.level] * n
-            self.actions = [[] for _ in range(n)]
+        self.env.set_level(self.curriculum.level())
+        seed = int(self.wm_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
+        self.obs, _ = self.env.reset(seed=seed)
+        self.episode_levels = [self.env.level] * n
+        self.actions = [[] for _ in range(n)]
         self.agents.restart(np.arange(n), self.obs)
         self._prepared = None  # (o_t, windows) of the current step once prepared
         self.episode_return = np.zeros(n)
@@ -281,10 +290,11 @@ class Trainer:
         if not self._uses_world_model() or len(self.replay) < wm.batch_episodes:
             return {}
         episodes = list(self.replay)
-        ages = np.concatenate([e.observation_age for e in episodes])
         horizon = wm.update.rollout_steps
-        at_least = np.array([np.mean(ages >= h) for h in range(horizon + 1)])
-        survival = at_least / at_least[1] if at_least[1] > 0 else np.ones(horizon + 1)  # no stale frame yet
+        try:
+            survival = relative_survival(np.concatenate([e.observation_age for e in episodes]), horizon)
+        except ValueError:  # no stale frame yet (the delay and loss ramps have not started): a flat profile
+            survival = np.ones(horizon + 1)
         self.wm_trainer.survival = torch.as_tensor(survival, dtype=torch.float32)
         stats = {}
         for _ in range(wm.updates_per_iteration):
@@ -307,7 +317,7 @@ class Trainer:
         self.iteration += 1
         self.train_seconds += t2 - started
         if self.curriculum.add_steps(self.cfg.num_envs * self.cfg.num_steps, self.total_steps):
-            self._start_episodes(reset_env=True)  # a new stage: its estimator, critic group and episodes
+            self._start_episodes()  # a new stage: its estimator, critic group and episodes
         return stats
 
     # ----------------------------------------------------------------------------------------------- checkpoint
@@ -322,11 +332,11 @@ class Trainer:
                            world_model_optimizer=self.wm_trainer.optimizer.state_dict())
         torch.save(tensors, tmp / "trainer.pt")
         models = [getattr(a.estimator, "model", None) for a in self.agents.agents]
-        for agent in self.agents.agents:  # the shared world model is in trainer.pt, not once per estimator
-            if isinstance(agent.estimator, WorldModelEstimator):
+        for agent in self.agents.agents:  # the shared live model is in trainer.pt (each estimator keeps its own
+            if isinstance(agent.estimator, WorldModelEstimator):  # snapshot of the weights its episode began with)
                 agent.estimator.model = None
         state = {
-            "config": self.cfg, "total_steps": self.total_steps, "iteration": self.iteration,
+            "format": CHECKPOINT_FORMAT, "config": self.cfg, "total_steps": self.total_steps, "iteration": self.iteration,
             "train_seconds": self.train_seconds, "wm_weights_version": getattr(self.world_model, "weights_version", 0),
             "curriculum": self.curriculum.state_dict(), "wm_rng": self.wm_rng.bit_generator.state,
             "env_rng": self.env._rng.bit_generator.state, "env_level": self.env.level,
@@ -355,7 +365,7 @@ class Trainer:
         """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
         tensors, state = self._read_checkpoint(directory)
         self._check_compatible(state["config"], ("method", "seed", "curriculum", "stage_steps", "env", "num_envs",
-                                                 "num_steps", "policy"))
+                                                 "num_steps", "policy", "ppo", "gate", "world_model"))
         self._restore_learning(tensors, state)
         if self.world_model is not None:
             self.world_model.load_state_dict(tensors["world_model"])
@@ -381,10 +391,10 @@ class Trainer:
         if curriculum["stage_steps"] != 0 or curriculum["stage_index"] == 0:
             raise TrainingError(f"{directory} was not written at the start of a later stage (stage "
                                 f"{curriculum['stage_index']}, {curriculum['stage_steps']} steps into it)")
-        self._check_compatible(state["config"], ("curriculum", "stage_steps", "env", "num_envs", "num_steps",
-                                                 "policy"))
+        self._check_compatible(state["config"], ("seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
+                                                 "policy", "ppo", "gate"))  # seed: its RNG streams come along
         self._restore_learning(tensors, state)
-        self._start_episodes(reset_env=True)
+        self._start_episodes()
         source = state["config"]
         return {"checkpoint": str(directory), "method": source.method, "seed": source.seed,
                 "steps": state["total_steps"], "iterations": state["iteration"],
@@ -397,8 +407,16 @@ class Trainer:
                 state = pickle.load(f)
         except FileNotFoundError as err:
             raise TrainingError(f"no checkpoint to resume in {directory} ({err.filename} is missing)") from None
-        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError) as err:
-            raise TrainingError(f"checkpoint {directory} is damaged ({type(err).__name__}: {err})") from None
+        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError, ImportError) as err:
+            raise TrainingError(f"checkpoint {directory} is damaged or was written by another version of swingrl "
+                                f"({type(err).__name__}: {err})") from None
+        if not isinstance(state, dict) or state.get("format", 1) != CHECKPOINT_FORMAT:
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise TrainingError(f"checkpoint {directory} has format {found!r}; this swingrl reads format "
+                                f"{CHECKPOINT_FORMAT}")
+        missing = {"config", "total_steps", "iteration", "curriculum", "wm_rng"} - state.keys()
+        if missing or not {"ppo", "generator"} <= set(tensors):
+            raise TrainingError(f"checkpoint {directory} is incomplete (missing {', '.join(sorted(missing)) or 'ppo'})")
         return tensors, state
 
     def _check_compatible(self, saved: TrainConfig, names: tuple[str, ...]) -> None:
@@ -439,8 +457,10 @@ class Trainer:
         config = {"method": self.cfg.method, "policy": self.cfg.policy.to_dict(),
                   "world_model": asdict(self.world_model.config) if self.world_model is not None else None,
                   "training": json.loads(json.dumps(asdict(self.cfg), default=str))}
-        return artifacts.save(directory, "swingrl-policy", weights, config, metadata,
-                              normalisation={"observation_scale": list(spaces.OBS_SCALE)})
+        normalisation = {"observation_scale": list(spaces.OBS_SCALE)}
+        if self.world_model is not None:
+            normalisation["world_model"] = asdict(self.world_model.normalisation)
+        return artifacts.save(directory, POLICY_ARTIFACT, weights, config, metadata, normalisation=normalisation)
 
     def validate(self) -> dict:
         """The deployed agent (squashed mean, the current world model) on the first validation episodes."""
@@ -490,7 +510,9 @@ def train(cfg: TrainConfig) -> Path:
     elif cfg.init_from is not None:
         forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
     out.mkdir(parents=True, exist_ok=True)
-    writer = SummaryWriter(str(out / "tensorboard"))
+    if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
+        _drop_rows_after(out / "validation.jsonl", trainer.total_steps)
+    writer = SummaryWriter(str(out / "tensorboard"), purge_step=trainer.total_steps if cfg.resume else None)
     total = sum(s.steps for s in trainer.curriculum.stages)
     last_checkpoint = last_line = started = time.time()
     seconds_before = trainer.train_seconds
@@ -538,6 +560,13 @@ def train(cfg: TrainConfig) -> Path:
         "init_from": forked_from,
     }
     return trainer.save_policy(out / POLICY_DIR, metadata)
+
+
+def _drop_rows_after(path: Path, step: int) -> None:
+    """Keep the rows of a JSON-lines log with ``"step" <= step``."""
+    if path.exists():
+        rows = path.read_text(encoding="utf-8").splitlines(keepends=True)
+        path.write_text("".join(r for r in rows if r.strip() and json.loads(r)["step"] <= step), encoding="utf-8")
 
 
 def _progress(enabled: bool):

@@ -99,10 +99,19 @@ def collect_episodes(cfg: CollectConfig, seed: int, progress=None) -> list[Recor
     return episodes
 
 
-def save_episodes(path: str | Path, episodes: list[RecordedEpisode]) -> None:
-    """All episodes in one .npz: each field concatenated over episodes, plus their lengths."""
+def save_episodes(path: str | Path, episodes: list[RecordedEpisode], collection: dict | None = None) -> None:
+    """All episodes in one .npz: each field concatenated over episodes, plus their lengths, and ``collection``
+    (what produced them, as JSON) when given."""
     fields = {k: np.concatenate([getattr(e, k) for e in episodes]) for k in RecordedEpisode.__dataclass_fields__}
+    if collection is not None:
+        fields["collection"] = np.array(json.dumps(collection, sort_keys=True, default=str))
     np.savez_compressed(path, lengths=np.array([e.length for e in episodes]), **fields)
+
+
+def dataset_collection(path: str | Path) -> dict | None:
+    """The ``collection`` a dataset was saved with (None for one saved without it)."""
+    with np.load(path) as data:
+        return json.loads(str(data["collection"])) if "collection" in data.files else None
 
 
 def load_episodes(path: str | Path) -> list[RecordedEpisode]:
@@ -321,12 +330,18 @@ class TrainWMConfig:
 
 
 def load_or_collect(cfg: TrainWMConfig, progress) -> list[RecordedEpisode]:
-    """The cached dataset if ``cfg.dataset`` exists (collection is deterministic), else fresh rollouts."""
+    """The cached dataset if ``cfg.dataset`` exists and was collected with these settings (collection is
+    deterministic), else fresh rollouts; a cache of other settings is a ValueError, never silently reused."""
+    collection = json.loads(json.dumps({"collect": asdict(cfg.collect), "seed": cfg.seed}, sort_keys=True, default=str))
     if cfg.dataset is not None and Path(cfg.dataset).exists():
+        saved = dataset_collection(cfg.dataset)
+        if saved is not None and saved != collection:
+            raise ValueError(f"--dataset {cfg.dataset} was collected with {saved}, not with this run's {collection}; "
+                             "delete it or give another --dataset")
         return load_episodes(cfg.dataset)
     episodes = collect_episodes(cfg.collect, cfg.seed, progress)
     if cfg.dataset is not None:
-        save_episodes(cfg.dataset, episodes)
+        save_episodes(cfg.dataset, episodes, collection)
     return episodes
 
 
