@@ -4,6 +4,7 @@
 #   scripts/reproduce.sh                 evaluate the shipped checkpoints (world model, SwingRL, Residual-RL)
 #   RETRAIN_WM=1 scripts/reproduce.sh    first retrain the world model into checkpoints/wm_l4 (≈ 18 min)
 #   RETRAIN_POLICIES=1 ...               first retrain SwingRL and Residual-RL into checkpoints/ (see STAGE_STEPS)
+#   TRAIN_SEEDS=1 ...                    first train seeds 1 and 2 of both into checkpoints/seeds (≈ 4 h on 2 cores)
 #   QUICK=1 scripts/reproduce.sh         16 episodes per cell in `swingrl reproduce` (minutes; not for docs/)
 #
 # The paper's experiments (Tables II-IV, Figs. 3-4) are one command, `swingrl reproduce`, whose records the
@@ -33,6 +34,12 @@ if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
   rm -rf checkpoints/swingrl checkpoints/residual_rl
   cp -r runs/swingrl_s0/policy checkpoints/swingrl
   cp -r runs/residual-rl_s0/policy checkpoints/residual_rl
+fi
+
+if [[ "${TRAIN_SEEDS:-0}" == 1 ]]; then  # the report's Seeds section: mean ± std over seeds 0 (shipped), 1, 2
+  step swingrl sweep --train.method swingrl --seeds 1 2 --out runs/sweep --publish checkpoints/seeds
+  step swingrl sweep --train.method residual-rl --seeds 1 2 --out runs/sweep \
+    --init-from 'runs/sweep/swingrl_s{seed}/checkpoint_at_stage2' --publish checkpoints/seeds
 fi
 
 rm -rf results/table2 results/learned results/wm_eval_l4
@@ -65,8 +72,18 @@ cp results/learned/{episodes.jsonl,summary.json,summary.md} docs/results/learned
 cp results/wm_eval_l4/{wm_eval.json,wm_eval.md} docs/results/wm_eval_l4/
 cp results/wm_eval_l4/wm_eval.png docs/fig_wm_error_vs_age.png
 
-step python benchmarks/sim_speed.py --repeats 7 | tee docs/results/sim_speed.txt
+# The iiwa14 arm (README "The iiwa14 arm"): its own records, compared with the gantry's learned folder.
+rm -rf results/arm
+step swingrl eval --robot iiwa14 --methods prior prior-wm --levels L1 L2 L3 L4 --episodes 256 --workers "$workers" \
+  --out results/arm
+python scripts/arm_vs_gantry.py --arm results/arm --gantry results/learned --out results/arm/vs_gantry.md
+mkdir -p docs/results/arm
+cp results/arm/{episodes.jsonl,summary.json,summary.md,vs_gantry.md} docs/results/arm/
+step python scripts/arm_in_episodes.py --method prior --level L4 --episodes 40 | tee docs/results/arm/limits_l4.txt
+
+step python benchmarks/sim_speed.py --repeats 3 | tee docs/results/sim_speed.txt
 step python benchmarks/eval_speed.py | tee docs/results/eval_speed.txt
 step python benchmarks/wm_latency.py --checkpoint checkpoints/wm_l4 | tee docs/results/wm_latency.txt
 step python benchmarks/train_speed.py | tee docs/results/train_speed.txt
+step python benchmarks/arm_speed.py | tee docs/results/arm_speed.txt
 echo; echo "done: docs/results/ and docs/*.png updated; put the new numbers into README.md"
