@@ -329,3 +329,29 @@ def test_reset_rejects_a_non_integer_episode_and_step_a_batched_action():
     with pytest.raises(ValueError, match=r"shape \(3,\)"):
         env.step([[0.0, 0.0, 0.0]])
     env.step([0.0, 0.0, 0.0])
+
+
+def test_a_vector_env_restored_from_its_state_and_commands_continues_bit_for_bit():
+    """What a trainer's resume relies on: level, seed, episode stream and each simulation's executed commands
+    rebuild the simulations mid-episode, and the next steps (autoresets included) are those of the original."""
+    rng = np.random.default_rng(0)
+    original = HoistVectorEnv("L3", 3, config=EnvConfig(episode_steps=12))
+    original.reset(seed=5)
+    levels, commands = [original.level] * 3, [[], [], []]
+    for _ in range(17):  # past one timeout: the fresh episodes' commands restart
+        actions = rng.uniform(-0.05, 0.05, size=(3, 3))
+        _, _, terminated, truncated, _ = original.step(actions)
+        for i in range(3):
+            commands[i] = [] if terminated[i] or truncated[i] else commands[i] + [actions[i]]
+    restored = HoistVectorEnv("L1", 3, config=EnvConfig(episode_steps=12))
+    restored.load_state_dict(original.state_dict())
+    obs = restored.restore(levels, commands)
+    for key, value in original.core.observation().items():
+        np.testing.assert_array_equal(obs[key], value)
+    for _ in range(10):
+        actions = rng.uniform(-0.05, 0.05, size=(3, 3))
+        a, b = original.step(actions), restored.step(actions)
+        for key in a[0]:
+            np.testing.assert_array_equal(a[0][key], b[0][key])
+        np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(original.episodes, restored.episodes)

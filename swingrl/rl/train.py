@@ -36,7 +36,7 @@ from swingrl.agents.estimators import HoldLast
 from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
 from swingrl.agents.residual import POLICY_ARTIFACT
 from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
-from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch, relative_survival
+from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch, relative_survival, rng_stream
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
 from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_observation, log_prob, sample, squash,
@@ -45,12 +45,11 @@ from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.eval.episodes import RL_TRAINING, VALIDATION
 from swingrl.levels import get_level
-from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
 
 CHECKPOINT_DIR = "checkpoint"
-CHECKPOINT_FORMAT = 1  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
+CHECKPOINT_FORMAT = 2  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
 POLICY_DIR = "policy"
 
 
@@ -145,7 +144,7 @@ class Trainer:
             self.world_model = self._initial_world_model()
             self.wm_trainer = WorldModelTrainer(self.world_model, cfg.world_model.update,
                                                 survival=np.ones(cfg.world_model.update.rollout_steps + 1))
-        self.wm_rng = np.random.default_rng([cfg.seed, 7])
+        self.data_rng = rng_stream(cfg.seed, "rl_trainer")  # episode-set seeds, world-model batches
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window)
         self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads,
                                   episode_range=RL_TRAINING)
@@ -178,7 +177,7 @@ class Trainer:
         n = self.cfg.num_envs
         self.agents = BatchedAgent(self._make_agent, n, self.cfg.policy.window)
         self.env.set_level(self.curriculum.level())
-        seed = int(self.wm_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
+        seed = int(self.data_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
         self.obs, _ = self.env.reset(seed=seed)
         self.episode_levels = [self.env.level] * n
         self.actions = [[] for _ in range(n)]
@@ -298,8 +297,8 @@ class Trainer:
         self.wm_trainer.survival = torch.as_tensor(survival, dtype=torch.float32)
         stats = {}
         for _ in range(wm.updates_per_iteration):
-            chosen = self.wm_rng.choice(len(episodes), size=wm.batch_episodes, replace=False)
-            batch = make_batch([episodes[k] for k in chosen], self.wm_rng, horizon, wm.update.anchors_per_episode)
+            chosen = self.data_rng.choice(len(episodes), size=wm.batch_episodes, replace=False)
+            batch = make_batch([episodes[k] for k in chosen], self.data_rng, horizon, wm.update.anchors_per_episode)
             stats = self.wm_trainer.update(batch)
         return stats
 
@@ -338,9 +337,8 @@ class Trainer:
         state = {
             "format": CHECKPOINT_FORMAT, "config": self.cfg, "total_steps": self.total_steps, "iteration": self.iteration,
             "train_seconds": self.train_seconds, "wm_weights_version": getattr(self.world_model, "weights_version", 0),
-            "curriculum": self.curriculum.state_dict(), "wm_rng": self.wm_rng.bit_generator.state,
-            "env_rng": self.env._rng.bit_generator.state, "env_level": self.env.level,
-            "env_seed": self.env.benchmark_seed, "episodes": self.env.episodes.copy(),
+            "curriculum": self.curriculum.state_dict(), "data_rng": self.data_rng.bit_generator.state,
+            "env": self.env.state_dict(),
             "episode_levels": self.episode_levels, "actions": self.actions, "agents": self.agents.agents,
             "window": self.agents.window.data.copy(), "window_fresh": self.agents.window.fresh.copy(),
             "prepared": self._prepared,
@@ -371,7 +369,9 @@ class Trainer:
             self.world_model.load_state_dict(tensors["world_model"])
             self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
             self.world_model.weights_version = state["wm_weights_version"]
-        self._replay_episodes(state)
+        self.env.load_state_dict(state["env"])
+        self.episode_levels, self.actions = state["episode_levels"], state["actions"]
+        self.obs = self.env.restore(self.episode_levels, self.actions)
         self.agents.agents = state["agents"]  # into the batched agent __init__ built: same N and window
         for agent in self.agents.agents:
             if isinstance(agent.estimator, WorldModelEstimator):
@@ -414,7 +414,7 @@ class Trainer:
             found = state.get("format") if isinstance(state, dict) else type(state).__name__
             raise TrainingError(f"checkpoint {directory} has format {found!r}; this swingrl reads format "
                                 f"{CHECKPOINT_FORMAT}")
-        missing = {"config", "total_steps", "iteration", "curriculum", "wm_rng"} - state.keys()
+        missing = {"config", "total_steps", "iteration", "curriculum", "data_rng", "env"} - state.keys()
         if missing or not {"ppo", "generator"} <= set(tensors):
             raise TrainingError(f"checkpoint {directory} is incomplete (missing {', '.join(sorted(missing)) or 'ppo'})")
         return tensors, state
@@ -432,22 +432,7 @@ class Trainer:
         self.total_steps, self.iteration = state["total_steps"], state["iteration"]
         self.train_seconds = state["train_seconds"]
         self.curriculum.load_state_dict(state["curriculum"])
-        self.wm_rng.bit_generator.state = state["wm_rng"]
-
-    def _replay_episodes(self, state: dict) -> None:
-        """Rebuild every simulation mid-episode by replaying its episode's commands (episodes are deterministic)."""
-        env, core = self.env, self.env.core
-        env.benchmark_seed = state["env_seed"]
-        env._rng.bit_generator.state = state["env_rng"]
-        env.level = state["env_level"]
-        self.episode_levels, self.actions = state["episode_levels"], state["actions"]
-        for i, (level, episode) in enumerate(zip(self.episode_levels, state["episodes"])):
-            core.reset([i], [scenario_lib.sample(level, int(episode), env.benchmark_seed,
-                                                 horizon=env.config.episode_steps, control_dt=env.config.control_dt)])
-            for action in self.actions[i]:
-                core.step(np.asarray(action)[None], ids=[i])
-        env.episodes[:] = state["episodes"]
-        self.obs = core.observation()
+        self.data_rng.bit_generator.state = state["data_rng"]
 
     # ----------------------------------------------------------------------------------------------- artifact
     def save_policy(self, directory: Path, metadata: dict) -> Path:

@@ -39,7 +39,8 @@ from swingrl.rollout import RecordedEpisode, play
 from swingrl.sim.env import HoistEnv
 
 # Independent random streams of one training seed: np.random.default_rng([seed, RNG_STREAMS[name]]).
-RNG_STREAMS = {"collect": 1, "train": 2, "validation": 3}
+# "rl_trainer" is swingrl train's: the seeds of its fresh episode sets and its online world-model batches.
+RNG_STREAMS = {"collect": 1, "train": 2, "validation": 3, "rl_trainer": 7}
 
 
 def rng_stream(seed: int, name: str) -> np.random.Generator:

@@ -48,9 +48,9 @@ class HoistVectorEnv(VectorEnv):
                              "inside one vector env")
         self.level = level
 
-    def _scenario(self, episode: int) -> scenario_lib.Scenario:
-        return scenario_lib.sample(self.level, episode, self.benchmark_seed, horizon=self.config.episode_steps,
-                                   control_dt=self.config.control_dt)
+    def _scenario(self, episode: int, level: Level | None = None) -> scenario_lib.Scenario:
+        return scenario_lib.sample(level or self.level, episode, self.benchmark_seed,
+                                   horizon=self.config.episode_steps, control_dt=self.config.control_dt)
 
     def _fresh_episodes(self, n: int) -> np.ndarray:
         return self.episode_range.draw(self._rng, size=n)
@@ -93,3 +93,25 @@ class HoistVectorEnv(VectorEnv):
 
     def _infos(self) -> dict:
         return self.core.info()
+
+    # ------------------------------------------------------------------------------- resume (RL trainers)
+    def state_dict(self) -> dict:
+        """What continues this env's episode stream after a restart: level, seed, fresh-episode RNG, episodes."""
+        return {"level": self.level, "benchmark_seed": self.benchmark_seed, "rng": self._rng.bit_generator.state,
+                "episodes": self.episodes.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.set_level(state["level"])
+        self.benchmark_seed = int(state["benchmark_seed"])
+        self._rng.bit_generator.state = state["rng"]
+        self.episodes[:] = state["episodes"]
+
+    def restore(self, levels: list[Level], commands: list[list]) -> dict:
+        """Rebuild every simulation mid-episode: episode ``episodes[i]`` of ``levels[i]`` with the commands
+        ``commands[i]`` it has executed replayed (an episode is a pure function of its key and its commands);
+        returns the observation, as ``step`` last returned it."""
+        for i, (level, episode, executed) in enumerate(zip(levels, self.episodes, commands)):
+            self.core.reset([i], [self._scenario(int(episode), level)])
+            for action in executed:
+                self.core.step(np.asarray(action)[None], ids=[i])
+        return self.core.observation()
