@@ -3,8 +3,10 @@
 A :class:`Stage` is a frozen row: its step budget, the distribution of the training episodes at the start and
 at the end of its within-stage ramp, and what the learner uses (world model, asymmetric critic). The ramp
 position p ∈ [0, 1] moves in ``GateConfig.increments`` equal steps, and only when the gate passes: the strict
-success rate over the last ``window`` finished training episodes at the current position is at least
-``threshold``. :func:`stage_level` turns (stage, p) into an ordinary :class:`~swingrl.levels.Level`, so the
+success rate over the last ``window`` training episodes finished since the previous advance is at least
+``threshold``. (The episodes still running at an advance finish after it, so up to ``num_envs`` of a window's
+first episodes began at the previous, easier position; the shipped runs were trained so, and filtering them by
+their level is left for a retraining of all the policies, so that they stay comparable.) :func:`stage_level` turns (stage, p) into an ordinary :class:`~swingrl.levels.Level`, so the
 simulator knows nothing about curricula. Every advance is logged by the trainer (``gate_history``).
 """
 
@@ -117,7 +119,7 @@ def stage_level(stage: Stage, position: float) -> Level:
 class GateConfig:
     """The performance gate of the ramps: advance by 1/increments when the rolling strict success passes."""
 
-    window: int = 64  # finished training episodes at the current position that the rate is taken over
+    window: int = 64  # training episodes finished since the last advance that the rate is taken over
     threshold: float = 0.8  # strict success rate needed to advance
     increments: int = 10  # ramp positions 0, 1/increments, … 1
 
@@ -150,7 +152,8 @@ class Curriculum:
         return stage_level(self.stage, self.position)
 
     def rolling_success(self) -> float | None:
-        """Strict success over the last ``window`` episodes at this position (None until there are that many)."""
+        """Strict success over the last ``window`` episodes finished since the last advance (None until there are
+        that many)."""
         if len(self._outcomes) < self.gate.window:
             return None
         return sum(self._outcomes) / len(self._outcomes)
