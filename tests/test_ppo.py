@@ -201,7 +201,8 @@ def bandit_rollout(actor, critic, num_steps, num_envs, generator) -> RolloutBuff
             raw = P.sample(mean, log_std, generator)
             reward = -(P.squash(raw, actor.bound) - TARGET).square().sum(-1) / 0.01
             buf.insert(obs, critic_obs, raw, P.log_prob(raw, mean, log_std, actor.bound), critic(critic_obs),
-                       reward, done, ~done, torch.zeros(num_envs))
+                       reward, done, ~done)
+    buf.set_next_values(torch.zeros(num_envs), torch.zeros(num_steps, num_envs))  # every episode terminates
     return buf
 
 

@@ -48,6 +48,15 @@ def test_cli_and_bad_input():
         sweep(SweepConfig(seeds=()))
 
 
+def test_the_published_artifact_carries_the_runs_validation_log(tmp_path):
+    import dataclasses
+
+    validated = dataclasses.replace(TINY, validate_every=1, validation_episodes=1)
+    published = sweep(SweepConfig(seeds=(3,), out=tmp_path / "runs", train=validated, publish=tmp_path / "seeds"))
+    log = (published[3] / "validation.jsonl").read_text()
+    assert log == (tmp_path / "runs" / "residual-rl_s3" / "validation.jsonl").read_text() and log.count("\n") == 2
+
+
 def test_a_run_stopped_early_is_resumed_not_skipped(tmp_path):
     """--max-iterations writes a policy with finished: false; the next sweep without it trains on from the
     checkpoint to the end of the schedule instead of publishing the unfinished artifact."""

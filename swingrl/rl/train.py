@@ -51,6 +51,7 @@ from swingrl.sim.vector import HoistVectorEnv
 CHECKPOINT_DIR = "checkpoint"
 CHECKPOINT_FORMAT = 2  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
 POLICY_DIR = "policy"
+VALIDATION_FILE = "validation.jsonl"
 
 
 def stage_start_dir(stage: str) -> str:
@@ -496,7 +497,7 @@ def train(cfg: TrainConfig) -> Path:
         forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
     out.mkdir(parents=True, exist_ok=True)
     if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
-        _drop_rows_after(out / "validation.jsonl", trainer.total_steps)
+        _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
     writer = SummaryWriter(str(out / "tensorboard"), purge_step=trainer.total_steps if cfg.resume else None)
     total = sum(s.steps for s in trainer.curriculum.stages)
     last_checkpoint = last_line = started = time.time()
@@ -523,7 +524,7 @@ def train(cfg: TrainConfig) -> Path:
                 last_line = time.time()
             if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
                 result = trainer.validate()
-                with open(out / "validation.jsonl", "a", encoding="utf-8") as f:
+                with open(out / VALIDATION_FILE, "a", encoding="utf-8") as f:
                     f.write(json.dumps(result) + "\n")
                 for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
                     if result[key] is not None:
