@@ -506,6 +506,7 @@ def _seeds(res: _Results, n: int) -> list[str]:
     commands, missing = [], []
     for method, stem in SEED_METHODS.items():
         found: list[tuple[str, Summary]] = []
+        untrained = []  # seeds with no artifact yet: the sweep command below trains them
         shipped = res.cell("table2", method, "L4", n)
         if isinstance(shipped, Summary):
             found.append((f"{_shipped_seed(method, cfg.checkpoints)} (shipped)", shipped))
@@ -519,10 +520,11 @@ def _seeds(res: _Results, n: int) -> list[str]:
             else:
                 missing.append(f"{method} seed {seed} "
                                f"({'not evaluated' if path.is_dir() else 'no artifact at ' + _show(path)})")
-        if any(f"{method} seed" in x and "no artifact" in x for x in missing):
-            seeds = " ".join(str(s) for m, s, p in _seed_runs(cfg) if m == method and not p.is_dir())
+                if not path.is_dir():
+                    untrained.append(str(seed))
+        if untrained:
             init = (" --init-from 'runs/sweep/swingrl_s{seed}/checkpoint_at_stage2'" if method == "residual-rl" else "")
-            commands.append(f"swingrl sweep --train.method {method} --seeds {seeds} --out runs/sweep{init} "
+            commands.append(f"swingrl sweep --train.method {method} --seeds {' '.join(untrained)} --out runs/sweep{init} "
                             f"--publish {_show(cfg.seeds_dir)}")
         metrics = [(lambda s: 100 * s.sr_strict, 1), (lambda s: 100 * s.sr_broad, 1),
                    (lambda s: math.degrees(s.swing_angle), 2), (lambda s: 1e3 * s.swing_energy, 1),
