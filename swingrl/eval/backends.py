@@ -209,6 +209,7 @@ def require_ray():
     return ray
 
 
+_joined: set[str] = set()  # addresses whose probe succeeded in this process
 RAY_CONNECT_TIMEOUT_S = 60.0  # how long joining the cluster at --address may take before it counts as down
 
 
@@ -216,6 +217,8 @@ def check_ray_address(address: str, timeout_s: float | None = None) -> None:
     """ValueError unless a Ray driver joins the cluster at ``address`` within ``timeout_s``. ray.init can wait
     without end for a head that never answers (seen behind a proxy that accepts every connection), so a throwaway
     process joins first and is killed at the deadline; this process joins only once that worked."""
+    if address in _joined:  # reproduce builds a backend per experiment: probe a cluster once per process
+        return
     timeout_s = RAY_CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
     probe = f"import ray; ray.init(address={address!r}, log_to_driver=False); ray.shutdown()"
     try:
@@ -226,6 +229,7 @@ def check_ray_address(address: str, timeout_s: float | None = None) -> None:
     if joined.returncode != 0:
         reason = (joined.stderr.strip().splitlines() or [f"exit code {joined.returncode}"])[-1]
         raise ValueError(f"cannot join a Ray cluster at --address {address}: {reason}")
+    _joined.add(address)
 
 
 def init_ray(address: str | None, num_cpus: int | None = None):
