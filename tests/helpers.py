@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
 from swingrl.rollout import play
 from swingrl.sim import scenario as scenario_lib
@@ -47,3 +51,20 @@ def run(env: HoistEnv, scenario, policy, max_steps: int = 300):
 def descend(vz: float = -0.05):
     """Straight-down scripted descent with zero horizontal command."""
     return lambda state, info: np.array([0.0, 0.0, vz])
+
+
+def assert_independent_of_numpy_simd_dispatch(script: str) -> None:
+    """Run ``script`` (it prints a digest) with NumPy's CPU-dispatched kernels on and all switched off: the digests
+    must match, so a result does not depend on which SIMD kernels this machine's NumPy picks."""
+    from numpy._core import _multiarray_umath as umath
+
+    dispatched = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
+    if not dispatched:
+        pytest.skip("this CPU runs NumPy's baseline kernels only: nothing to switch off")
+
+    def digest(disabled: str) -> str:
+        env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=disabled)
+        return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    assert digest("") == digest(" ".join(dispatched))

@@ -18,7 +18,7 @@ from swingrl.sim.model import Geometry, build_model
 from swingrl.sim.scenario import sample
 from swingrl.sim.vector import HoistVectorEnv
 
-from helpers import calm
+from helpers import assert_independent_of_numpy_simd_dispatch, calm
 
 ARM_CONFIG = EnvConfig(end_effector="iiwa14")
 # Tracking bounds of the flange (plate centre) against the integral of the executed command, over a smooth profile
@@ -196,22 +196,7 @@ print(digest.hexdigest())
 def test_arm_episodes_do_not_depend_on_numpys_simd_dispatch():
     """The IK runs on MuJoCo's functions and IEEE-exact elementwise NumPy, never on NumPy's dispatched kernels
     (transcendentals, BLAS): an arm episode is the same on every machine too."""
-    import os
-    import subprocess
-    import sys
-
-    from numpy._core import _multiarray_umath as umath
-
-    dispatched = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
-    if not dispatched:
-        pytest.skip("this CPU runs NumPy's baseline kernels only: nothing to switch off")
-
-    def digest(disabled: str) -> str:
-        env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=disabled)
-        return subprocess.run([sys.executable, "-c", _ARM_DIGEST], env=env, capture_output=True, text=True,
-                              check=True).stdout.strip()
-
-    assert digest("") == digest(" ".join(dispatched))
+    assert_independent_of_numpy_simd_dispatch(_ARM_DIGEST)
 
 
 def test_an_arm_results_directory_refuses_gantry_records(tmp_path):

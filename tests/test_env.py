@@ -15,7 +15,7 @@ from swingrl.sim.env import HoistEnv
 from swingrl.sim.scenario import StartPose
 from swingrl.sim.vector import HoistVectorEnv
 
-from helpers import calm, descend, run
+from helpers import assert_independent_of_numpy_simd_dispatch, calm, descend, run
 
 
 def _offset_start(dx: float) -> StartPose:
@@ -96,22 +96,7 @@ print(digest.hexdigest())
 def test_episodes_do_not_depend_on_numpys_simd_dispatch():
     """NumPy picks SIMD kernels by CPU, and its AVX-512 arcsin/arctan2 differ from the others in the last bit;
     an episode must be the same on every machine, so the env's trigonometry may not go through them."""
-    import os
-    import subprocess
-    import sys
-
-    from numpy._core import _multiarray_umath as umath
-
-    dispatched = [f for f in umath.__cpu_dispatch__ if umath.__cpu_features__.get(f)]
-    if not dispatched:
-        pytest.skip("this CPU runs NumPy's baseline kernels only: nothing to switch off")
-
-    def digest(disabled: str) -> str:
-        env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=disabled)
-        return subprocess.run([sys.executable, "-c", _TRAJECTORY_DIGEST], env=env, capture_output=True, text=True,
-                              check=True).stdout.strip()
-
-    assert digest("") == digest(" ".join(dispatched))
+    assert_independent_of_numpy_simd_dispatch(_TRAJECTORY_DIGEST)
 
 
 def test_scenarios_respect_the_level_ranges():
@@ -255,6 +240,8 @@ def test_vector_env_matches_single_envs_and_autoresets():
     obs, _ = venv.reset(seed=5, options={"episodes": episodes})
     singles = [HoistEnv("L2") for _ in episodes]
     single_obs = [e.reset(seed=5, options={"episode": ep})[0] for e, ep in zip(singles, episodes)]
+    for k, first in enumerate(single_obs):
+        np.testing.assert_array_equal(obs["packet"][k], first["packet"])
     rng = np.random.default_rng(0)
     for _ in range(20):
         actions = rng.uniform(-0.1, 0.1, size=(2, 3))
