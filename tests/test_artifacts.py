@@ -63,3 +63,33 @@ def test_the_shipped_world_model_is_an_artifact():
     assert set(art.weights) == {"model"} and art.config["model"]["control_dt"] == 0.1
     assert art.metadata["git_commit"] and art.metadata["command"].startswith("swingrl train-wm")
     assert art.normalisation is not None
+
+
+def _shipped_policies():
+    return sorted(p.parent for p in SHIPPED_CHECKPOINTS.rglob("artifact.json")
+                  if json.loads(p.read_text())["kind"] == "swingrl-policy")
+
+
+@pytest.mark.parametrize("folder", _shipped_policies(), ids=lambda p: str(p.relative_to(SHIPPED_CHECKPOINTS)))
+def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_clean_commit(folder):
+    import re
+
+    from swingrl.agents.methods import METHODS, _evaluated_as
+    from swingrl.agents.residual import load_policy
+    from swingrl.rl.curriculum import SCHEDULES
+
+    _, _, art = load_policy(folder)
+    meta, training = art.metadata, art.config["training"]
+    assert meta["command"].startswith(("swingrl train ", "swingrl sweep "))
+    assert re.fullmatch(r"[0-9a-f]{40}", meta["git_commit"]), "trained at a dirty or unknown commit"
+    stages = SCHEDULES["curriculum" if training["curriculum"] else "no-curriculum"]
+    assert meta["finished"] and meta["steps"] >= sum(s.steps for s in stages) and meta["final_stage"] == "stage2"
+    assert meta["seed"] == training["seed"] and (folder / "validation.jsonl").is_file()
+    assert {"versions", "wall_time_s", "gate_history"} <= set(meta)
+    # The folder a method loads by default (or a seeds/<method>_s<seed> folder) holds what that method's name says.
+    named = [m.name for m in METHODS.values() if m.default_checkpoint == folder]
+    if folder.parent.name == "seeds":
+        method, seed = re.fullmatch(r"(swingrl|residual_rl)_s(\d+)", folder.name).groups()
+        named = [method.replace("_", "-")]
+        assert int(seed) == meta["seed"]
+    assert named and set(named) <= set(_evaluated_as(training))

@@ -242,8 +242,16 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
         assert log.length > 0 and all(np.all(np.abs(s.residual) <= np.array([0.1, 0.1, 0.03])) for s in log.agent_steps)
     assert type(make_agent("swingrl", "L3", policy, SHORT).estimator).__name__ == "WorldModelEstimator"
     residual_only = train(_tiny(tmp_path, out=tmp_path / "hl", method="residual-rl", max_iterations=1))
-    with pytest.raises(ValueError, match="without a world model"):
-        make_agent("swingrl", "L3", residual_only, SHORT)
+    for wrong in ("swingrl", "swingrl-no-wm", "swingrl-no-curriculum"):  # a row's name says how its policy trained
+        with pytest.raises(ValueError, match=f"trained as residual-rl, not {wrong}; evaluate it with --methods "
+                                             "residual-rl"):
+            make_agent(wrong, "L3", residual_only, SHORT)
+    with pytest.raises(ValueError, match="trained as swingrl / swingrl-no-wm, not swingrl-no-curriculum"):
+        make_agent("swingrl-no-curriculum", "L3", policy, SHORT)
+    flat = train(_tiny(tmp_path, out=tmp_path / "flat", curriculum=False, max_iterations=1))
+    assert play(env, make_agent("swingrl-no-curriculum", "L3", flat, SHORT), 7, 0).length > 0
+    with pytest.raises(ValueError, match="trained as swingrl-no-curriculum, not swingrl"):
+        make_agent("swingrl", "L3", flat, SHORT)
     scales = json.loads((policy / "normalisation.json").read_text())
     assert scales["world_model"]["steps_scale"] == 10.0  # the online world model's scales travel with it
     (policy / "normalisation.json").write_text(json.dumps({**scales, "observation_scale": [1.0] * 25}))

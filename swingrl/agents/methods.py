@@ -97,16 +97,28 @@ def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
                  AntiSwingPrior(env=env))
 
 
-def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool) -> Agent:
+def _evaluated_as(training: dict) -> tuple[str, ...]:
+    """The method names under which a policy trained with this training config may be reported: a record's method
+    name must say how its policy was trained (a --no-curriculum policy is never a "swingrl" row)."""
+    if training.get("method") == "residual-rl":
+        return ("residual-rl",)
+    return ("swingrl", "swingrl-no-wm") if training.get("curriculum", True) else ("swingrl-no-curriculum",)
+
+
+def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, method: str) -> Agent:
     """The prior with a trained residual policy (a = G(u_base + a_res)); the estimator is the artifact's world
     model or hold-last."""
     from swingrl.agents.residual import ResidualPolicy, load_policy  # torch only when asked for
     from swingrl.agents.world_model import WorldModelEstimator
 
-    actor, world_model, _ = load_policy(checkpoint)
+    actor, world_model, art = load_policy(checkpoint)
+    allowed = _evaluated_as(art.config.get("training", {}))
+    if method not in allowed:
+        raise ValueError(f"{checkpoint} holds a policy trained as {' / '.join(allowed)}, not {method}; "
+                         f"evaluate it with --methods {allowed[0]}")
     if with_world_model and world_model is None:
         raise ValueError(f"{checkpoint} holds a policy trained without a world model (residual-rl); "
-                         "use it as residual-rl or swingrl-no-wm")
+                         "use it as residual-rl")
     estimator = WorldModelEstimator(world_model, control_dt=env.control_dt) if with_world_model else HoldLast()
     return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor))
 
@@ -114,23 +126,23 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool) ->
 @register("swingrl", "world model (trained online) + anti-swing prior + recurrent residual policy (the paper's method)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl")
 def _swingrl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    return _residual_agent(checkpoint, env, with_world_model=True)
+    return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl")
 
 
 @register("swingrl-no-wm", "SwingRL's residual policy with hold-last instead of its world model (Table III(b) w/o WM)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl")
 def _swingrl_no_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    return _residual_agent(checkpoint, env, with_world_model=False)
+    return _residual_agent(checkpoint, env, with_world_model=False, method="swingrl-no-wm")
 
 
 @register("residual-rl", "hold-last + anti-swing prior + residual policy trained without a world model (baseline)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "residual_rl")
 def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    return _residual_agent(checkpoint, env, with_world_model=False)
+    return _residual_agent(checkpoint, env, with_world_model=False, method="residual-rl")
 
 
 @register("swingrl-no-curriculum",
           "SwingRL trained without the stage-1 curriculum (`swingrl train --no-curriculum`; Table III(a) w/o curriculum)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl_no_curriculum")
 def _swingrl_no_curriculum(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    return _residual_agent(checkpoint, env, with_world_model=True)
+    return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl-no-curriculum")
