@@ -3,7 +3,8 @@
 #
 #   scripts/reproduce.sh                 evaluate the shipped checkpoints (world model, SwingRL, Residual-RL)
 #   RETRAIN_WM=1 scripts/reproduce.sh    first retrain the world model into checkpoints/wm_l4 (≈ 18 min)
-#   RETRAIN_POLICIES=1 ...               first retrain SwingRL and Residual-RL into checkpoints/ (see STAGE_STEPS)
+#   RETRAIN_POLICIES=1 ...               first retrain SwingRL, Residual-RL and SwingRL --no-curriculum into
+#                                        checkpoints/ (see STAGE_STEPS)
 #   TRAIN_SEEDS=1 ...                    first train seeds 1 and 2 of both into checkpoints/seeds (≈ 4 h on 2 cores)
 #   QUICK=1 scripts/reproduce.sh         16 episodes per cell in `swingrl reproduce` (minutes; not for docs/)
 #
@@ -31,9 +32,14 @@ if [[ "${RETRAIN_POLICIES:-0}" == 1 ]]; then
   step swingrl train --method swingrl --seed 0 --stage-steps $stage_steps --out runs/swingrl_s0
   step swingrl train --method residual-rl --seed 0 --stage-steps $stage_steps --out runs/residual-rl_s0 \
     --init-from runs/swingrl_s0/checkpoint_at_stage2
-  rm -rf checkpoints/swingrl checkpoints/residual_rl
+  # Table III (a) "w/o curriculum": the same budget with stage 1 on its endpoint distribution.
+  rm -rf runs/swingrl_no_curriculum_s0
+  step swingrl train --method swingrl --no-curriculum --seed 0 --stage-steps $stage_steps \
+    --out runs/swingrl_no_curriculum_s0
+  rm -rf checkpoints/swingrl checkpoints/residual_rl checkpoints/swingrl_no_curriculum
   cp -r runs/swingrl_s0/policy checkpoints/swingrl
   cp -r runs/residual-rl_s0/policy checkpoints/residual_rl
+  cp -r runs/swingrl_no_curriculum_s0/policy checkpoints/swingrl_no_curriculum
 fi
 
 if [[ "${TRAIN_SEEDS:-0}" == 1 ]]; then  # the report's Seeds section: mean ± std over seeds 0 (shipped), 1, 2
