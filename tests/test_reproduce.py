@@ -80,7 +80,7 @@ def test_records_are_adopted_across_experiments_not_replayed(run):
     swingrl_l3 = [line for line in table2 if '"method": "swingrl", "level": "L3"' in line]
     assert len(swingrl_l3) == 2 and set(swingrl_l3) <= set(table3a)  # the same lines, byte for byte
     timing = json.loads((cfg.out / "table3a" / rep.TIMING_FILE).read_text())
-    assert timing["sessions"][0]["episodes_played"] == 2  # only prior-wm on L3 was played
+    assert timing["sessions"][0]["episodes_played"] == 2  # only swingrl-no-residual on L3 was played
 
 
 def test_seeds_section_names_the_missing_seeds_and_the_command(run):

@@ -241,12 +241,25 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
     for log in logs.values():
         assert log.length > 0 and all(np.all(np.abs(s.residual) <= np.array([0.1, 0.1, 0.03])) for s in log.agent_steps)
     assert type(make_agent("swingrl", "L3", policy, SHORT).estimator).__name__ == "WorldModelEstimator"
+    # w/o residual: the prior alone on the policy's own world model, step for step the same as prior + that model.
+    from swingrl.agents.base import Agent
+    from swingrl.agents.prior import AntiSwingPrior
+    from swingrl.agents.residual import load_policy
+    from swingrl.agents.world_model import WorldModelEstimator
+
+    no_residual = make_agent("swingrl-no-residual", "L3", policy, SHORT)
+    assert no_residual.residual is None
+    own_model = WorldModelEstimator(load_policy(policy)[1], control_dt=SHORT.control_dt)
+    a, b = play(env, no_residual, 7, 0), play(env, Agent(own_model, AntiSwingPrior(env=SHORT)), 7, 0)
+    assert a.length == b.length
+    assert all(np.array_equal(x.action, y.action) for x, y in zip(a.agent_steps, b.agent_steps))
     residual_only = train(_tiny(tmp_path, out=tmp_path / "hl", method="residual-rl", max_iterations=1))
-    for wrong in ("swingrl", "swingrl-no-wm", "swingrl-no-curriculum"):  # a row's name says how its policy trained
+    for wrong in ("swingrl", "swingrl-no-wm", "swingrl-no-residual", "swingrl-no-curriculum"):  # a row's name says how its policy trained
         with pytest.raises(ValueError, match=f"trained as residual-rl, not {wrong}; evaluate it with --methods "
                                              "residual-rl"):
             make_agent(wrong, "L3", residual_only, SHORT)
-    with pytest.raises(ValueError, match="trained as swingrl / swingrl-no-wm, not swingrl-no-curriculum"):
+    with pytest.raises(ValueError, match="trained as swingrl / swingrl-no-wm / swingrl-no-residual, not "
+                                         "swingrl-no-curriculum"):
         make_agent("swingrl-no-curriculum", "L3", policy, SHORT)
     flat = train(_tiny(tmp_path, out=tmp_path / "flat", curriculum=False, max_iterations=1))
     assert play(env, make_agent("swingrl-no-curriculum", "L3", flat, SHORT), 7, 0).length > 0

@@ -2,11 +2,12 @@
 
 A method is registered once with :func:`register`; the evaluation harness and the CLI only ever call
 :func:`make_agent`, so a learned method (``residual-rl``, ``swingrl``, ``swingrl-no-wm``, ``prior-wm``,
-``swingrl-no-curriculum``) plugs in by registering a factory that loads its checkpoint. Classical controllers are tuned once and identical on every
-level; the level is passed so that learned methods can pick level-dependent pieces. Every factory receives the
-:class:`EnvConfig` of the env the agent will run in, and builds every piece for its control period and
-actuation limits (a learned piece trained for another period refuses to load).
-"""
+``swingrl-no-curriculum``, ``swingrl-no-residual``) plugs in by registering a factory that loads its checkpoint.
+Classical controllers are tuned once and identical on every level; the level is passed so that learned methods can
+pick level-dependent pieces. Every factory receives the :class:`EnvConfig` of the env the agent will run in, and
+builds every piece for its control period and actuation limits (a learned piece trained for another period refuses
+to load). A learned method also refuses an artifact trained as another method, so a row's name says how its policy
+was trained."""
 
 from __future__ import annotations
 
@@ -88,7 +89,8 @@ def _prior(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return Agent(HoldLast(), AntiSwingPrior(env=env))
 
 
-@register("prior-wm", "world-model estimator + anti-swing prior, no residual (the paper's w/o residual row)",
+@register("prior-wm", "world-model estimator (checkpoints/wm_l4, trained offline on prior rollouts) + anti-swing "
+                      "prior, no residual",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "wm_l4")
 def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     from swingrl.agents.world_model import WorldModelEstimator, load_artifact  # torch only when asked for
@@ -102,12 +104,14 @@ def _evaluated_as(training: dict) -> tuple[str, ...]:
     name must say how its policy was trained (a --no-curriculum policy is never a "swingrl" row)."""
     if training.get("method") == "residual-rl":
         return ("residual-rl",)
-    return ("swingrl", "swingrl-no-wm") if training.get("curriculum", True) else ("swingrl-no-curriculum",)
+    return (("swingrl", "swingrl-no-wm", "swingrl-no-residual") if training.get("curriculum", True)
+            else ("swingrl-no-curriculum",))
 
 
-def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, method: str) -> Agent:
+def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, method: str,
+                    with_residual: bool = True) -> Agent:
     """The prior with a trained residual policy (a = G(u_base + a_res)); the estimator is the artifact's world
-    model or hold-last."""
+    model or hold-last. Without the residual it is the prior alone on the artifact's world model."""
     from swingrl.agents.residual import ResidualPolicy, load_policy  # torch only when asked for
     from swingrl.agents.world_model import WorldModelEstimator
 
@@ -120,7 +124,7 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
         raise ValueError(f"{checkpoint} holds a policy trained without a world model (residual-rl); "
                          "use it as residual-rl")
     estimator = WorldModelEstimator(world_model, control_dt=env.control_dt) if with_world_model else HoldLast()
-    return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor))
+    return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor) if with_residual else None)
 
 
 @register("swingrl", "world model (trained online) + anti-swing prior + recurrent residual policy (the paper's method)",
@@ -135,6 +139,13 @@ def _swingrl_no_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Age
     return _residual_agent(checkpoint, env, with_world_model=False, method="swingrl-no-wm")
 
 
+@register("swingrl-no-residual",
+          "SwingRL with its residual switched off: its own world model + the anti-swing prior (Table III(a) w/o "
+          "residual)", needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl")
+def _swingrl_no_residual(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl-no-residual", with_residual=False)
+
+
 @register("residual-rl", "hold-last + anti-swing prior + residual policy trained without a world model (baseline)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "residual_rl")
 def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
@@ -142,7 +153,8 @@ def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent
 
 
 @register("swingrl-no-curriculum",
-          "SwingRL trained without the stage-1 curriculum (`swingrl train --no-curriculum`; Table III(a) w/o curriculum)",
+          "SwingRL trained without the stage-1 curriculum (`swingrl train --no-curriculum`; Table III(a) w/o "
+          "curriculum)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl_no_curriculum")
 def _swingrl_no_curriculum(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl-no-curriculum")

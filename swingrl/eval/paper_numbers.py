@@ -1,8 +1,8 @@
 """The paper's reported numbers (paper/swingrl.tex, Sec. IV), transcribed once, for reports to print beside ours.
 
 Units as printed in the paper: success rates in %, θ_s in degrees, E in mJ. Keys use this code base's method
-and level names (``swingrl``, ``prior-wm`` …; ``L4:delay=1,loss=0.3`` …), so a report looks a cell up by the key
-of its records. Nothing here is computed: a value that the paper does not print is absent.
+and level names (``swingrl``, ``swingrl-no-residual`` …; ``L4:delay=1,loss=0.3`` …), so a report looks a cell up
+by the key of its records. Nothing here is computed: a value that the paper does not print is absent.
 """
 
 from __future__ import annotations
@@ -46,16 +46,16 @@ def _t3(sr_s: float, sr_b: float, theta: float) -> PaperCell:
     return PaperCell(sr_s, sr_b, theta)
 
 
-# Table III (tab:ablation) (a) "Residual and curriculum", 256 paired episodes: ours, w/o residual (the prior with
-# the world model: prior-wm), w/o curriculum.
+# Table III (tab:ablation) (a) "Residual and curriculum", 256 paired episodes: ours, w/o residual ("disables the
+# residual policy and retains only the prior controller": swingrl-no-residual), w/o curriculum.
 TABLE_IIIA: dict[tuple[str, str], PaperCell] = {
-    ("swingrl", "L1"): _t3(96.9, 99.2, 1.19), ("prior-wm", "L1"): _t3(64.8, 87.9, 0.99),
+    ("swingrl", "L1"): _t3(96.9, 99.2, 1.19), ("swingrl-no-residual", "L1"): _t3(64.8, 87.9, 0.99),
     ("swingrl-no-curriculum", "L1"): _t3(96.1, 96.5, 1.15),
-    ("swingrl", "L2"): _t3(89.8, 95.3, 1.48), ("prior-wm", "L2"): _t3(53.1, 78.5, 1.30),
+    ("swingrl", "L2"): _t3(89.8, 95.3, 1.48), ("swingrl-no-residual", "L2"): _t3(53.1, 78.5, 1.30),
     ("swingrl-no-curriculum", "L2"): _t3(85.9, 91.0, 1.41),
-    ("swingrl", "L3"): _t3(89.8, 94.9, 1.47), ("prior-wm", "L3"): _t3(7.8, 25.4, 4.17),
+    ("swingrl", "L3"): _t3(89.8, 94.9, 1.47), ("swingrl-no-residual", "L3"): _t3(7.8, 25.4, 4.17),
     ("swingrl-no-curriculum", "L3"): _t3(89.1, 91.8, 1.45),
-    ("swingrl", "L4"): _t3(69.5, 77.3, 2.41), ("prior-wm", "L4"): _t3(3.5, 7.8, 4.95),
+    ("swingrl", "L4"): _t3(69.5, 77.3, 2.41), ("swingrl-no-residual", "L4"): _t3(3.5, 7.8, 4.95),
     ("swingrl-no-curriculum", "L4"): _t3(58.2, 63.3, 2.35),
 }
 

@@ -9,9 +9,9 @@ only, beside the paper's numbers (:mod:`swingrl.eval.paper_numbers`): ``--render
 the records on disk without simulating anything.
 
 * Table II: PID, MPC, Residual-RL, SwingRL (and the prior with and without the world model) on L0–L4.
-* Table III (a) ours / w/o residual (prior-wm) / w/o curriculum (swingrl-no-curriculum) on L1–L4; (b) SwingRL vs
-  w/o WM on L4 with the delay (1 or 2 control periods = 100 or 200 ms) and loss (0.3, 0.5) pinned; (c) mean-wind
-  bands of L4, 128 episodes each, and an 8–10 m/s band beyond the paper.
+* Table III (a) ours / w/o residual (swingrl-no-residual) / w/o curriculum (swingrl-no-curriculum) on L1–L4;
+  (b) SwingRL vs w/o WM on L4 with the delay (1 or 2 control periods = 100 or 200 ms) and loss (0.3, 0.5)
+  pinned; (c) mean-wind bands of L4, 128 episodes each, and an 8–10 m/s band beyond the paper.
 * Table IV counterpart on the rig proxy L5: natural loss ≈ 0.03 and injected loss 0.3, 0.5.
 * Seeds: L4 of every extra training seed found under ``--seeds-dir`` (``swingrl sweep --publish``), mean ± std.
 * Fig. 3 from Table II's traces; Fig. 4 counterpart: a frame strip of one L5 episode per method (needs OSMesa).
@@ -80,7 +80,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
                ("pid", "mpc", "residual-rl", "swingrl", "prior", "prior-wm"), ("L0", "L1", "L2", "L3", "L4"), 256,
                reference="swingrl", traces=True),
     Experiment("table3a", "Table III (a): residual and curriculum",
-               ("swingrl", "prior-wm", "swingrl-no-curriculum"), ("L1", "L2", "L3", "L4"), 256, reference="swingrl"),
+               ("swingrl", "swingrl-no-residual", "swingrl-no-curriculum"), ("L1", "L2", "L3", "L4"), 256,
+               reference="swingrl"),
     Experiment("table3b", "Table III (b): world model under pinned delay and loss", ("swingrl", "swingrl-no-wm"),
                tuple(f"L4:delay={d},loss={p}" for d in (1, 2) for p in (0.3, 0.5)), 256, reference="swingrl"),
     Experiment("table3c", "Table III (c): mean-wind bands", ("swingrl",),
@@ -96,6 +97,7 @@ _TRAIN_HINTS = {  # how to make a missing checkpoint (what the report says inste
                              "cp -r runs/swingrl_no_curriculum/policy checkpoints/swingrl_no_curriculum",
     "swingrl": "RETRAIN_POLICIES=1 scripts/reproduce.sh (or swingrl train --method swingrl --out runs/swingrl_s0)",
     "swingrl-no-wm": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's policy with hold-last)",
+    "swingrl-no-residual": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's world model with the prior)",
     "residual-rl": "RETRAIN_POLICIES=1 scripts/reproduce.sh",
     "prior-wm": "RETRAIN_WM=1 scripts/reproduce.sh",
 }
@@ -433,13 +435,14 @@ def _ablation(res: _Results, experiment: Experiment, n: int, rows: list[tuple[st
     return lines + [""]
 
 
-_VARIANT_NAMES = {"swingrl": "ours", "prior-wm": "w/o residual", "swingrl-no-curriculum": "w/o curriculum",
+_VARIANT_NAMES = {"swingrl": "ours", "swingrl-no-residual": "w/o residual", "swingrl-no-curriculum": "w/o curriculum",
                   "swingrl-no-wm": "w/o WM"}
 
 
 def _table3a(res, e, n):
     rows = [(_level_title(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
-    return _ablation(res, e, n, rows, paper.TABLE_IIIA, "w/o residual = the prior with the world model (prior-wm); "
+    return _ablation(res, e, n, rows, paper.TABLE_IIIA, "w/o residual = SwingRL with its residual off: the prior on "
+                     "SwingRL's own world model (swingrl-no-residual); "
                      "w/o curriculum = SwingRL trained with `--no-curriculum`.")
 
 
