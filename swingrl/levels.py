@@ -1,4 +1,4 @@
-"""The difficulty ladder L0–L5 (paper Table I) as data.
+"""The difficulty ladder L0–L5 (the paper's ladder table, tab:ladder) as data.
 
 Each row is a frozen dataclass; nothing else in the code base hard-codes a clearance, a wind band or a loss
 rate. Ranges are ``(low, high)`` tuples sampled uniformly per episode by :mod:`swingrl.sim.scenario`.
@@ -89,7 +89,7 @@ _NOMINAL_RIG = dict(  # no physical randomisation: L0's system and the rig's (L5
 
 LEVELS: dict[str, Level] = {
     # L0 keeps the nominal rig, exact sensing and no wind. Its start is not perfectly centred: the
-    # end-effector starts up to 10 mm from the target (the curriculum's initial offset range, Table III).
+    # end-effector starts up to 10 mm from the target (the curriculum's initial offset range, tab:stages).
     # With no randomness at all its 256 paired episodes would be one episode repeated, and the paper's L0
     # success rates (70.7 %, 96.1 %) show that its L0 episodes differ.
     "L0": Level(

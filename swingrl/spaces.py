@@ -1,4 +1,4 @@
-"""The task-state and actor-observation layouts (paper Table II), defined once.
+"""The task-state and actor-observation layouts (the paper's observation table, tab:obs), defined once.
 
 The 15-D task state s_t (rows 1–5) and the 25-D actor observation o_t = [ŝ_t, a_base, a_res_prev, ξ]
 (rows 1–8) are flat float vectors; every consumer indexes them through the named slices below, never through
