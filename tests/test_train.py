@@ -236,6 +236,8 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
     metadata = json.loads((policy / "metadata.json").read_text())
     assert metadata["steps"] == 192 and metadata["final_stage"] == "stage2" and metadata["git_commit"]
     assert {"versions", "command", "gate_history"} <= set(metadata)
+    log = (tmp_path / "run" / "validation.jsonl").read_text()
+    assert log and (policy / "validation.jsonl").read_text() == log  # the artifact carries its validation log
     env = HoistEnv("L3", config=SHORT)
     logs = {m: play(env, make_agent(m, "L3", policy, SHORT), 7, 0) for m in ("swingrl", "swingrl-no-wm")}
     for log in logs.values():

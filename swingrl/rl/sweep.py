@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swingrl.eval.backends import BackendName, init_ray, make_backend
-from swingrl.rl.train import CHECKPOINT_DIR, POLICY_DIR, VALIDATION_FILE, TrainConfig, TrainingError, train
+from swingrl.rl.train import CHECKPOINT_DIR, POLICY_DIR, TrainConfig, TrainingError, train
 
 ARTIFACT_STEMS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> published folder stem
 
@@ -72,13 +72,11 @@ def _finished(run: TrainConfig) -> bool:
 
 
 def train_run(run: TrainConfig) -> dict[str, bytes]:
-    """Train (or resume, or skip a finished) run; returns its final artifact as {file name: bytes}, with the run's
-    validation log beside it (as the shipped checkpoints have it)."""
+    """Train (or resume, or skip a finished) run; returns its final artifact as {file name: bytes} (the policy
+    folder holds the run's validation log too, as the shipped checkpoints do)."""
     if not _finished(run):
         train(run)
-    files = [path for path in sorted((run.out / POLICY_DIR).iterdir()) if path.is_file()]
-    files += [path for path in (run.out / VALIDATION_FILE,) if path.is_file()]
-    return {path.name: path.read_bytes() for path in files}
+    return {path.name: path.read_bytes() for path in sorted((run.out / POLICY_DIR).iterdir()) if path.is_file()}
 
 
 def _publish(cfg: SweepConfig, seed: int, files: dict[str, bytes]) -> Path | None:

@@ -545,7 +545,10 @@ def train(cfg: TrainConfig) -> Path:
         "rolling": trainer.rolling(), "timings_s": {k: round(v, 1) for k, v in trainer.timings.items()},
         "init_from": forked_from,
     }
-    return trainer.save_policy(out / POLICY_DIR, metadata)
+    policy = trainer.save_policy(out / POLICY_DIR, metadata)
+    if (out / VALIDATION_FILE).is_file():  # the artifact carries its run's validation log: `cp -r` publishes both
+        shutil.copyfile(out / VALIDATION_FILE, policy / VALIDATION_FILE)
+    return policy
 
 
 def _drop_rows_after(path: Path, step: int) -> None:
