@@ -74,7 +74,7 @@ def _shipped_policies():
 def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_clean_commit(folder):
     import re
 
-    from swingrl.agents.methods import METHODS, _evaluated_as
+    from swingrl.agents.methods import METHODS, reported_as
     from swingrl.agents.residual import load_policy
     from swingrl.rl.curriculum import SCHEDULES
 
@@ -92,4 +92,4 @@ def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_cle
         method, seed = re.fullmatch(r"(swingrl|residual_rl)_s(\d+)", folder.name).groups()
         named = [method.replace("_", "-")]
         assert int(seed) == meta["seed"]
-    assert named and set(named) <= set(_evaluated_as(training))
+    assert named and set(named) <= set(reported_as(training))

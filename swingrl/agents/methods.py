@@ -99,7 +99,7 @@ def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
                  AntiSwingPrior(env=env))
 
 
-def _evaluated_as(training: dict) -> tuple[str, ...]:
+def reported_as(training: dict) -> tuple[str, ...]:
     """The method names under which a policy trained with this training config may be reported: a record's method
     name must say how its policy was trained (a --no-curriculum policy is never a "swingrl" row)."""
     if training.get("method") == "residual-rl":
@@ -116,7 +116,7 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
     from swingrl.agents.world_model import WorldModelEstimator
 
     actor, world_model, art = load_policy(checkpoint)
-    allowed = _evaluated_as(art.config.get("training", {}))
+    allowed = reported_as(art.config.get("training", {}))
     if method not in allowed:
         raise ValueError(f"{checkpoint} holds a policy trained as {' / '.join(allowed)}, not {method}; "
                          f"evaluate it with --methods {allowed[0]}")
