@@ -256,7 +256,8 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
     assert a.length == b.length
     assert all(np.array_equal(x.action, y.action) for x, y in zip(a.agent_steps, b.agent_steps))
     residual_only = train(_tiny(tmp_path, out=tmp_path / "hl", method="residual-rl", max_iterations=1))
-    for wrong in ("swingrl", "swingrl-no-wm", "swingrl-no-residual", "swingrl-no-curriculum"):  # a row's name says how its policy trained
+    # A row's name says how its policy was trained: a policy loads only as the methods its training makes it.
+    for wrong in ("swingrl", "swingrl-no-wm", "swingrl-no-residual", "swingrl-no-curriculum"):
         with pytest.raises(ValueError, match=f"trained as residual-rl, not {wrong}; evaluate it with --methods "
                                              "residual-rl"):
             make_agent(wrong, "L3", residual_only, SHORT)

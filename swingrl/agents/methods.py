@@ -121,8 +121,7 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
         raise ValueError(f"{checkpoint} holds a policy trained as {' / '.join(allowed)}, not {method}; "
                          f"evaluate it with --methods {allowed[0]}")
     if with_world_model and world_model is None:
-        raise ValueError(f"{checkpoint} holds a policy trained without a world model (residual-rl); "
-                         "use it as residual-rl")
+        raise ValueError(f"{checkpoint} holds no world model, which {method} needs (a damaged artifact?)")
     estimator = WorldModelEstimator(world_model, control_dt=env.control_dt) if with_world_model else HoldLast()
     return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor) if with_residual else None)
 
