@@ -12,7 +12,7 @@ from swingrl import spaces
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.agents.mpc import MPC, MPCConfig
-from swingrl.agents.prior import AntiSwingPrior, Gate, GateConfig
+from swingrl.agents.prior import AntiSwingPrior, Gate, GateConfig, clip, norm
 from swingrl.levels import get_level, with_channel
 from swingrl.rollout import play
 from swingrl.sim.config import EnvConfig
@@ -69,6 +69,19 @@ def test_gate_saturates_and_never_ascends():
         action = G(np.array([0.0, 0.0, -5.0]), state, action)
         assert -GATE.max_descent <= action[2] <= 0.0
     assert action[2] == pytest.approx(-GATE.max_descent)
+
+
+def test_the_gate_s_scalar_clip_and_norm_give_numpy_s_bits():
+    """G runs on plain floats for speed; every episode record depends on it giving NumPy's results exactly."""
+    rng = np.random.default_rng(3)
+    values = [0.0, -0.0, 0.5, -0.08, 0.08, 1.0, np.inf, -np.inf, np.nan, *rng.uniform(-2.0, 2.0, 500).tolist()]
+    for low, high in ((0.0, 1.0), (-0.08, 0.0), (-0.5, 0.5), (-0.0, 0.0)):
+        for x in values:
+            ours, numpy_s = clip(x, low, high), np.clip(x, low, high)
+            assert np.array_equal(ours, numpy_s, equal_nan=True) and np.signbit(ours) == np.signbit(numpy_s), (x, low, high)
+    for v in rng.normal(size=(200, 2)).tolist() + [[0.0, -0.0], [3.0, 4.0]]:
+        v = np.asarray(v)
+        assert norm(v).hex() == float(np.linalg.norm(v)).hex()
 
 
 def test_gate_change_per_step_is_bounded():

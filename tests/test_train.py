@@ -224,6 +224,8 @@ def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path)
 def test_bad_settings_fail_before_any_training(tmp_path):
     with pytest.raises(TrainingError, match="--validation-level: unknown level 'L7'"):
         Trainer(_tiny(tmp_path, validation_level="L7"))
+    with pytest.raises(TrainingError, match="update-threads"):
+        Trainer(_tiny(tmp_path, update_threads=0))
     with pytest.raises(TrainingError, match="num-minibatches must be in"):
         Trainer(_tiny(tmp_path, ppo=dataclasses.replace(TrainConfig().ppo, num_minibatches=10_000)))
 

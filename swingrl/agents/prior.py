@@ -13,6 +13,7 @@ actuator cannot follow.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,9 +49,24 @@ class GateConfig:
         return 2.0 * self.descent_speed
 
 
+def clip(x: float, low: float, high: float) -> float:
+    """``np.clip`` of one float, bit for bit (NaN and signed zeros included), without its call overhead: G runs
+    twice per control step in every simulation of a trainer, where a dozen ``np.clip`` calls cost 5 % of it."""
+    if x < low:
+        x = low
+    if x > high:
+        x = high
+    return x
+
+
+def norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector, bit for bit (it is ``sqrt(v·v)``), without its call overhead."""
+    return math.sqrt(float(v.dot(v)))
+
+
 def _ramp_down(x: float, full: float, zero: float) -> float:
     """1 for x <= full, 0 for x >= zero, linear in between."""
-    return float(np.clip((zero - x) / (zero - full), 0.0, 1.0))
+    return clip((zero - x) / (zero - full), 0.0, 1.0)
 
 
 def payload_error(state: np.ndarray) -> np.ndarray:
@@ -68,9 +84,9 @@ def descent_factor(cfg: GateConfig, state: np.ndarray) -> float:
     height = float(state[spaces.HEIGHT_ERROR][0]) - cfg.pin_top_height  # underside above the pin tops
     if height < -cfg.inserted_depth:
         return 1.0
-    clear_above = float(np.clip((height - cfg.hover_height) / (cfg.approach_height - cfg.hover_height), 0.0, 1.0))
-    aligned = (_ramp_down(float(np.linalg.norm(payload_error(state))), cfg.align_full, cfg.align_tolerance)
-               * _ramp_down(float(np.linalg.norm(payload_velocity(state))), cfg.speed_full, cfg.speed_tolerance))
+    clear_above = clip((height - cfg.hover_height) / (cfg.approach_height - cfg.hover_height), 0.0, 1.0)
+    aligned = (_ramp_down(norm(payload_error(state)), cfg.align_full, cfg.align_tolerance)
+               * _ramp_down(norm(payload_velocity(state)), cfg.speed_full, cfg.speed_tolerance))
     return max(clear_above, aligned)
 
 
@@ -94,12 +110,12 @@ class Gate:
         reverse the descent or bypass the gate; the bounded change keeps the command within what the actuator
         follows.
         """
-        cfg = self.rule
-        target = np.asarray(target, dtype=float)
-        xy = np.clip(target[:2], -self.max_speed_xy, self.max_speed_xy)
-        z = descent_factor(cfg, state) * float(np.clip(target[2], -cfg.max_descent, 0.0))
-        step = np.array(self.max_step)
-        return prev_action + np.clip(np.array([*xy, z]) - prev_action, -step, step)
+        cfg, speed = self.rule, self.max_speed_xy
+        x, y, z = np.asarray(target, dtype=float).tolist()
+        x, y = clip(x, -speed, speed), clip(y, -speed, speed)
+        z = descent_factor(cfg, state) * clip(z, -cfg.max_descent, 0.0)
+        (px, py, pz), (sx, sy, sz) = np.asarray(prev_action, dtype=float).tolist(), self.max_step
+        return np.array([px + clip(x - px, -sx, sx), py + clip(y - py, -sy, sy), pz + clip(z - pz, -sz, sz)])
 
 
 def apply_gate(rule: GateConfig, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray,
@@ -111,8 +127,8 @@ def apply_gate(rule: GateConfig, target: np.ndarray, state: np.ndarray, prev_act
 def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) -> np.ndarray:
     """∫e dt with its norm clamped to ``limit`` (anti-windup)."""
     integral = integral + error * dt
-    norm = float(np.linalg.norm(integral))
-    return integral * (limit / norm) if norm > limit else integral
+    length = norm(integral)
+    return integral * (limit / length) if length > limit else integral
 
 
 class GatedController:

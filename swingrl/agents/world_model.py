@@ -157,7 +157,8 @@ class NumpyWorldModel:
         ])
         h, c = recurrent
         gates = self.w_input @ x + self.w_recurrent @ h + self.bias
-        i, f, g, o = np.split(gates, 4)  # torch.nn.LSTMCell gate order
+        n = self.hidden_size
+        i, f, g, o = gates[:n], gates[n:2 * n], gates[2 * n:3 * n], gates[3 * n:]  # torch.nn.LSTMCell gate order
         c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
         h = _sigmoid(o) * np.tanh(c)
         next_state = self.transition @ state

@@ -90,7 +90,9 @@ class TrainConfig:
     num_envs: int = 16
     num_steps: int = 128  # control steps per simulation per iteration (batch = num_envs × num_steps)
     threads: int = 2  # MuJoCo threads stepping the simulations
-    torch_threads: int = 1
+    torch_threads: int = 1  # the policy in the rollout, beside the MuJoCo threads
+    update_threads: int = 2
+    """The PPO and world-model updates, when no physics runs: 2 threads made the PPO update 1.5× faster (same bits)."""
     policy: PolicyConfig = field(default_factory=lambda: PolicyConfig(init_log_std=-3.0))
     """Exploration starts narrow: the descent gate waits for 2–4 mm and 5–15 mm/s alignment, and the prior with a
     fixed residual noise of pre-tanh log σ = −1 / −2 / −3 seated 0 / 8 / 12 of 12 L2 tuning episodes."""
@@ -125,6 +127,8 @@ class Trainer:
             get_level(cfg.validation_level)
         except ValueError as err:
             raise TrainingError(f"--validation-level: {err}") from None
+        if min(cfg.threads, cfg.torch_threads, cfg.update_threads) < 1:
+            raise TrainingError("--threads, --torch-threads and --update-threads must be >= 1")
         if not 1 <= cfg.ppo.num_minibatches <= cfg.num_envs * cfg.num_steps:
             raise TrainingError(f"--ppo.num-minibatches must be in [1, {cfg.num_envs * cfg.num_steps}] (the batch), "
                                 f"got {cfg.ppo.num_minibatches}")
@@ -308,9 +312,13 @@ class Trainer:
         started = time.perf_counter()
         self.collect()
         t0 = time.perf_counter()
-        stats = self.ppo.update(self.buffer, self.generator)
-        t1 = time.perf_counter()
-        stats.update({f"wm_{k}": v for k, v in self.update_world_model().items()})
+        torch.set_num_threads(self.cfg.update_threads)
+        try:
+            stats = self.ppo.update(self.buffer, self.generator)
+            t1 = time.perf_counter()
+            stats.update({f"wm_{k}": v for k, v in self.update_world_model().items()})
+        finally:
+            torch.set_num_threads(self.cfg.torch_threads)
         t2 = time.perf_counter()
         self.timings["ppo_update"] += t1 - t0
         self.timings["world_model_update"] += t2 - t1
