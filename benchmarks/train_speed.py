@@ -14,10 +14,10 @@ The default run takes about 5 minutes on the 2-core development machine; ``--qui
    prior per simulation, ``BatchedAgent.finish(None)``): the rate the simulator allows. Target: training
    ≥ 0.6× this rate.
 3. Stable-Baselines3 PPO on the same ``HoistVectorEnv`` (through a small SB3 ``VecEnv`` bridge, so it steps on
-   the same MuJoCo threads), same batch settings (n_steps, minibatch size, 5 epochs, target KL), critic MLP of
-   our critic's widths and an MLP actor of our LSTM's width (SB3's PPO has no recurrent policy). It learns the
-   same thing ours does — a bounded residual over the same prior, from the latest o_t — so both sides
-   simulate the same kind of episodes. ``--sb3-raw`` adds the plain route (26-D flat dict observation, the full
+   the same MuJoCo threads), with our torch threads (rollout, update) and batch settings (n_steps, minibatch
+   size, 5 epochs, target KL), a critic MLP of our critic's widths and an MLP actor of our LSTM's width (SB3's
+   PPO has no recurrent policy). It learns the same thing ours does — a bounded residual over the same prior,
+   from the latest o_t — so both sides simulate the same kind of episodes. ``--sb3-raw`` adds the plain route (26-D flat dict observation, the full
    velocity command from the network), whose episodes end differently, so its simulation cost differs.
 4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
    estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # torch/NumPy on one thread (the trainer's torch_threads = 1);
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # NumPy on one thread (torch: as the trainer sets it);
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # MuJoCo's rollout threads are its own
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
@@ -238,8 +238,23 @@ def make_sb3_bridge(venv: HoistVectorEnv, residual: bool, bound):
 
 
 def make_sb3(cfg: TrainConfig, residual: bool, level):
-    """SB3 PPO with our batch settings on a fresh vector env of ``level``."""
+    """SB3 PPO with our batch settings on a fresh vector env of ``level``; it gets our thread split too (torch on
+    ``cfg.torch_threads`` in the rollout, beside the MuJoCo threads, and ``cfg.update_threads`` in the update)."""
     from stable_baselines3 import PPO as SB3PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ThreadSplit(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            torch.set_num_threads(cfg.torch_threads)
+
+        def _on_rollout_end(self) -> None:  # SB3's update follows the end of each rollout
+            torch.set_num_threads(cfg.update_threads)
+
+        def _on_training_end(self) -> None:
+            torch.set_num_threads(cfg.torch_threads)
+
+        def _on_step(self) -> bool:
+            return True
 
     venv = HoistVectorEnv(level, cfg.num_envs, config=cfg.env, nthread=cfg.threads)
     bridge = make_sb3_bridge(venv, residual, cfg.policy.residual_bound)
@@ -251,7 +266,8 @@ def make_sb3(cfg: TrainConfig, residual: bool, level):
         max_grad_norm=p.max_grad_norm, target_kl=p.target_kl, device="cpu", seed=cfg.seed, verbose=0,
         policy_kwargs=dict(net_arch=dict(pi=[cfg.policy.hidden_size] * 2, vf=list(cfg.policy.critic_hidden)),
                            activation_fn=torch.nn.Tanh, log_std_init=cfg.policy.init_log_std))
-    model.learn(cfg.num_envs * cfg.num_steps)  # warm-up: env reset, first rollout and update
+    model.swingrl_callback = ThreadSplit()
+    model.learn(cfg.num_envs * cfg.num_steps, callback=model.swingrl_callback)  # warm-up: reset, rollout, update
     return model
 
 
@@ -259,7 +275,7 @@ def run_sb3(model, steps: int) -> Sample:
     """``steps`` env steps of SB3's ``learn`` (its rollouts and its updates)."""
     epochs, rollouts = model._n_updates, model.num_timesteps // (model.n_steps * model.n_envs)
     t0, c0 = time.perf_counter(), time.process_time()
-    model.learn(steps, reset_num_timesteps=False)
+    model.learn(steps, reset_num_timesteps=False, callback=model.swingrl_callback)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     done = model.num_timesteps // (model.n_steps * model.n_envs) - rollouts
     return Sample(steps, wall, cpu, epochs=(model._n_updates - epochs) / max(done, 1))
@@ -426,7 +442,8 @@ def report(args: argparse.Namespace, res: Results) -> None:
 
     load = os.getloadavg()
     print(f"SwingRL training speed: {args.num_envs} simulations × {args.num_steps} steps per iteration (batch "
-          f"{batch}), {args.threads} MuJoCo threads, torch on 1 thread; {os.cpu_count()} cores visible, load average "
+          f"{batch}), {args.threads} MuJoCo threads, torch on {res.cfg.torch_threads} thread in the rollout and "
+          f"{res.cfg.update_threads} in the updates; {os.cpu_count()} cores visible, load average "
           f"{load[0]:.1f} / {load[1]:.1f} (1 / 5 min) at the end. Rates: best of {args.repeats} samples of "
           f"{sample_steps} env steps, (median); ratios: of the best rates, (median of the per-repeat ratios), and "
           "in process CPU time per env step (all threads; less sensitive to other tenants' bursts, not a wall rate).")
@@ -506,7 +523,7 @@ def report(args: argparse.Namespace, res: Results) -> None:
     table(["at", "stage 1 steps/s", "stage 2 steps/s", f"minutes (target ≤ {TARGET_MINUTES:.0f})"], rows)
     print("\nThe floors are what no scheduling can beat on this machine: the work itself, in CPU time, spread over "
           "every core with none idle. The gap between a wall rate and its floor is time when a core waited "
-          "(the single-threaded policy, agents and updates beside the MuJoCo thread pool).")
+          "(the single-threaded policy and agents beside the MuJoCo thread pool).")
     print(f"\n(benchmark wall time {res.elapsed / 60:.1f} min)")
 
 

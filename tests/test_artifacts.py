@@ -93,3 +93,19 @@ def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_cle
         named = [method.replace("_", "-")]
         assert int(seed) == meta["seed"]
     assert named and set(named) <= set(reported_as(training))
+
+
+def test_the_retrained_swingrl_run_reproduced_the_shipped_weights_byte_for_byte():
+    """docs/results/retrain_swingrl_s0 is the artifact description of a second run of the shipped SwingRL policy's
+    command at a later commit (the speed work): its weight files' hashes are the shipped files' hashes."""
+    import re
+
+    rerun = SHIPPED_CHECKPOINTS.parent / "docs" / "results" / "retrain_swingrl_s0"
+    shipped = json.loads((SHIPPED_CHECKPOINTS / "swingrl" / "artifact.json").read_text())
+    again = json.loads((rerun / "artifact.json").read_text())
+    assert again["weights"] == shipped["weights"]
+    meta = json.loads((rerun / "metadata.json").read_text())
+    first = json.loads((SHIPPED_CHECKPOINTS / "swingrl" / "metadata.json").read_text())
+    assert meta["command"] == first["command"] and meta["seed"] == first["seed"] == 0
+    assert re.fullmatch(r"[0-9a-f]{40}", meta["git_commit"]) and meta["git_commit"] != first["git_commit"]
+    assert meta["finished"] and meta["steps"] == first["steps"] and meta["gate_history"] == first["gate_history"]
