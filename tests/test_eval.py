@@ -213,9 +213,11 @@ def test_summary_json_schema(reference):
     rows = document["summaries"]
     assert [(r["method"], r["level"]) for r in rows] == [(m, lv) for m in CFG.methods for lv in CFG.levels]
     keys = {"method", "level", "level_digest", "episodes", "sr_strict", "sr_broad", "sr_strict_ci", "sr_broad_ci",
-            "swing_angle_deg", "swing_energy_mj", "time_to_seat_median_s", "time_to_seat_iqr_s"}
+            "swing_angle_deg", "swing_energy_mj", "time_to_seat_median_s", "time_to_seat_iqr_s", "outcomes"}
     for row, s in zip(rows, summaries):
         assert set(row) == keys and row["episodes"] == 3
+        assert sum(row["outcomes"].values()) == 3 and row["outcomes"]["strict"] == round(3 * row["sr_strict"])
+        assert row["outcomes"]["strict"] + row["outcomes"]["broad_only"] == round(3 * row["sr_broad"])
         assert row["level_digest"] == level_digest(get_level(row["level"]))
         for rate in ("sr_strict", "sr_broad"):
             lo, hi = row[f"{rate}_ci"]
@@ -230,8 +232,11 @@ def test_summary_md_is_a_table(reference):
     assert "| Method | Metric | L0 Simplified | L1 Diverse system |" in md
     for row in ("| descent | SR_s / SR_b (%) | 100.0 / 100.0 |", "| hover | SR_s / SR_b (%) | 0.0 / 0.0 |",
                 "| θ_s (°) |", "| E (mJ) |", "95 % CI", "| t_seat (s), median [IQR] |",
-                "| L0 | descent vs hover | +100.0 |", "McNemar"):
+                "| L0 | descent vs hover | +100.0 |", "McNemar",
+                "| Method | Level | strict | broad_only | timeout | resting_on_pin |", "| descent | L0 | 3 | 0 | 0 |"):
         assert row in md
+    hover = [line for line in md.splitlines() if line.startswith("| hover | L0 |")]
+    assert len(hover) == 1 and hover[0].split("|")[3].strip() == "0"  # the hovering controller never seats
     assert "3 paired episodes per level (episodes 2–4, seed 0)" in md
 
 

@@ -31,6 +31,14 @@ def test_time_to_seat_quartiles_over_strict_successes_only():
     assert s.time_to_seat_iqr == pytest.approx((1.75, 3.25))
 
 
+def test_summary_counts_how_every_episode_ended():
+    resting = EpisodeRecord("m", "L1", 9, 0, False, False, "resting_on_pin", 80, 0.8, 0.08, None, "0123456789ab")
+    s = summarize([record(0), record(1), record(2, "broad"), record(3, "timeout"), resting])
+    assert s.outcomes["strict"] == 2 and s.outcomes["broad_only"] == 1
+    assert s.outcomes["timeout"] == 1 and s.outcomes["resting_on_pin"] == 1 and s.outcomes["excessive_tilt"] == 0
+    assert sum(s.outcomes.values()) == s.episodes == 5
+
+
 def test_time_to_seat_is_none_without_strict_successes():
     s = summarize([record(0, "broad"), record(1, "timeout")])
     assert s.time_to_seat is None and s.time_to_seat_iqr is None

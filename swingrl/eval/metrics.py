@@ -14,12 +14,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 from scipy.stats import binomtest
+
+from swingrl.sim.task import FAILURES
 
 RecordKey = tuple[str, str, int, int]  # (method, level, seed, episode)
 RECORDS_FILE = "episodes.jsonl"  # in a results directory: one EpisodeRecord per line
@@ -142,6 +145,18 @@ class Summary:
     swing_energy: float  # J, likewise
     time_to_seat: float | None  # s, median over the strict successes (None without any)
     time_to_seat_iqr: tuple[float, float] | None  # s, (25th, 75th) percentile over the strict successes
+    outcomes: dict[str, int]  # how the episodes ended: OUTCOMES → count (they sum to ``episodes``)
+
+
+OUTCOMES = ("strict", "broad_only", *FAILURES)
+"""How an episode ends: strict seating; seated after touching a pin first ("broad_only": SR_b but not SR_s); or the
+failure that ended it (``swingrl.sim.task.FAILURES``). Where a method loses episodes is in these counts."""
+
+
+def outcome(record: EpisodeRecord) -> str:
+    if record.success_strict:
+        return "strict"
+    return "broad_only" if record.success_broad else str(record.failure)
 
 
 def wilson_interval(successes: int, n: int) -> tuple[float, float]:
@@ -177,6 +192,7 @@ def summarize(records: Iterable[EpisodeRecord]) -> Summary:
     steps = sum(r.steps for r in records)
     seat_times = [r.time_to_seat for r in records if r.success_strict]
     q1, median, q3 = (float(q) for q in np.percentile(seat_times, (25, 50, 75))) if seat_times else (None,) * 3
+    ends = Counter(outcome(r) for r in records)
     return Summary(
         method=method, level=level, level_digest=digest, episodes=n,
         sr_strict=strict / n, sr_broad=broad / n,
@@ -184,6 +200,7 @@ def summarize(records: Iterable[EpisodeRecord]) -> Summary:
         swing_angle=math.fsum(r.swing_angle_sum for r in records) / steps,
         swing_energy=math.fsum(r.swing_energy_sum for r in records) / steps,
         time_to_seat=median, time_to_seat_iqr=None if median is None else (q1, q3),
+        outcomes={**{k: ends[k] for k in OUTCOMES}, **{k: n for k, n in ends.items() if k not in OUTCOMES}},
     )
 
 

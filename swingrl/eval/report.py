@@ -31,7 +31,8 @@ def summary_rows(summaries: Iterable[Summary]) -> list[dict]:
                  sr_strict=s.sr_strict, sr_broad=s.sr_broad, sr_strict_ci=list(s.sr_strict_ci),
                  sr_broad_ci=list(s.sr_broad_ci), swing_angle_deg=math.degrees(s.swing_angle),
                  swing_energy_mj=1e3 * s.swing_energy, time_to_seat_median_s=s.time_to_seat,
-                 time_to_seat_iqr_s=None if s.time_to_seat_iqr is None else list(s.time_to_seat_iqr))
+                 time_to_seat_iqr_s=None if s.time_to_seat_iqr is None else list(s.time_to_seat_iqr),
+                 outcomes=dict(s.outcomes))
             for s in summaries]
 
 
@@ -105,6 +106,20 @@ def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> 
     return table if caption is None else f"{caption}\n\n{table}"
 
 
+def outcome_table(summaries: Iterable[Summary]) -> str:
+    """How the episodes ended, counted per method and level: a row per cell, a column per outcome."""
+    summaries = list(summaries)
+    names = list(dict.fromkeys(k for s in summaries for k in s.outcomes))
+    lines = ["| Method | Level | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    lines += [f"| {s.method} | {s.level} | " + " | ".join(str(s.outcomes.get(k, 0)) for k in names) + " |"
+              for s in summaries]
+    return "\n".join(lines) + "\n"
+
+
+_OUTCOME_CAPTION = ("How the episodes ended (counts): strict seating; broad_only, seated after touching a pin first; "
+                    "or the failure that ended the episode.")
+
+
 def comparison_table(comparisons: Iterable[Comparison]) -> str:
     """Paired comparisons, a row per level and pair of methods."""
     lines = ["| Level | A vs B | ΔSR_s = A − B (%) | 95 % CI (%) | only A / only B seats | McNemar p |",
@@ -120,8 +135,8 @@ _COMPARISON_CAPTION = ("Paired comparisons by strict success on the same episode
 
 def write_summary_md(summaries: Iterable[Summary], comparisons: Iterable[Comparison], path: Path,
                      caption: str | None = None) -> None:
-    comparisons = list(comparisons)
-    text = markdown_table(summaries, caption)
+    comparisons, summaries = list(comparisons), list(summaries)
+    text = markdown_table(summaries, caption) + f"\n{_OUTCOME_CAPTION}\n\n{outcome_table(summaries)}"
     if comparisons:
         text += f"\n{_COMPARISON_CAPTION}\n\n{comparison_table(comparisons)}"
     _write_atomically(path, text)
