@@ -136,7 +136,10 @@ def get_level(spec: str | Level) -> Level:
     base_name, _, fields = text.partition(":")
     key = base_name.strip().upper()
     if key not in LEVELS:
-        raise ValueError(f"unknown level {base_name.strip()!r} in {text!r}; {LEVEL_SPEC_HELP}")
+        where = "" if base_name.strip() == text else f" in {text!r}"
+        raise ValueError(f"unknown level {base_name.strip()!r}{where}; a level is one of {', '.join(LEVELS)}, or a "
+                         f"variant LEVEL:FIELD=VALUE[,FIELD=VALUE…] with fields {', '.join(VARIANT_FIELDS)} "
+                         "(swingrl eval --help describes them)")
     if not _:
         return LEVELS[key]
     changes: dict[str, str] = {}
