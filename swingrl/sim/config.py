@@ -76,18 +76,13 @@ class OutcomeConfig:
 class RewardConfig:
     """The reward of one control step (:func:`swingrl.sim.task.reward_terms`), every term bounded.
 
-    r_t = time + shaping + success + failure + timeout, with
+    r_t = time + shaping + success + failure + timeout, with the terms
 
-    ========== ===================================================== =====================================
-    term       value                                                 when
-    ========== ===================================================== =====================================
-    time       ``-time_cost`` (−0.015)                               every step
-    shaping    γΦ(s_{t+1}) − Φ(s_t), Φ(s_{t+1}) := 0 if terminated   every step
-    success    ``+success`` (+10)                                    strict seating (no premature contact)
-    failure    ``failure`` (−10)                                     tilt, workspace/slack, resting on a
-                                                                     pin, simulator blow-up
-    timeout    ``timeout`` (−5)                                      the horizon is reached unseated
-    ========== ===================================================== =====================================
+    * time: ``-time_cost`` (−0.015), every step;
+    * shaping: γΦ(s_{t+1}) − Φ(s_t), Φ(s_{t+1}) := 0 if terminated, every step;
+    * success: ``+success`` (+10), on a strict seating (no premature contact);
+    * failure: ``failure`` (−10), on tilt, workspace exit or slack cables, resting on a pin, simulator blow-up;
+    * timeout: ``timeout`` (−5), when the horizon is reached unseated.
 
     The potential is Φ(s) = −alignment·min(d/alignment_scale, 1) − swing·min(θ/swing_scale, 1) with d the
     payload's horizontal distance from the target and θ the swing angle, so Φ ∈ [−1, 0] and one step's shaping
