@@ -75,9 +75,9 @@ class EvalConfig:
     """Also store per-step swing angle and energy (for `swingrl plot energy`)."""
     reference: str | None = None
     """Compare every other method with this one (paired, per level); default: every pair of methods."""
-    checkpoints: dict[str, Path] = field(default_factory=dict)
-    """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; default: the shipped ones.
-    Use one results directory per checkpoint set: records are keyed by (method, level, seed, episode)."""
+    checkpoints: Annotated[dict[str, Path], tyro.conf.arg(help_behavior_hint="(default: the shipped ones)")] = field(
+        default_factory=dict)
+    """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; one --out per checkpoint set."""
     backend: BackendName = "local"
     """Where episodes run: local (a process pool of --workers) or ray (Ray tasks; needs `pip install -e .[ray]`)."""
     address: str | None = None

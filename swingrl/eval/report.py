@@ -213,8 +213,10 @@ class PlotConfig:
     kind: Annotated[Literal["energy"], tyro.conf.Positional]  # energy: swing-energy trajectories (needs --traces)
     results: Path  # the `swingrl eval --out` directory
     out: Path = Path("fig_energy.png")
-    methods: tuple[str, ...] = ()  # methods to draw, in legend order; default: all in the traces
-    levels: tuple[str, ...] = ()  # levels (panels) to draw; default: all in the traces
+    methods: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: all in the traces)")] = ()
+    """Methods to draw, in legend order."""
+    levels: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="(default: all in the traces)")] = ()
+    """Levels (panels) to draw."""
 
 
 def plot_main(cfg: PlotConfig) -> int:
