@@ -120,8 +120,8 @@ VARIANT_FIELDS = {  # field -> what it sets; the syntax of a level spec is LEVEL
     "wind": "the mean-wind band in m/s as LOW-HIGH, e.g. wind=6-8",
     "injected_loss": "L5 only: bursty loss injected on top of the rig's natural ~0.03, e.g. injected_loss=0.3",
 }
-LEVEL_SPEC_HELP = (f"a level is one of {', '.join(LEVELS)}, or a variant LEVEL:FIELD=VALUE[,FIELD=VALUE…] with fields "
-                   + "; ".join(f"{k} ({v})" for k, v in VARIANT_FIELDS.items())
+LEVEL_SPEC_SYNTAX = f"a level is one of {', '.join(LEVELS)}, or a variant LEVEL:FIELD=VALUE[,FIELD=VALUE…]"
+LEVEL_SPEC_HELP = (f"{LEVEL_SPEC_SYNTAX} with fields " + "; ".join(f"{k} ({v})" for k, v in VARIANT_FIELDS.items())
                    + ". A variant keeps the physical draws of its level's episodes (paired), and its records "
                      "are kept apart from the level's by its full name.")
 
@@ -137,9 +137,8 @@ def get_level(spec: str | Level) -> Level:
     key = base_name.strip().upper()
     if key not in LEVELS:
         where = "" if base_name.strip() == text else f" in {text!r}"
-        raise ValueError(f"unknown level {base_name.strip()!r}{where}; a level is one of {', '.join(LEVELS)}, or a "
-                         f"variant LEVEL:FIELD=VALUE[,FIELD=VALUE…] with fields {', '.join(VARIANT_FIELDS)} "
-                         "(swingrl eval --help describes them)")
+        raise ValueError(f"unknown level {base_name.strip()!r}{where}; {LEVEL_SPEC_SYNTAX} with fields "
+                         f"{', '.join(VARIANT_FIELDS)} (swingrl eval --help describes them)")
     if not _:
         return LEVELS[key]
     changes: dict[str, str] = {}

@@ -200,7 +200,7 @@ def summarize(records: Iterable[EpisodeRecord]) -> Summary:
         swing_angle=math.fsum(r.swing_angle_sum for r in records) / steps,
         swing_energy=math.fsum(r.swing_energy_sum for r in records) / steps,
         time_to_seat=median, time_to_seat_iqr=None if median is None else (q1, q3),
-        outcomes={**{k: ends[k] for k in OUTCOMES}, **{k: n for k, n in ends.items() if k not in OUTCOMES}},
+        outcomes={**{k: ends[k] for k in OUTCOMES}, **{k: c for k, c in ends.items() if k not in OUTCOMES}},
     )
 
 
