@@ -17,8 +17,9 @@ The default run takes about 5 minutes on the 2-core development machine; ``--qui
    the same MuJoCo threads), with our torch threads (rollout, update) and batch settings (n_steps, minibatch
    size, 5 epochs, target KL), a critic MLP of our critic's widths and an MLP actor of our LSTM's width (SB3's
    PPO has no recurrent policy). It learns the same thing ours does — a bounded residual over the same prior,
-   from the latest o_t — so both sides simulate the same kind of episodes. ``--sb3-raw`` adds the plain route (26-D flat dict observation, the full
-   velocity command from the network), whose episodes end differently, so its simulation cost differs.
+   from the latest o_t — so both sides simulate the same kind of episodes. ``--sb3-raw`` adds the plain route
+   (26-D flat dict observation, the full velocity command from the network), whose episodes end differently, so
+   its simulation cost differs.
 4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
    estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
    observation at every step (the deployed agent's command is executed), in rotating order. Target ≤ 1 ms.
