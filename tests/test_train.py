@@ -28,6 +28,7 @@ SHORT = EnvConfig(episode_steps=40)  # short episodes: timeouts (truncation) and
 def _tiny(tmp_path, **changes) -> TrainConfig:
     base = TrainConfig(out=tmp_path / "run", num_envs=4, num_steps=24, stage_steps=(96, 192), env=SHORT,
                        threads=1, progress=False, validate_every=2, validation_episodes=1,
+                       validate_in_background=False,
                        world_model=OnlineWorldModelConfig(batch_episodes=2, updates_per_iteration=1))
     return dataclasses.replace(base, **changes)
 
@@ -149,10 +150,11 @@ def test_a_smoke_run_switches_stage_trains_the_world_model_online_and_writes_a_p
 
 def test_resume_after_a_kill_gives_the_run_an_uninterrupted_one_gives(tmp_path):
     """A run killed after an iteration it had not checkpointed yet resumes from its last checkpoint, replays that
-    iteration, and ends with the uninterrupted run's weights and the same validation log, without duplicate rows."""
+    iteration, and ends with the uninterrupted run's weights and the same validation log, without duplicate rows.
+    The killed run validates in the background worker, the straight one in its own process: same rows."""
     straight = _tiny(tmp_path, out=tmp_path / "straight", validate_every=1)
     train(straight)  # 3 iterations: 1 in stage 1, 2 in stage 2
-    killed = _tiny(tmp_path, out=tmp_path / "killed", validate_every=1, max_iterations=1)
+    killed = _tiny(tmp_path, out=tmp_path / "killed", validate_every=1, max_iterations=1, validate_in_background=True)
     train(killed)
     shutil.copytree(killed.out / "checkpoint", tmp_path / "after_iteration_1")
     train(dataclasses.replace(killed, resume=True, max_iterations=2))  # iteration 2 logs and checkpoints …
@@ -169,6 +171,25 @@ def test_resume_after_a_kill_gives_the_run_an_uninterrupted_one_gives(tmp_path):
     rows = [json.loads(line) for line in (killed.out / "validation.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3]
     assert rows == [json.loads(line) for line in (straight.out / "validation.jsonl").read_text().splitlines()]
+
+
+def test_the_background_validator_reports_a_failing_validation_and_a_dead_worker(tmp_path):
+    from swingrl.rl.validation import Snapshot, ValidationError, Validator
+
+    snapshot = Snapshot.of(Trainer(_tiny(tmp_path)), world_model=False)
+    validator = Validator(background=True)
+    try:
+        validator.submit(snapshot)
+        validator.submit(dataclasses.replace(snapshot, level="L9"))  # raises in the worker
+        with pytest.raises(ValidationError, match="validation failed in the worker: ValueError: unknown level 'L9'"):
+            validator.finished(wait=True)
+        assert validator.rows[0]["episodes"] == 1  # the good row came back before the failure was raised
+        validator.worker.kill()
+        with pytest.raises(ValidationError, match="worker process died"):
+            validator.submit(snapshot)
+            validator.finished(wait=True)
+    finally:
+        validator.close()
 
 
 def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):

@@ -23,6 +23,7 @@ import shutil
 import sys
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -43,7 +44,8 @@ from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_obser
                                validate_residual_bound)
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
-from swingrl.eval.episodes import RL_TRAINING, VALIDATION
+from swingrl.rl.validation import Snapshot, ValidationError, Validator
+from swingrl.eval.episodes import RL_TRAINING
 from swingrl.levels import get_level
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
@@ -104,6 +106,9 @@ class TrainConfig:
     validate_every: int = 50  # iterations between validations of the deterministic policy (0: never)
     validation_level: str = "L4"
     validation_episodes: int = 16  # the first of the VALIDATION range (never the benchmark's 0–255)
+    validate_in_background: bool = True
+    """Play the validation episodes in a worker process at the lowest CPU priority, on the core the trainer leaves
+    idle, so they do not hold training up (``rl.validation``); the rows are the same either way."""
     resume: bool = False
     """Continue the run in OUT from its last checkpoint."""
     init_from: Path | None = None
@@ -308,15 +313,23 @@ class Trainer:
         return stats
 
     def iterate(self) -> dict[str, float]:
-        """One rollout, one PPO update, the world model's updates, the curriculum's step count."""
+        """One rollout, one PPO update, the world model's updates, the curriculum's step count.
+
+        The world model's updates run on a second Python thread beside the PPO update: they share no tensor, no
+        generator and no random stream (PPO shuffles with ``generator``, the world-model batches come from
+        ``data_rng``, which nothing else draws from meanwhile), so the bits are those of running them one after
+        the other, and torch releases the GIL in its kernels. Timings: ``ppo_update`` is the PPO update's wall
+        time, ``world_model_update`` what the world model adds after it."""
         started = time.perf_counter()
         self.collect()
         t0 = time.perf_counter()
         torch.set_num_threads(self.cfg.update_threads)
         try:
-            stats = self.ppo.update(self.buffer, self.generator)
-            t1 = time.perf_counter()
-            stats.update({f"wm_{k}": v for k, v in self.update_world_model().items()})
+            with ThreadPoolExecutor(1, thread_name_prefix="world-model-update") as pool:
+                world_model = pool.submit(self.update_world_model)
+                stats = self.ppo.update(self.buffer, self.generator)
+                t1 = time.perf_counter()
+                stats.update({f"wm_{k}": v for k, v in world_model.result().items()})
         finally:
             torch.set_num_threads(self.cfg.torch_threads)
         t2 = time.perf_counter()
@@ -456,28 +469,9 @@ class Trainer:
             normalisation["world_model"] = asdict(self.world_model.normalisation)
         return artifacts.save(directory, POLICY_ARTIFACT, weights, config, metadata, normalisation=normalisation)
 
-    def validate(self) -> dict:
-        """The deployed agent (squashed mean, the current world model) on the first validation episodes."""
-        from swingrl.agents.residual import ResidualPolicy
-        from swingrl.rollout import play
-        from swingrl.sim.env import HoistEnv
-
-        env = HoistEnv(self.cfg.validation_level, config=self.cfg.env)
-        estimator = (lambda: WorldModelEstimator(self.world_model, control_dt=self.cfg.env.control_dt)) \
-            if self.world_model is not None and self.curriculum.stage.world_model else HoldLast
-        strict, broad, seconds = [], [], []
-        for episode in VALIDATION.indices(self.cfg.validation_episodes):
-            agent = Agent(estimator(), AntiSwingPrior(env=self.cfg.env), ResidualPolicy(self.actor))
-            outcome = play(env, agent, episode, seed=0).record(self.cfg.method)
-            strict.append(outcome.success_strict)
-            broad.append(outcome.success_broad)
-            if outcome.time_to_seat is not None:
-                seconds.append(outcome.time_to_seat)
-        env.close()
-        return {"step": self.total_steps, "iteration": self.iteration, "level": self.cfg.validation_level,
-                "episodes": len(strict), "success_strict": float(np.mean(strict)),
-                "success_broad": float(np.mean(broad)),
-                "time_to_seat_median_s": float(np.median(seconds)) if seconds else None}
+    def validation_snapshot(self) -> Snapshot:
+        """What the deployed agent would be now (squashed-mean actor, the current world model in its stages)."""
+        return Snapshot.of(self, world_model=self._uses_world_model())
 
     def rolling(self) -> dict[str, float]:
         if not self.recent:
@@ -511,39 +505,54 @@ def train(cfg: TrainConfig) -> Path:
     last_checkpoint = last_line = started = time.time()
     seconds_before = trainer.train_seconds
     progress = _progress(cfg.progress)
-    with progress:
-        bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
-        while not trainer.curriculum.finished:
-            if cfg.max_iterations is not None and trainer.iteration >= cfg.max_iterations:
-                break
-            stage_before = trainer.curriculum.stage_index
-            stats = trainer.iterate()
-            rolling = trainer.rolling()
-            for name, value in {**stats, **{f"rolling/{k}": v for k, v in rolling.items()},
-                                "curriculum/stage": trainer.curriculum.stage_index,
-                                "curriculum/position": trainer.curriculum.position}.items():
-                writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
-            rate = trainer.total_steps / max(trainer.train_seconds, 1e-9)
-            status = (f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · {rate:.0f} steps/s · "
-                      f"strict {rolling.get('success_strict', float('nan')):.2f}")
-            progress.update(bar, completed=trainer.total_steps, status=status)
-            if not progress.console.is_terminal and time.time() - last_line > 60.0:  # a log file: a line a minute
-                print(f"{time.strftime('%H:%M:%S')} {trainer.total_steps:,}/{total:,} steps · {status}", flush=True)
-                last_line = time.time()
-            if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
-                result = trainer.validate()
-                with open(out / VALIDATION_FILE, "a", encoding="utf-8") as f:
-                    f.write(json.dumps(result) + "\n")
-                for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
-                    if result[key] is not None:
-                        writer.add_scalar(f"validation/{key}", result[key], trainer.total_steps)
-            new_stage = trainer.curriculum.stage_index != stage_before
-            if new_stage or time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes:
-                trainer.save_checkpoint(checkpoint)
-                last_checkpoint = time.time()
-            if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
-                trainer.save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
-    trainer.save_checkpoint(checkpoint)
+    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
+
+    def write_validation(rows: list[dict]) -> None:
+        for row in rows:
+            with open(out / VALIDATION_FILE, "a", encoding="utf-8") as f:
+                f.write(json.dumps(row) + "\n")
+            for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
+                if row[key] is not None:
+                    writer.add_scalar(f"validation/{key}", row[key], row["step"])
+
+    def save_checkpoint(directory: Path) -> None:  # every validation row up to now is written first
+        write_validation(validator.finished(wait=True))
+        trainer.save_checkpoint(directory)
+
+    try:
+        with progress:
+            bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
+            while not trainer.curriculum.finished:
+                if cfg.max_iterations is not None and trainer.iteration >= cfg.max_iterations:
+                    break
+                stage_before = trainer.curriculum.stage_index
+                stats = trainer.iterate()
+                rolling = trainer.rolling()
+                for name, value in {**stats, **{f"rolling/{k}": v for k, v in rolling.items()},
+                                    "curriculum/stage": trainer.curriculum.stage_index,
+                                    "curriculum/position": trainer.curriculum.position}.items():
+                    writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
+                rate = trainer.total_steps / max(trainer.train_seconds, 1e-9)
+                status = (f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · "
+                          f"{rate:.0f} steps/s · strict {rolling.get('success_strict', float('nan')):.2f}")
+                progress.update(bar, completed=trainer.total_steps, status=status)
+                if not progress.console.is_terminal and time.time() - last_line > 60.0:  # a log file: a line a minute
+                    print(f"{time.strftime('%H:%M:%S')} {trainer.total_steps:,}/{total:,} steps · {status}", flush=True)
+                    last_line = time.time()
+                if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
+                    validator.submit(trainer.validation_snapshot())
+                write_validation(validator.finished())
+                new_stage = trainer.curriculum.stage_index != stage_before
+                if new_stage or time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes:
+                    save_checkpoint(checkpoint)
+                    last_checkpoint = time.time()
+                if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
+                    save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
+        save_checkpoint(checkpoint)
+    except ValidationError as err:
+        raise TrainingError(f"{err}; the run stopped at its last checkpoint (--resume continues it)") from None
+    finally:
+        validator.close()
     writer.close()
     metadata = {  # command, git commit and versions are added by artifacts.save
         "seed": cfg.seed, "steps": trainer.total_steps,
