@@ -99,6 +99,29 @@ def test_episodes_do_not_depend_on_numpys_simd_dispatch():
     assert_independent_of_numpy_simd_dispatch(_TRAJECTORY_DIGEST)
 
 
+@pytest.mark.parametrize("end_effector", ["gantry", "iiwa14"])
+def test_a_kept_rig_compiles_the_model_a_fresh_spec_compiles_byte_for_byte(end_effector):
+    """build_model re-applies each episode's parameters to one kept spec per structure; whatever parameters it
+    held before, the compiled model must be the fresh spec's, byte for byte (ids, masses, inertias, keyframe)."""
+    import mujoco
+
+    from swingrl.sim.model import PhysicalParams, build_model, build_spec
+
+    def saved(model):
+        buffer = np.zeros(mujoco.mj_sizeModel(model), np.uint8)
+        mujoco.mj_saveModel(model, None, buffer)
+        return buffer.tobytes()
+
+    params = [scenario_lib.sample(get_level(name), episode, 0).physical
+              for name in ("L4", "L0", "L2", "L5", "L1") for episode in (3, 10007)]  # L0: stiff cables
+    params += [PhysicalParams(cable_links=10, cable_length=0.45, payload_mass=6.5, damping_scale=2.0,
+                              clearance=0.01), PhysicalParams()]
+    models = [saved(build_model(p, end_effector=end_effector)) for p in params]
+    assert len(set(models)) > 5  # the parameters do change the model
+    for p, model in zip(params, models):
+        assert model == saved(build_spec(p, end_effector=end_effector).compile()), p
+
+
 def test_scenarios_respect_the_level_ranges():
     for name in ("L1", "L2", "L3", "L4"):
         level = get_level(name)

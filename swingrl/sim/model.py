@@ -22,6 +22,7 @@ quadratic drag ``½ ρ A_i |v_i - w_i| (v_i - w_i)`` per axis of its equivalent 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import mujoco
@@ -128,40 +129,74 @@ def _box_inertia(mass: float, size: tuple[float, float, float]) -> list[float]:
     return [mass * (y * y + z * z) / 12.0, mass * (x * x + z * z) / 12.0, mass * (x * x + y * y) / 12.0]
 
 
+class _Rig:
+    """One episode's rig as an ``MjSpec``: the structure is fixed by the cable link count, the geometry, the
+    physics options and the end-effector; :meth:`apply` writes everything that depends on the rest of the
+    episode's parameters (cable length, masses, damping, stiffness, clearance). ``build_model`` keeps one rig per
+    structure and only re-applies and compiles it, which builds the same model as a fresh spec (a test compares
+    the compiled bytes) in a quarter of the time: a trainer builds a model for every episode it starts."""
+
+    def __init__(self, params: PhysicalParams, options: PhysicsOptions, end_effector: EndEffectorName):
+        self.structure = _structure_key(params, options, end_effector)
+        spec = self.spec = mujoco.MjSpec()
+        spec.modelname = "swingrl_hoist"
+        _set_options(spec, options)
+        contact_solref = [options.contact_timeconst, 1.0]
+        g = params.geometry
+        _add_floor_and_pins(spec, g, contact_solref)
+        self.end_effector = end_effector
+        if end_effector == "iiwa14":
+            ee = iiwa14.add_arm(spec, iiwa14.ARM, g.ee_size, EE_MASS, _box_inertia(EE_MASS, g.ee_size))
+            self.gantry = None
+        else:
+            ee, self.gantry = _add_end_effector(spec, g)
+        self.cables = _add_cables(ee, params)
+        self.payload, self.plates = _add_payload(spec, params, contact_solref, options)
+        _add_pin_sensors(spec)
+        # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
+        # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
+        self.home = spec.add_key(name="home")
+        if end_effector == "iiwa14":  # farther back and higher, so the whole arm is in view
+            spec.worldbody.add_camera(name="side", pos=[1.3, -2.1, 1.7],
+                                      xyaxes=[0.8046, 0.5939, -0.0, -0.2031, 0.2752, 0.9397])
+        else:
+            spec.worldbody.add_camera(name="side", pos=[1.4, -1.4, 1.05],
+                                      xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
+        self.apply(params)
+
+    def apply(self, params: PhysicalParams) -> None:
+        """Write the values of ``params`` (of this rig's structure) into the spec."""
+        if _structure_key(params, self.structure[2], self.end_effector) != self.structure:
+            raise ValueError("these parameters need a rig of another structure (cable links or geometry differ)")
+        _check_params(params)
+        g = params.geometry
+        # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
+        ee_z0 = g.hanging_ee_z(g.seated_center_z() + g.start_height, params.cable_length)
+        if self.end_effector == "iiwa14":
+            ee_q0 = list(iiwa14.kinematics().solve((0.0, 0.0, ee_z0), iiwa14.reference_configuration()))
+            ee_act0 = ee_q0
+        else:
+            body, slide_z, servo_z = self.gantry
+            body.pos = [0.0, 0.0, ee_z0]
+            slide_z.ref = ee_z0  # slide refs equal the nominal pose: each slide's qpos is the plate's coordinate
+            servo_z.actrange = [ee_z0 - EE_TRAVEL, ee_z0 + EE_TRAVEL]
+            ee_q0, ee_act0 = [0.0, 0.0, ee_z0], [0.0, 0.0, ee_z0]
+        _apply_cables(self.cables, params)
+        _apply_payload(self.payload, self.plates, params)
+        self.home.qpos = list(_nominal_qpos(params, ee_q0))
+        self.home.act = ee_act0
+
+
+def _structure_key(params: PhysicalParams, options: PhysicsOptions, end_effector: EndEffectorName) -> tuple:
+    return (params.cable_links, params.geometry, options, end_effector)
+
+
 def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(),
                end_effector: EndEffectorName = "gantry") -> mujoco.MjSpec:
     """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0 (the gantry) or at the
     "home" keyframe (both)."""
     _check_params(params)
-    spec = mujoco.MjSpec()
-    spec.modelname = "swingrl_hoist"
-    _set_options(spec, options)
-    contact_solref = [options.contact_timeconst, 1.0]
-    g = params.geometry
-    _add_floor_and_pins(spec, g, contact_solref)
-    # Nominal pose at qpos0: payload hanging at its start height above the target, cables straight.
-    payload_z0 = g.seated_center_z() + g.start_height
-    ee_z0 = g.hanging_ee_z(payload_z0, params.cable_length)
-    if end_effector == "iiwa14":
-        ee_q0 = list(iiwa14.kinematics().solve((0.0, 0.0, ee_z0), iiwa14.reference_configuration()))
-        ee = iiwa14.add_arm(spec, iiwa14.ARM, g.ee_size, EE_MASS, _box_inertia(EE_MASS, g.ee_size))
-        ee_act0 = ee_q0
-    else:
-        ee = _add_end_effector(spec, g, ee_z0)
-        ee_q0, ee_act0 = [0.0, 0.0, ee_z0], [0.0, 0.0, ee_z0]
-    _add_cables(ee, params)
-    _add_payload(spec, params, payload_z0, contact_solref, options)
-    _add_pin_sensors(spec)
-    # qpos0 is the nominal hanging pose; the servo activations must match it (z is an absolute coordinate),
-    # so a plain mj_resetData leaves the z servo pulling towards 0. Reset to this keyframe instead.
-    spec.add_key(name="home", qpos=list(_nominal_qpos(params, ee_q0)), act=ee_act0)
-    if end_effector == "iiwa14":  # farther back and higher, so the whole arm is in view
-        spec.worldbody.add_camera(name="side", pos=[1.3, -2.1, 1.7],
-                                  xyaxes=[0.8046, 0.5939, -0.0, -0.2031, 0.2752, 0.9397])
-    else:
-        spec.worldbody.add_camera(name="side", pos=[1.4, -1.4, 1.05],
-                                  xyaxes=[0.7071, 0.7071, -0.0, -0.1731, 0.1731, 0.9696])
-    return spec
+    return _Rig(params, options, end_effector).spec
 
 
 def _check_params(params: PhysicalParams) -> None:
@@ -202,67 +237,83 @@ def _add_floor_and_pins(spec: mujoco.MjSpec, g: Geometry, contact_solref: list[f
         world.add_site(name=f"pin{k}_top", pos=[x, y, g.pin_height], size=[0.002, 0, 0])
 
 
-def _add_end_effector(spec: mujoco.MjSpec, g: Geometry, ee_z0: float):
-    """The gravity-compensated plate on three slides, each driven by an ``intvelocity`` servo."""
-    ee = spec.worldbody.add_body(name="end_effector", pos=[0.0, 0.0, ee_z0], gravcomp=1.0)
+def _add_end_effector(spec: mujoco.MjSpec, g: Geometry):
+    """The gravity-compensated plate on three slides, each driven by an ``intvelocity`` servo; returns the plate
+    and (plate, z slide, z servo), whose values follow the cable length (``_Rig.apply``)."""
+    ee = spec.worldbody.add_body(name="end_effector", gravcomp=1.0)
     ee.explicitinertial = True
     ee.mass = EE_MASS
     ee.inertia = _box_inertia(EE_MASS, g.ee_size)
     ee.add_geom(name="ee_plate", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.5 * s for s in g.ee_size],
                 contype=0, conaffinity=0, rgba=[0.2, 0.7, 0.3, 1.0], mass=0.0)
-    # Slide refs equal the nominal pose, so each slide's qpos is the plate's absolute world coordinate.
-    for axis_name, axis, ref in (("x", [1, 0, 0], 0.0), ("y", [0, 1, 0], 0.0), ("z", [0, 0, 1], ee_z0)):
-        ee.add_joint(name=f"ee_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, ref=ref)
+    handles = []
+    for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1])):
+        joint = ee.add_joint(name=f"ee_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
         act = spec.add_actuator(name=f"ee_v{axis_name}", target=f"ee_{axis_name}",
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_intvelocity(kp=EE_SERVO_KP, dampratio=1.0)
         act.actlimited = True
-        act.actrange = [ref - EE_TRAVEL, ref + EE_TRAVEL]
+        act.actrange = [-EE_TRAVEL, EE_TRAVEL]  # x and y: about their zero ref; z: set by _Rig.apply
+        handles.append((joint, act))
     ee.add_site(name="ee_center", pos=[0, 0, 0], size=[0.003, 0, 0])
-    return ee
+    return ee, (ee, *handles[2])
 
 
-def _add_cables(ee, params: PhysicalParams) -> None:
-    """Four chains of capsule links under the plate corners, two bending hinges per joint."""
+def _add_cables(ee, params: PhysicalParams) -> list:
+    """Four chains of capsule links under the plate corners, two bending hinges per joint; returns, per cable, its
+    (body, hinges, geom) per link and its tip site, whose values ``_apply_cables`` writes."""
+    g = params.geometry
+    cables = []
+    for c, (ax, ay) in enumerate(g.anchor_xy):
+        parent, links = ee, []
+        for k in range(params.cable_links):
+            link = parent.add_body(name=f"cable{c}_link{k}")
+            hinges = [link.add_joint(name=f"cable{c}_j{k}{hinge}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
+                                     armature=CABLE_JOINT_ARMATURE)
+                      for hinge, axis in (("a", [1, 0, 0]), ("b", [0, 1, 0]))]
+            geom = link.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.cable_radius, 0, 0], contype=0,
+                                 conaffinity=0, rgba=[0.15, 0.15, 0.15, 1.0])
+            links.append((link, hinges, geom))
+            parent = link
+        cables.append((links, parent.add_site(name=f"cable{c}_tip", size=[0.002, 0, 0])))
+    return cables
+
+
+def _apply_cables(cables: list, params: PhysicalParams) -> None:
     g = params.geometry
     link_len = params.cable_length / params.cable_links
     link_mass = CABLE_MASS * params.link_mass_scale / params.cable_links
     damping = CABLE_JOINT_DAMPING * params.damping_scale
-    for c, (ax, ay) in enumerate(g.anchor_xy):
-        parent = ee
+    for (links, tip), (ax, ay) in zip(cables, g.anchor_xy):
         pos = [ax, ay, -0.5 * g.ee_size[2]]
-        for k in range(params.cable_links):
-            link = parent.add_body(name=f"cable{c}_link{k}", pos=pos)
-            for hinge, axis in (("a", [1, 0, 0]), ("b", [0, 1, 0])):
-                stiffness = STIFF_CABLE_STIFFNESS if (params.stiff_cable and k > 0) else 0.0
-                link.add_joint(name=f"cable{c}_j{k}{hinge}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
-                               damping=damping, armature=CABLE_JOINT_ARMATURE, stiffness=[stiffness, 0.0, 0.0])
-            link.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, -link_len],
-                          size=[g.cable_radius, 0, 0], mass=link_mass, contype=0, conaffinity=0,
-                          rgba=[0.15, 0.15, 0.15, 1.0])
-            parent, pos = link, [0.0, 0.0, -link_len]
-        parent.add_site(name=f"cable{c}_tip", pos=pos, size=[0.002, 0, 0])
+        for k, (link, hinges, geom) in enumerate(links):
+            link.pos = pos
+            stiffness = STIFF_CABLE_STIFFNESS if (params.stiff_cable and k > 0) else 0.0
+            for hinge in hinges:
+                hinge.damping = [damping, 0.0, 0.0]
+                hinge.stiffness = [stiffness, 0.0, 0.0]
+            geom.fromto = [0, 0, 0, 0, 0, -link_len]
+            geom.mass = link_mass
+            pos = [0.0, 0.0, -link_len]
+        tip.pos = pos
 
 
-def _add_payload(spec: mujoco.MjSpec, params: PhysicalParams, payload_z0: float, contact_solref: list[float],
-                 options: PhysicsOptions) -> None:
-    """The free payload block with its socket plate, and the four cable ties (``connect`` equalities)."""
+def _add_payload(spec: mujoco.MjSpec, params: PhysicalParams, contact_solref: list[float],
+                 options: PhysicsOptions):
+    """The free payload block with its socket plate, and the four cable ties (``connect`` equalities); returns
+    the payload body and the socket plate's boxes, whose values ``_apply_payload`` writes."""
     g = params.geometry
-    payload = spec.worldbody.add_body(name="payload", pos=[0.0, 0.0, payload_z0])
+    payload = spec.worldbody.add_body(name="payload", pos=[0.0, 0.0, g.seated_center_z() + g.start_height])
     payload.add_freejoint(name="payload_free")
     payload.explicitinertial = True
-    payload.mass = params.payload_mass
-    payload.inertia = _box_inertia(params.payload_mass, g.payload_size)
     hx, hy, hz = 0.5 * g.payload_size[0], 0.5 * g.payload_size[1], g.half_height
     block_h = 0.5 * (g.payload_size[2] - g.socket_depth)
     payload.add_geom(name="payload_block", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, block_h],
                      pos=[0, 0, hz - block_h], mass=0.0, rgba=[0.75, 0.65, 0.35, 1.0],
                      friction=list(PAYLOAD_FRICTION), solref=contact_solref)
-    plate_z = -hz + 0.5 * g.socket_depth
-    for i, (c, half) in enumerate(_socket_plate_boxes(g, params.clearance)):
-        payload.add_geom(name=f"payload_plate{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                         size=[half[0], half[1], 0.5 * g.socket_depth], pos=[c[0], c[1], plate_z], mass=0.0,
-                         rgba=[0.70, 0.60, 0.30, 1.0], friction=list(PAYLOAD_FRICTION), solref=contact_solref)
+    plates = [payload.add_geom(name=f"payload_plate{i}", type=mujoco.mjtGeom.mjGEOM_BOX, mass=0.0,
+                               rgba=[0.70, 0.60, 0.30, 1.0], friction=list(PAYLOAD_FRICTION), solref=contact_solref)
+              for i in range(len(_socket_plate_boxes(g, params.clearance)))]
     for k, (x, y) in enumerate(g.pin_xy):
         payload.add_site(name=f"socket{k}_mouth", pos=[x, y, -hz], size=[0.002, 0, 0])
     for c, (ax, ay) in enumerate(g.anchor_xy):
@@ -272,6 +323,17 @@ def _add_payload(spec: mujoco.MjSpec, params: PhysicalParams, payload_z0: float,
         eq.solref = [options.equality_timeconst, 1.0]
         eq.solimp = [options.equality_impedance, options.equality_impedance, 0.001, 0.5, 2.0]
     payload.add_site(name="payload_center", pos=[0, 0, 0], size=[0.003, 0, 0])
+    return payload, plates
+
+
+def _apply_payload(payload, plates: list, params: PhysicalParams) -> None:
+    g = params.geometry
+    payload.mass = params.payload_mass
+    payload.inertia = _box_inertia(params.payload_mass, g.payload_size)
+    plate_z = -g.half_height + 0.5 * g.socket_depth
+    for geom, (c, half) in zip(plates, _socket_plate_boxes(g, params.clearance), strict=True):
+        geom.size = [half[0], half[1], 0.5 * g.socket_depth]
+        geom.pos = [c[0], c[1], plate_z]
 
 
 def _add_pin_sensors(spec: mujoco.MjSpec) -> None:
@@ -296,6 +358,19 @@ def _nominal_qpos(params: PhysicalParams, ee_q0: list[float]) -> np.ndarray:
     return np.concatenate([ee_q0, np.zeros(hinges), [0.0, 0.0, payload_z0, 1.0, 0.0, 0.0, 0.0]])
 
 
+_RIGS: dict[tuple, _Rig] = {}  # one per structure; a process builds few structures (levels share their links)
+_RIGS_LOCK = threading.Lock()
+
+
 def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(),
                 end_effector: EndEffectorName = "gantry") -> mujoco.MjModel:
-    return build_spec(params, options, end_effector).compile()
+    """The compiled rig for ``params``: the kept rig of its structure, with the parameters applied."""
+    _check_params(params)
+    key = _structure_key(params, options, end_effector)
+    with _RIGS_LOCK:
+        rig = _RIGS.get(key)
+        if rig is None:
+            rig = _RIGS[key] = _Rig(params, options, end_effector)
+        else:
+            rig.apply(params)
+        return rig.spec.compile()
