@@ -138,8 +138,10 @@ class NumpyWorldModel:
         self.b_mean = sd["head.bias"][:PREDICTED_DIM]
         self.state_scale = np.asarray(n.state_scale)
         self.command_scale = np.asarray(n.command_scale)
+        self.command_low = -self.command_scale
         self.context_scale = np.asarray(n.context_scale)
         self.steps_scale = n.steps_scale
+        self.predicted_scale = self.state_scale[PREDICTED].copy()
         self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(model.config.control_dt)
         self.weights_version = model.weights_version
 
@@ -147,22 +149,24 @@ class NumpyWorldModel:
         return np.zeros(self.hidden_size), np.zeros(self.hidden_size)
 
     def step(self, state, command, prev_command, context, steps_since_measurement: int, next_proprio, recurrent):
-        limit = self.command_scale
+        # Per-element operations give the same bits on an array of any length, so one sigmoid call covers the
+        # adjacent gates i and f; max-then-min is np.clip without its Python wrapper (a step runs per simulation).
+        limit, low = self.command_scale, self.command_low
         x = np.concatenate([
             state / self.state_scale,
-            np.clip(command, -limit, limit) / limit,
-            np.clip(prev_command, -limit, limit) / limit,
+            np.minimum(np.maximum(command, low), limit) / limit,
+            np.minimum(np.maximum(prev_command, low), limit) / limit,
             context / self.context_scale,
             (steps_since_measurement / self.steps_scale, float(steps_since_measurement == 0)),
         ])
         h, c = recurrent
         gates = self.w_input @ x + self.w_recurrent @ h + self.bias
         n = self.hidden_size
-        i, f, g, o = gates[:n], gates[n:2 * n], gates[2 * n:3 * n], gates[3 * n:]  # torch.nn.LSTMCell gate order
-        c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
-        h = _sigmoid(o) * np.tanh(c)
+        input_forget = _sigmoid(gates[:2 * n])  # torch.nn.LSTMCell gate order i, f, g, o
+        c = input_forget[n:] * c + input_forget[:n] * np.tanh(gates[2 * n:3 * n])
+        h = _sigmoid(gates[3 * n:]) * np.tanh(c)
         next_state = self.transition @ state
-        next_state[PREDICTED] += (self.w_mean @ h + self.b_mean) * self.state_scale[PREDICTED]
+        next_state[PREDICTED] += (self.w_mean @ h + self.b_mean) * self.predicted_scale
         return spaces.complete_with_proprio(next_state, next_proprio), (h, c)
 
 

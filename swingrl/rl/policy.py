@@ -49,6 +49,8 @@ CRITIC_DIM = CRITIC_FRESH.stop  # 42
 
 _OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
 _STATE_SCALE = torch.as_tensor(spaces.STATE_SCALE, dtype=torch.float32)
+_OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)
+_STATE_SCALE_F32 = np.asarray(spaces.STATE_SCALE, dtype=np.float32)
 
 
 def _tensor(x) -> torch.Tensor:
@@ -76,18 +78,26 @@ def critic_observation(actor_obs_si, true_state, observation_age, asymmetric: bo
 
     ``observation_age`` is the number of control steps since the state behind ŝ_t was captured (0 = fresh).
     With ``asymmetric=False`` (stage 1) the privileged part is zero-filled, whatever is passed for it.
+    Built in NumPy float32 (the rollout builds one per step; a dozen small torch ops cost ten times as much):
+    each entry is rounded to float32 and then divided by its float32 scale, as :func:`normalise_actor` and
+    :func:`normalise_state` do, and IEEE division gives the same bits in either library.
     """
-    obs = normalise_actor(actor_obs_si)
-    out = torch.zeros(*obs.shape[:-1], CRITIC_DIM, dtype=torch.float32, device=obs.device)
-    out[..., CRITIC_LATEST_OBS] = obs
+    obs = np.asarray(actor_obs_si, dtype=np.float32)
+    if obs.shape[-1] != spaces.OBS_DIM:
+        raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {obs.shape}")
+    out = np.zeros((*obs.shape[:-1], CRITIC_DIM), dtype=np.float32)
+    out[..., CRITIC_LATEST_OBS] = obs / _OBS_SCALE_F32
     if asymmetric:
-        age = _tensor(observation_age).to(obs.device)
+        age = np.asarray(observation_age, dtype=np.float32)
         if age.shape != obs.shape[:-1]:
             raise ValueError(f"observation age must have shape {tuple(obs.shape[:-1])}, got {tuple(age.shape)}")
-        out[..., CRITIC_TRUE_STATE] = normalise_state(true_state).to(obs.device)
-        out[..., CRITIC_AGE] = (age / AGE_SCALE).unsqueeze(-1)
-        out[..., CRITIC_FRESH] = (age == 0).to(torch.float32).unsqueeze(-1)
-    return out
+        state = np.asarray(true_state, dtype=np.float32)
+        if state.shape[-1] != spaces.STATE_DIM:
+            raise ValueError(f"task state must end in {spaces.STATE_DIM} entries, got shape {state.shape}")
+        out[..., CRITIC_TRUE_STATE] = state / _STATE_SCALE_F32
+        out[..., CRITIC_AGE.start] = age / np.float32(AGE_SCALE)
+        out[..., CRITIC_FRESH.start] = age == 0
+    return torch.from_numpy(out)
 
 
 # --- configuration -------------------------------------------------------------------------------------
