@@ -38,7 +38,7 @@ MUTATIONS = [
     ("camera noise dropped", "swingrl/sim/core.py", "self.frames[ids, t] = self.state[sel] + self.noise[ids, t]",
      "self.frames[ids, t] = self.state[sel]", "tests/test_channel.py::test_received_packets_carry_the_camera_noise_of_their_frame"),
     ("swing mean frozen", "swingrl/agents/prior.py",
-     "self.swing_mean += (dt / c.swing_mean_time) * (self.swing_offset(state) - self.swing_mean)", "pass",
+     "self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])", "pass",
      "tests/test_controllers.py::test_prior_swing_mean_is_a_low_pass_of_the_swing_offset"),
     ("WM period unchecked", "swingrl/agents/methods.py", "load_artifact(checkpoint)[0], control_dt=env.control_dt)", "load_artifact(checkpoint)[0])",
      "tests/test_controllers.py -k control_period"),

@@ -79,9 +79,8 @@ def test_the_gate_s_scalar_clip_and_norm_give_numpy_s_bits():
         for x in values:
             ours, numpy_s = clip(x, low, high), np.clip(x, low, high)
             assert np.array_equal(ours, numpy_s, equal_nan=True) and np.signbit(ours) == np.signbit(numpy_s), (x, low, high)
-    for v in rng.normal(size=(200, 2)).tolist() + [[0.0, -0.0], [3.0, 4.0]]:
-        v = np.asarray(v)
-        assert norm(v).hex() == float(np.linalg.norm(v)).hex()
+    for x, y in rng.normal(size=(2000, 2)).tolist() + [[0.0, -0.0], [3.0, 4.0], [1e-200, 1e-200]]:
+        assert norm(x, y).hex() == float(np.linalg.norm([x, y])).hex(), (x, y)
 
 
 def test_gate_change_per_step_is_bounded():

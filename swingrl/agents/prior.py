@@ -59,19 +59,24 @@ def clip(x: float, low: float, high: float) -> float:
     return x
 
 
-def norm(v: np.ndarray) -> float:
-    """``np.linalg.norm`` of a vector, bit for bit (it is ``sqrt(v·v)``), without its call overhead."""
-    return math.sqrt(float(v.dot(v)))
+def norm(x: float, y: float) -> float:
+    """‖(x, y)‖ as ``np.linalg.norm`` gives it, bit for bit (``sqrt(v·v)``, summed in order), on plain floats."""
+    return math.sqrt(x * x + y * y)
+
+
+_HEIGHT = spaces.HEIGHT_ERROR.start
+_PAYLOAD_X, _PAYLOAD_Y = spaces.PAYLOAD_OFFSET.start, spaces.PAYLOAD_OFFSET.start + 1
+_RATE_X, _RATE_Y = spaces.SWING_RATE.start, spaces.SWING_RATE.start + 1
+_EE_VX, _EE_VY = spaces.EE_VELOCITY.start, spaces.EE_VELOCITY.start + 1
+
+
+def _floats(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else np.asarray(v, dtype=float).tolist()
 
 
 def _ramp_down(x: float, full: float, zero: float) -> float:
     """1 for x <= full, 0 for x >= zero, linear in between."""
     return clip((zero - x) / (zero - full), 0.0, 1.0)
-
-
-def payload_error(state: np.ndarray) -> np.ndarray:
-    """e = p*_xy - p_pl,xy (m)."""
-    return -state[spaces.PAYLOAD_OFFSET]
 
 
 def payload_velocity(state: np.ndarray) -> np.ndarray:
@@ -81,12 +86,15 @@ def payload_velocity(state: np.ndarray) -> np.ndarray:
 
 def descent_factor(cfg: GateConfig, state: np.ndarray) -> float:
     """Fraction of the descent target G lets through, from height and alignment."""
-    height = float(state[spaces.HEIGHT_ERROR][0]) - cfg.pin_top_height  # underside above the pin tops
+    s = _floats(state)
+    height = s[_HEIGHT] - cfg.pin_top_height  # underside above the pin tops
     if height < -cfg.inserted_depth:
         return 1.0
     clear_above = clip((height - cfg.hover_height) / (cfg.approach_height - cfg.hover_height), 0.0, 1.0)
-    aligned = (_ramp_down(norm(payload_error(state)), cfg.align_full, cfg.align_tolerance)
-               * _ramp_down(norm(payload_velocity(state)), cfg.speed_full, cfg.speed_tolerance))
+    error = norm(-s[_PAYLOAD_X], -s[_PAYLOAD_Y])  # ‖payload_error‖
+    speed = norm(s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY])  # ‖payload_velocity‖
+    aligned = (_ramp_down(error, cfg.align_full, cfg.align_tolerance)
+               * _ramp_down(speed, cfg.speed_full, cfg.speed_tolerance))
     return max(clear_above, aligned)
 
 
@@ -124,11 +132,14 @@ def apply_gate(rule: GateConfig, target: np.ndarray, state: np.ndarray, prev_act
     return Gate.for_env(env, rule)(target, state, prev_action)
 
 
-def integrate(integral: np.ndarray, error: np.ndarray, dt: float, limit: float) -> np.ndarray:
-    """∫e dt with its norm clamped to ``limit`` (anti-windup)."""
-    integral = integral + error * dt
-    length = norm(integral)
-    return integral * (limit / length) if length > limit else integral
+def integrate(integral: tuple[float, float], error: tuple[float, float], dt: float,
+              limit: float) -> tuple[float, float]:
+    """∫e dt with its norm clamped to ``limit`` (anti-windup), on plain floats."""
+    x, y = integral[0] + error[0] * dt, integral[1] + error[1] * dt
+    length = norm(x, y)
+    if length > limit:
+        return x * (limit / length), y * (limit / length)
+    return x, y
 
 
 class GatedController:
@@ -196,19 +207,22 @@ class AntiSwingPrior(GatedController):
         self.ee_reference = np.array(obs["proprio"][spaces.PROPRIO_EE_OFFSET], dtype=float)
         self.swing_mean = np.zeros(2)
 
-    def swing_offset(self, state: np.ndarray) -> np.ndarray:
-        """r_ctrl = p̂_pl,xy - p_ref_ee,xy."""
-        return state[spaces.PAYLOAD_OFFSET] - self.ee_reference
-
+    # target and commit write the law out per axis on plain floats (r_ctrl = p̂_pl,xy - p_ref_ee,xy): NumPy calls on
+    # 2-vectors cost more than their arithmetic, and a trainer runs them in every simulation at every step.
     def target(self, state: np.ndarray, obs: dict) -> np.ndarray:
-        c = self.config
-        u_xy = (c.k_e * payload_error(state) + c.k_i * self.integral
-                + c.k_s * (self.swing_offset(state) - self.swing_mean) + c.k_v * payload_velocity(state))
-        return np.array([*u_xy, -self.gate_config.descent_speed])
+        c, s = self.config, _floats(state)
+        (ix, iy), (rx, ry), (mx, my) = self.integral.tolist(), self.ee_reference.tolist(), self.swing_mean.tolist()
+        px, py = s[_PAYLOAD_X], s[_PAYLOAD_Y]
+        ux = c.k_e * -px + c.k_i * ix + c.k_s * ((px - rx) - mx) + c.k_v * (s[_RATE_X] + s[_EE_VX])
+        uy = c.k_e * -py + c.k_i * iy + c.k_s * ((py - ry) - my) + c.k_v * (s[_RATE_Y] + s[_EE_VY])
+        return np.array([ux, uy, -self.gate_config.descent_speed])
 
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
-        dt, c = self.control_dt, self.config
-        self.integral = integrate(self.integral, payload_error(state), dt, c.integral_limit)
-        self.swing_mean += (dt / c.swing_mean_time) * (self.swing_offset(state) - self.swing_mean)
-        self.ee_reference = self.ee_reference + dt * np.asarray(action, dtype=float)[:2]
+        dt, c, s, a = self.control_dt, self.config, _floats(state), _floats(action)
+        (rx, ry), (mx, my) = self.ee_reference.tolist(), self.swing_mean.tolist()
+        px, py = s[_PAYLOAD_X], s[_PAYLOAD_Y]
+        self.integral = np.array(integrate(self.integral.tolist(), (-px, -py), dt, c.integral_limit))
+        k = dt / c.swing_mean_time
+        self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])
+        self.ee_reference = np.array([rx + dt * a[0], ry + dt * a[1]])
         super().commit(action, state)
