@@ -73,6 +73,17 @@ def complete_with_proprio(state: np.ndarray, proprio: np.ndarray) -> np.ndarray:
     from the (estimated) payload position/velocity and the *current* end-effector position/velocity.
     Works on a single (15,) vector or a batch (..., 15); returns a new array.
     """
+    if np.ndim(state) == 1 and np.ndim(proprio) == 1:  # one vector (every estimator, every step): plain floats
+        s, p = np.asarray(state, dtype=float).tolist(), np.asarray(proprio, dtype=float).tolist()
+        if len(s) != STATE_DIM or len(p) != PROPRIO_DIM:
+            raise ValueError(f"need a {STATE_DIM}-D state and {PROPRIO_DIM}-D proprioception, got {len(s)} and {len(p)}")
+        r, rate, payload, ee_v = SWING_OFFSET.start, SWING_RATE.start, PAYLOAD_OFFSET.start, EE_VELOCITY.start
+        ee, ee_vp = PROPRIO_EE_OFFSET.start, PROPRIO_EE_VELOCITY.start
+        vx, vy = s[rate] + s[ee_v], s[rate + 1] + s[ee_v + 1]  # ṙ + v_ee (at capture)
+        s[PROPRIO] = p
+        s[r], s[r + 1] = s[payload] - p[ee], s[payload + 1] - p[ee + 1]
+        s[rate], s[rate + 1] = vx - p[ee_vp], vy - p[ee_vp + 1]
+        return np.array(s)
     out = np.array(state, dtype=float, copy=True)
     payload_offset = out[..., PAYLOAD_OFFSET]  # p_pl - p*
     payload_vel_xy = out[..., SWING_RATE] + out[..., EE_VELOCITY][..., :2]  # ṙ + v_ee (at capture)
