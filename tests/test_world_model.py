@@ -16,7 +16,7 @@ from swingrl.rl.wm_train import (
 )
 from swingrl.agents.world_model import (
     NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
-    complete_with_proprio_torch, load_artifact, save_artifact,
+    complete_with_proprio_torch, estimate_batch, load_artifact, save_artifact,
 )
 from swingrl.eval.wm_eval import replay
 
@@ -173,6 +173,31 @@ def test_estimating_a_step_again_uses_its_newest_proprioception():
         np.testing.assert_array_equal(twice.estimate(obs), once.estimate(obs))
         twice.record_command(episode.command[t])
         once.record_command(episode.command[t])
+
+
+def test_batched_estimates_equal_one_at_a_time_bit_for_bit():
+    """A trainer's batched agent estimates its N simulations at once (estimate_batch): per estimator it must give
+    the bits of its own estimate(), whatever the others' delays, losses and weight snapshots."""
+    rng = np.random.default_rng(8)
+    episodes = [synthetic_episode(rng, delay=d, lost=lost)
+                for d, lost in ((0, ()), (1, (5, 6, 7)), (2, (10, 11, 12, 13, 14, 25)), (3, (2,)), (2, ()))]
+    model, other = random_model(1), random_model(2)
+    batched = [WorldModelEstimator(other if k == 3 else model) for k in range(len(episodes))]  # two snapshots
+    alone = [WorldModelEstimator(other if k == 3 else model) for k in range(len(episodes))]
+    for estimators in (batched, alone):
+        for e, episode in zip(estimators, episodes):
+            e.reset(episode.observation(0))
+    steps = 0
+    for t in range(episodes[0].length + 1):
+        observations = [episode.observation(t) for episode in episodes]
+        together = estimate_batch(batched, observations)
+        for k, (e, obs) in enumerate(zip(alone, observations)):
+            assert together[k].tobytes() == e.estimate(obs).tobytes(), (t, k)
+            steps += episodes[k].observation_age[t] > 0
+        for e, f, episode in zip(batched, alone, episodes):
+            e.record_command(episode.command[t])
+            f.record_command(episode.command[t])
+    assert steps > 100  # most estimates rolled the model forward
 
 
 def test_estimator_refreshes_its_weights_after_training():

@@ -86,9 +86,12 @@ class Agent:
         self._pending = None
         self.last = None
 
-    def prepare(self, obs: dict) -> AgentStep:
-        """ŝ_t, u_base and a_base = G(u_base) from the same controller state, and o_t for the residual."""
-        state = self.estimator.estimate(obs)
+    def prepare(self, obs: dict, state_estimate: np.ndarray | None = None) -> AgentStep:
+        """ŝ_t, u_base and a_base = G(u_base) from the same controller state, and o_t for the residual.
+
+        ``state_estimate``: ŝ_t when the caller has run this agent's estimator on ``obs`` itself (a batched agent
+        estimates all its simulations at once)."""
+        state = self.estimator.estimate(obs) if state_estimate is None else state_estimate
         target = self.controller.target(state, obs)
         base_action = self.controller.gate(target, state)
         o = spaces.actor_observation(state, base_action, self._prev_residual, obs["context"])

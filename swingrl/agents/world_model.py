@@ -94,6 +94,18 @@ class WorldModel(nn.Module):
         self.register_buffer("kinematics", torch.tensor(spaces.kinematic_matrix(config.control_dt), dtype=torch.float32),
                              persistent=False)
         self.weights_version = 0  # bumped by every optimiser step so estimators know to refresh their copy
+        self._numpy: NumpyWorldModel | None = None
+
+    def numpy_snapshot(self) -> "NumpyWorldModel":
+        """The NumPy copy of the current weights, one per ``weights_version``: estimators that begin their episodes
+        at the same version share it, so their steps can run as one batch (``estimate_batch``)."""
+        if self._numpy is None or self._numpy.weights_version != self.weights_version:
+            self._numpy = NumpyWorldModel(self)
+        return self._numpy
+
+    def load_state_dict(self, state_dict, *args, **kwargs):
+        self._numpy = None  # other weights, whatever weights_version says
+        return super().load_state_dict(state_dict, *args, **kwargs)
 
     def initial_recurrent_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         like = self.state_scale
@@ -148,26 +160,42 @@ class NumpyWorldModel:
     def initial_recurrent_state(self) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(self.hidden_size), np.zeros(self.hidden_size)
 
-    def step(self, state, command, prev_command, context, steps_since_measurement: int, next_proprio, recurrent):
-        # Per-element operations give the same bits on an array of any length, so one sigmoid call covers the
-        # adjacent gates i and f; max-then-min is np.clip without its Python wrapper (a step runs per simulation).
+    def step(self, state, command, prev_command, context, steps_since_measurement, next_proprio, recurrent):
+        """One step of one rollout ((15,) state, …, an int age) or of B rollouts at once ((B, 15), …, (B,) ages):
+        (s̃_{k+1} completed with proprioception, (h, c)).
+
+        Each rollout of a batch gets the bits it would get alone: the matrix products are one matrix-vector
+        product per rollout (a (B, ·) matrix product sums in another order), and every other operation is per
+        element, which gives the same result on an array of any shape. Max-then-min is np.clip without its
+        Python wrapper."""
         limit, low = self.command_scale, self.command_low
+        steps = np.asarray(steps_since_measurement, dtype=float)[..., None]
         x = np.concatenate([
             state / self.state_scale,
             np.minimum(np.maximum(command, low), limit) / limit,
             np.minimum(np.maximum(prev_command, low), limit) / limit,
             context / self.context_scale,
-            (steps_since_measurement / self.steps_scale, float(steps_since_measurement == 0)),
-        ])
+            steps / self.steps_scale, (steps == 0).astype(float),
+        ], axis=-1)
         h, c = recurrent
-        gates = self.w_input @ x + self.w_recurrent @ h + self.bias
+        gates = _rows(self.w_input, x) + _rows(self.w_recurrent, h) + self.bias
         n = self.hidden_size
-        input_forget = _sigmoid(gates[:2 * n])  # torch.nn.LSTMCell gate order i, f, g, o
-        c = input_forget[n:] * c + input_forget[:n] * np.tanh(gates[2 * n:3 * n])
-        h = _sigmoid(gates[3 * n:]) * np.tanh(c)
-        next_state = self.transition @ state
-        next_state[PREDICTED] += (self.w_mean @ h + self.b_mean) * self.predicted_scale
+        input_forget = _sigmoid(gates[..., :2 * n])  # torch.nn.LSTMCell gate order i, f, g, o
+        c = input_forget[..., n:] * c + input_forget[..., :n] * np.tanh(gates[..., 2 * n:3 * n])
+        h = _sigmoid(gates[..., 3 * n:]) * np.tanh(c)
+        next_state = _rows(self.transition, state)
+        next_state[..., PREDICTED] += (_rows(self.w_mean, h) + self.b_mean) * self.predicted_scale
         return spaces.complete_with_proprio(next_state, next_proprio), (h, c)
+
+
+def _rows(matrix: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """matrix @ v for one vector, or for every row v of a (B, ·) array, each as its own matrix-vector product."""
+    if vectors.ndim == 1:
+        return matrix @ vectors
+    out = np.empty((len(vectors), matrix.shape[0]))
+    for k, v in enumerate(vectors):
+        out[k] = matrix @ v
+    return out
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -193,28 +221,20 @@ class WorldModelEstimator:
             raise ValueError(f"the world model was trained for a control period of {model.config.control_dt} s, "
                              f"but the env steps every {control_dt} s; retrain it for that period")
         self.model = model
-        self._net = NumpyWorldModel(model)
+        self._net = model.numpy_snapshot()
         self._proprio: list[np.ndarray] = []
         self._context: list[np.ndarray] = []
         self._commands: list[np.ndarray] = []
 
     def reset(self, obs: dict) -> None:
-        if self._net.weights_version != self.model.weights_version:  # trained online since the last episode
-            self._net = NumpyWorldModel(self.model)
+        self._net = self.model.numpy_snapshot()  # the current weights (trained online since the last episode?)
         self._proprio, self._context, self._commands = [], [], []
         self._anchor_step = int(obs["capture_step"][0])
         self._rollout = [(np.asarray(obs["packet"], dtype=float), self._net.initial_recurrent_state())]
         self._record(obs)
 
     def estimate(self, obs: dict) -> np.ndarray:
-        step, capture = self._record(obs)
-        packet = np.asarray(obs["packet"], dtype=float)
-        if capture > self._anchor_step:  # a newer packet: bridge the lost frames and move the anchor
-            _, recurrent = self._rolled(capture)
-            self._anchor_step, self._rollout = capture, [(packet, recurrent)]
-        if step == capture:
-            return spaces.complete_with_proprio(packet, self._proprio[step])
-        return self._rolled(step)[0]
+        return estimate_batch([self], [obs])[0]
 
     def record_command(self, action: np.ndarray) -> None:
         """The command issued at the step of the last ``estimate`` (the network clips it to the limits)."""
@@ -236,21 +256,59 @@ class WorldModelEstimator:
             del self._rollout[max(step - self._anchor_step, 1):]
         return step, capture
 
-    def _rolled(self, stop: int):
-        """(s̃ at ``stop``, the recurrent state entering ``stop``) on the rollout from the anchor, extended to
-        ``stop`` if it does not reach it yet."""
-        start = self._anchor_step
+    def _needs_step(self, stop: int) -> bool:
+        """Whether the rollout from the anchor still has to be extended to reach ``stop``."""
+        if len(self._rollout) > stop - self._anchor_step:
+            return False
         if len(self._commands) < stop:
-            raise ValueError(f"rolling to step {stop} needs the commands of steps {start}…{stop - 1}, but only "
-                             f"{len(self._commands)} were recorded; call record_command() after every step")
-        zero = np.zeros(COMMAND_DIM)
-        while len(self._rollout) <= stop - start:
-            k = start + len(self._rollout) - 1
-            state, recurrent = self._rollout[-1]
-            prev_command = self._commands[k - 1] if k > 0 else zero
-            self._rollout.append(self._net.step(state, self._commands[k], prev_command, self._context[k], k - start,
-                                                self._proprio[k + 1], recurrent))
-        return self._rollout[stop - start]
+            raise ValueError(f"rolling to step {stop} needs the commands of steps {self._anchor_step}…{stop - 1}, "
+                             f"but only {len(self._commands)} were recorded; call record_command() after every step")
+        return True
+
+    def _next_step_inputs(self) -> tuple:
+        """The world-model inputs of the step that extends the rollout by one."""
+        k = self._anchor_step + len(self._rollout) - 1
+        state, (h, c) = self._rollout[-1]
+        prev_command = self._commands[k - 1] if k > 0 else np.zeros(COMMAND_DIM)
+        return (state, self._commands[k], prev_command, self._context[k], k - self._anchor_step,
+                self._proprio[k + 1], h, c)
+
+
+def estimate_batch(estimators: list[WorldModelEstimator], observations: list[dict]) -> list[np.ndarray]:
+    """``[e.estimate(o) for e, o in zip(estimators, observations)]``, bit for bit, with the world-model steps of
+    all of them run as batches (``NumpyWorldModel.step`` on (B, ·) arrays): a trainer's N simulations each need one to
+    three steps per control step, and a step of one rollout is mostly NumPy call overhead."""
+    steps, captures = zip(*[e._record(o) for e, o in zip(estimators, observations)])
+    packets = [np.asarray(o["packet"], dtype=float) for o in observations]
+    newer = [k for k, (e, capture) in enumerate(zip(estimators, captures)) if capture > e._anchor_step]
+    _extend([(estimators[k], captures[k]) for k in newer])  # bridge the lost frames up to the newer packet …
+    for k in newer:  # … which takes the bridged recurrent state and becomes the anchor
+        e = estimators[k]
+        _, recurrent = e._rollout[captures[k] - e._anchor_step]
+        e._anchor_step, e._rollout = captures[k], [(packets[k], recurrent)]
+    stale = [k for k in range(len(estimators)) if steps[k] != captures[k]]
+    _extend([(estimators[k], steps[k]) for k in stale])
+    return [estimators[k]._rollout[steps[k] - estimators[k]._anchor_step][0] if steps[k] != captures[k]
+            else spaces.complete_with_proprio(packets[k], estimators[k]._proprio[steps[k]])
+            for k in range(len(estimators))]
+
+
+def _extend(requests: list[tuple[WorldModelEstimator, int]]) -> None:
+    """Extend each estimator's rollout to its stop step, one batched world-model step per round for all the
+    estimators that share a weight snapshot and still need one."""
+    pending = [(e, stop) for e, stop in requests if e._needs_step(stop)]
+    while pending:
+        groups: dict[int, list[WorldModelEstimator]] = {}
+        for e, _ in pending:
+            groups.setdefault(id(e._net), []).append(e)
+        for group in groups.values():
+            inputs = [e._next_step_inputs() for e in group]
+            states, commands, prev, contexts, ages, proprio, h, c = (
+                [row[j] for row in inputs] if j == 4 else np.stack([row[j] for row in inputs]) for j in range(8))
+            next_states, (h, c) = group[0]._net.step(states, commands, prev, contexts, ages, proprio, (h, c))
+            for k, e in enumerate(group):
+                e._rollout.append((next_states[k], (h[k], c[k])))
+        pending = [(e, stop) for e, stop in pending if e._needs_step(stop)]
 
 
 # ---------------------------------------------------------------------------------------------------- artifacts

@@ -15,6 +15,7 @@ import numpy as np
 
 from swingrl.agents.base import Agent
 from swingrl.agents.residual import ObservationWindow
+from swingrl.agents.world_model import WorldModelEstimator, estimate_batch
 
 
 def split_observations(obs: dict, ids) -> list[dict]:
@@ -40,8 +41,12 @@ class BatchedAgent:
 
     def prepare(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         """(o_t (N, 25) SI, actor windows (N, W, 25) normalised) for the current step of every simulation."""
-        for i, o in enumerate(split_observations(obs, range(self.n))):
-            self.actor_obs[i] = self.agents[i].prepare(o).actor_observation
+        observations = split_observations(obs, range(self.n))
+        estimators = [agent.estimator for agent in self.agents]
+        estimates = (estimate_batch(estimators, observations)  # the world model's steps batched across simulations
+                     if all(isinstance(e, WorldModelEstimator) for e in estimators) else [None] * self.n)
+        for i, (o, state) in enumerate(zip(observations, estimates)):
+            self.actor_obs[i] = self.agents[i].prepare(o, state).actor_observation
         return self.actor_obs.copy(), self.window.push(self.actor_obs).copy()
 
     def peek(self, obs: dict, ids) -> np.ndarray:
