@@ -173,6 +173,25 @@ def test_resume_after_a_kill_gives_the_run_an_uninterrupted_one_gives(tmp_path):
     assert rows == [json.loads(line) for line in (straight.out / "validation.jsonl").read_text().splitlines()]
 
 
+def test_a_validation_still_out_at_a_checkpoint_is_done_again_after_a_kill(tmp_path, monkeypatch):
+    """A checkpoint does not wait for the background validation: it keeps the snapshots still out, and a resume
+    submits again those whose rows the log lacks, so no row is lost or repeated."""
+    from swingrl.rl import validation
+
+    straight = _tiny(tmp_path, out=tmp_path / "straight", validate_every=1)
+    train(straight)
+    killed = _tiny(tmp_path, out=tmp_path / "killed", validate_every=1, max_iterations=2)
+    finished = validation.Validator.finished
+    monkeypatch.setattr(validation.Validator, "finished", lambda self, wait=False: finished(self, wait=True) if wait else [])
+    train(killed)  # no row came back before its checkpoints: they hold both validations as outstanding
+    monkeypatch.undo()
+    (killed.out / "validation.jsonl").write_text("")  # the kill -9 came before the rows were written
+    train(dataclasses.replace(killed, resume=True, max_iterations=None))
+    rows = (killed.out / "validation.jsonl").read_text()
+    assert [json.loads(r)["iteration"] for r in rows.splitlines()] == [1, 2, 3]
+    assert rows == (straight.out / "validation.jsonl").read_text()
+
+
 def test_the_background_validator_reports_a_failing_validation_and_a_dead_worker(tmp_path):
     from swingrl.rl.validation import Snapshot, ValidationError, Validator
 

@@ -162,6 +162,7 @@ class Trainer:
         self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
         self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
+        self.pending_validations: list[Snapshot] = []  # from a checkpoint: submitted, not yet logged
         self._start_episodes()
 
     # ----------------------------------------------------------------------------------------------- set-up
@@ -342,8 +343,11 @@ class Trainer:
         return stats
 
     # ----------------------------------------------------------------------------------------------- checkpoint
-    def save_checkpoint(self, directory: Path) -> None:
-        """Everything a resume needs, written to a temporary folder first and then swapped in."""
+    def save_checkpoint(self, directory: Path, pending_validations: list[Snapshot] = ()) -> None:
+        """Everything a resume needs, written to a temporary folder first and then swapped in.
+
+        ``pending_validations``: the validations submitted but not yet written to the log; a resume submits again
+        those whose rows the log lacks (``train``), so a checkpoint never waits for the background worker."""
         tmp = directory.with_name(directory.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
@@ -366,6 +370,7 @@ class Trainer:
             "prepared": self._prepared,
             "episode_return": self.episode_return, "recording": self.recording, "replay": list(self.replay),
             "recent": list(self.recent), "timings": self.timings, "provenance": artifacts.provenance(),
+            "pending_validations": list(pending_validations),
         }
         try:
             with open(tmp / "state.pkl", "wb") as f:
@@ -404,6 +409,7 @@ class Trainer:
         self.replay = deque(state["replay"], maxlen=self.cfg.world_model.replay_episodes)
         self.recent = deque(state["recent"], maxlen=100)
         self.timings = state["timings"]
+        self.pending_validations = state.get("pending_validations", [])
 
     def start_from_stage_checkpoint(self, directory: Path) -> dict:
         """Start from another run's checkpoint taken at the start of a stage (see ``TrainConfig.init_from``);
@@ -498,14 +504,17 @@ def train(cfg: TrainConfig) -> Path:
     elif cfg.init_from is not None:
         forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
     out.mkdir(parents=True, exist_ok=True)
+    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
     if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
-        _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
+        logged = _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
+        for snapshot in trainer.pending_validations:  # submitted before the checkpoint, not logged before the kill
+            if snapshot.step not in logged:
+                validator.submit(snapshot)
     writer = SummaryWriter(str(out / "tensorboard"), purge_step=trainer.total_steps if cfg.resume else None)
     total = sum(s.steps for s in trainer.curriculum.stages)
     last_checkpoint = last_line = started = time.time()
     seconds_before = trainer.train_seconds
     progress = _progress(cfg.progress)
-    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
 
     def write_validation(rows: list[dict]) -> None:
         for row in rows:
@@ -515,9 +524,9 @@ def train(cfg: TrainConfig) -> Path:
                 if row[key] is not None:
                     writer.add_scalar(f"validation/{key}", row[key], row["step"])
 
-    def save_checkpoint(directory: Path) -> None:  # every validation row up to now is written first
-        write_validation(validator.finished(wait=True))
-        trainer.save_checkpoint(directory)
+    def save_checkpoint(directory: Path) -> None:
+        write_validation(validator.finished())
+        trainer.save_checkpoint(directory, validator.outstanding())
 
     try:
         with progress:
@@ -549,6 +558,7 @@ def train(cfg: TrainConfig) -> Path:
                 if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
                     save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
         save_checkpoint(checkpoint)
+        write_validation(validator.finished(wait=True))
     except ValidationError as err:
         raise TrainingError(f"{err}; the run stopped at its last checkpoint (--resume continues it)") from None
     finally:
@@ -568,11 +578,14 @@ def train(cfg: TrainConfig) -> Path:
     return policy
 
 
-def _drop_rows_after(path: Path, step: int) -> None:
-    """Keep the rows of a JSON-lines log with ``"step" <= step``."""
-    if path.exists():
-        rows = path.read_text(encoding="utf-8").splitlines(keepends=True)
-        path.write_text("".join(r for r in rows if r.strip() and json.loads(r)["step"] <= step), encoding="utf-8")
+def _drop_rows_after(path: Path, step: int) -> set[int]:
+    """Keep the rows of a JSON-lines log with ``"step" <= step``; returns the steps of the rows kept."""
+    if not path.exists():
+        return set()
+    rows = [r for r in path.read_text(encoding="utf-8").splitlines(keepends=True) if r.strip()]
+    kept = [r for r in rows if json.loads(r)["step"] <= step]
+    path.write_text("".join(kept), encoding="utf-8")
+    return {json.loads(r)["step"] for r in kept}
 
 
 def _progress(enabled: bool):

@@ -9,9 +9,10 @@ The episodes feed nothing back into training, so they need not hold it up. With 
 snapshot goes to one worker process running at the lowest CPU priority (nice 19): it gets the core that the
 trainer leaves idle while its single-threaded parts run (agents, policy, bookkeeping beside an idle MuJoCo
 pool) and yields to the physics threads otherwise. On 2 cores this takes the validation's ~5 s per row off the
-run's wall time. Rows are written in submission order when they arrive; :meth:`Validator.finished` with
-``wait=True`` (before every checkpoint and at the end) collects the ones still out, so a resumed run never
-misses a row.
+run's wall time. Rows are written in submission order when they arrive. A checkpoint does not wait for the ones
+still out: it keeps their snapshots (:meth:`Validator.outstanding`), and a resume submits again those whose rows
+the log lacks, so a run killed at any moment neither misses nor repeats a row; the run waits for all of them at
+its end.
 """
 
 from __future__ import annotations
@@ -125,6 +126,7 @@ class Validator:
     def __init__(self, background: bool):
         self.submitted = self.received = 0
         self.rows: list[dict] = []  # done, not yet handed out by finished()
+        self.waiting: list[Snapshot] = []  # submitted, row not yet handed out (oldest first)
         self.worker = None
         if background:
             read_end, write_end = os.pipe()
@@ -139,6 +141,7 @@ class Validator:
 
     def submit(self, snapshot: Snapshot) -> None:
         self.submitted += 1
+        self.waiting.append(snapshot)
         if self.worker is None:
             self.rows.append(validate(snapshot))
             return
@@ -165,7 +168,12 @@ class Validator:
                 self.rows.append(value)
                 self.received += 1
         rows, self.rows = self.rows, []
+        del self.waiting[:len(rows)]
         return rows
+
+    def outstanding(self) -> list[Snapshot]:
+        """The snapshots whose rows :meth:`finished` has not handed out yet (for a checkpoint to keep)."""
+        return list(self.waiting)
 
     def close(self) -> None:
         if self.worker is not None:
