@@ -303,6 +303,10 @@ def _extend(requests: list[tuple[WorldModelEstimator, int]]) -> None:
             groups.setdefault(id(e._net), []).append(e)
         for group in groups.values():
             inputs = [e._next_step_inputs() for e in group]
+            if len(group) == 1:  # one rollout (every step of a deployed agent): its vectors, no stacking
+                *vectors, h, c = inputs[0]
+                group[0]._rollout.append(group[0]._net.step(*vectors, (h, c)))
+                continue
             states, commands, prev, contexts, ages, proprio, h, c = (
                 [row[j] for row in inputs] if j == 4 else np.stack([row[j] for row in inputs]) for j in range(8))
             next_states, (h, c) = group[0]._net.step(states, commands, prev, contexts, ages, proprio, (h, c))
