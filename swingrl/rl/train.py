@@ -504,12 +504,9 @@ def train(cfg: TrainConfig) -> Path:
     elif cfg.init_from is not None:
         forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
     out.mkdir(parents=True, exist_ok=True)
-    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
+    logged = set()
     if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
         logged = _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
-        for snapshot in trainer.pending_validations:  # submitted before the checkpoint, not logged before the kill
-            if snapshot.step not in logged:
-                validator.submit(snapshot)
     writer = SummaryWriter(str(out / "tensorboard"), purge_step=trainer.total_steps if cfg.resume else None)
     total = sum(s.steps for s in trainer.curriculum.stages)
     last_checkpoint = last_line = started = time.time()
@@ -528,7 +525,11 @@ def train(cfg: TrainConfig) -> Path:
         write_validation(validator.finished())
         trainer.save_checkpoint(directory, validator.outstanding())
 
+    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
     try:
+        for snapshot in trainer.pending_validations:  # submitted before the checkpoint, not logged before the kill
+            if snapshot.step not in logged:
+                validator.submit(snapshot)
         with progress:
             bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
             while not trainer.curriculum.finished:

@@ -195,7 +195,6 @@ def build_spec(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(
                end_effector: EndEffectorName = "gantry") -> mujoco.MjSpec:
     """The rig for one episode's physical parameters, in its nominal hanging pose at qpos0 (the gantry) or at the
     "home" keyframe (both)."""
-    _check_params(params)
     return _Rig(params, options, end_effector).spec
 
 
@@ -365,7 +364,6 @@ _RIGS_LOCK = threading.Lock()
 def build_model(params: PhysicalParams, options: PhysicsOptions = PhysicsOptions(),
                 end_effector: EndEffectorName = "gantry") -> mujoco.MjModel:
     """The compiled rig for ``params``: the kept rig of its structure, with the parameters applied."""
-    _check_params(params)
     key = _structure_key(params, options, end_effector)
     with _RIGS_LOCK:
         rig = _RIGS.get(key)
