@@ -76,7 +76,8 @@ def complete_with_proprio(state: np.ndarray, proprio: np.ndarray) -> np.ndarray:
     if np.ndim(state) == 1 and np.ndim(proprio) == 1:  # one vector (every estimator, every step): plain floats
         s, p = np.asarray(state, dtype=float).tolist(), np.asarray(proprio, dtype=float).tolist()
         if len(s) != STATE_DIM or len(p) != PROPRIO_DIM:
-            raise ValueError(f"need a {STATE_DIM}-D state and {PROPRIO_DIM}-D proprioception, got {len(s)} and {len(p)}")
+            raise ValueError(f"need a {STATE_DIM}-D state and {PROPRIO_DIM}-D proprioception, "
+                             f"got {len(s)} and {len(p)}")
         r, rate, payload, ee_v = SWING_OFFSET.start, SWING_RATE.start, PAYLOAD_OFFSET.start, EE_VELOCITY.start
         ee, ee_vp = PROPRIO_EE_OFFSET.start, PROPRIO_EE_VELOCITY.start
         vx, vy = s[rate] + s[ee_v], s[rate + 1] + s[ee_v + 1]  # ṙ + v_ee (at capture)

@@ -276,8 +276,8 @@ class WorldModelEstimator:
 
 def estimate_batch(estimators: list[WorldModelEstimator], observations: list[dict]) -> list[np.ndarray]:
     """``[e.estimate(o) for e, o in zip(estimators, observations)]``, bit for bit, with the world-model steps of
-    all of them run as batches (``NumpyWorldModel.step`` on (B, ·) arrays): a trainer's N simulations each need one to
-    three steps per control step, and a step of one rollout is mostly NumPy call overhead."""
+    all of them run as batches (``NumpyWorldModel.step`` on (B, ·) arrays): a trainer's N simulations each need
+    one to three steps per control step, and a step of one rollout is mostly NumPy call overhead."""
     steps, captures = zip(*[e._record(o) for e, o in zip(estimators, observations)])
     packets = [np.asarray(o["packet"], dtype=float) for o in observations]
     newer = [k for k, (e, capture) in enumerate(zip(estimators, captures)) if capture > e._anchor_step]
