@@ -125,11 +125,14 @@ def test_critic_group_layout_and_symmetric_zero_fill():
     sym = critic_observation(obs_si, state_si, age, asymmetric=False)
     asym = critic_observation(obs_si, state_si, age, asymmetric=True)
     assert sym.shape == asym.shape == (4, CRITIC_DIM) and CRITIC_DIM == 25 + 15 + 1 + 1
-    torch.testing.assert_close(sym[:, CRITIC_LATEST_OBS], normalise_actor(obs_si))
-    torch.testing.assert_close(asym[:, CRITIC_LATEST_OBS], normalise_actor(obs_si))
+    # built in NumPy float32, it must give the torch float32 normalisation's bits (the rollout's values depend on it)
+    assert torch.equal(sym[:, CRITIC_LATEST_OBS], normalise_actor(obs_si))
+    assert torch.equal(asym[:, CRITIC_LATEST_OBS], normalise_actor(obs_si))
     assert (sym[:, CRITIC_PRIVILEGED] == 0).all()
+    state_f32 = torch.as_tensor(state_si, dtype=torch.float32)
+    assert torch.equal(asym[:, CRITIC_TRUE_STATE], state_f32 / torch.as_tensor(spaces.STATE_SCALE, dtype=torch.float32))
     torch.testing.assert_close(asym[:, CRITIC_TRUE_STATE], torch.as_tensor(state_si / spaces.STATE_SCALE).float())
-    torch.testing.assert_close(asym[:, CRITIC_AGE].squeeze(-1), age / P.AGE_SCALE)
+    assert torch.equal(asym[:, CRITIC_AGE].squeeze(-1), age / P.AGE_SCALE)
     assert asym[:, CRITIC_FRESH].squeeze(-1).tolist() == [1.0, 0.0, 0.0, 0.0]
 
 

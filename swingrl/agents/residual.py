@@ -11,9 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from swingrl import spaces
-from swingrl.rl.policy import NumpyActor, PolicyConfig, ResidualActor, export_actor
-
-_OBS_SCALE = np.asarray(spaces.OBS_SCALE, dtype=np.float32)
+from swingrl.rl.policy import OBS_SCALE_F32, NumpyActor, PolicyConfig, ResidualActor, export_actor
 
 
 class ObservationWindow:
@@ -32,7 +30,7 @@ class ObservationWindow:
         o = np.asarray(actor_obs, dtype=np.float32)  # as normalise_actor: float32, then ÷ the float32 scale
         if o.shape[-1] != spaces.OBS_DIM:
             raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {o.shape}")
-        o = o / _OBS_SCALE
+        o = o / OBS_SCALE_F32
         self.data[:, :-1] = self.data[:, 1:]
         self.data[:, -1] = o
         if self.fresh.any():

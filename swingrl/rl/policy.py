@@ -48,8 +48,7 @@ CRITIC_PRIVILEGED = slice(CRITIC_TRUE_STATE.start, CRITIC_FRESH.stop)
 CRITIC_DIM = CRITIC_FRESH.stop  # 42
 
 _OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
-_STATE_SCALE = torch.as_tensor(spaces.STATE_SCALE, dtype=torch.float32)
-_OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)
+OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)  # the same scales for NumPy's float32 division
 _STATE_SCALE_F32 = np.asarray(spaces.STATE_SCALE, dtype=np.float32)
 
 
@@ -65,28 +64,20 @@ def normalise_actor(obs_si) -> torch.Tensor:
     return obs / _OBS_SCALE.to(obs.device)
 
 
-def normalise_state(state_si) -> torch.Tensor:
-    """True task state s_t (SI units, (..., 15)) → s_t / STATE_SCALE (float32 tensor)."""
-    state = _tensor(state_si)
-    if state.shape[-1] != spaces.STATE_DIM:
-        raise ValueError(f"task state must end in {spaces.STATE_DIM} entries, got shape {tuple(state.shape)}")
-    return state / _STATE_SCALE.to(state.device)
-
-
 def critic_observation(actor_obs_si, true_state, observation_age, asymmetric: bool) -> torch.Tensor:
     """The critic group (B, CRITIC_DIM) from the latest o_t (B, 25), true s_t (B, 15) and age (B,), SI units.
 
     ``observation_age`` is the number of control steps since the state behind ŝ_t was captured (0 = fresh).
     With ``asymmetric=False`` (stage 1) the privileged part is zero-filled, whatever is passed for it.
     Built in NumPy float32 (the rollout builds one per step; a dozen small torch ops cost ten times as much):
-    each entry is rounded to float32 and then divided by its float32 scale, as :func:`normalise_actor` and
-    :func:`normalise_state` do, and IEEE division gives the same bits in either library.
+    each entry is rounded to float32 and then divided by its float32 scale, as :func:`normalise_actor` does in
+    torch, and IEEE division gives the same bits in either library.
     """
     obs = np.asarray(actor_obs_si, dtype=np.float32)
     if obs.shape[-1] != spaces.OBS_DIM:
         raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {obs.shape}")
     out = np.zeros((*obs.shape[:-1], CRITIC_DIM), dtype=np.float32)
-    out[..., CRITIC_LATEST_OBS] = obs / _OBS_SCALE_F32
+    out[..., CRITIC_LATEST_OBS] = obs / OBS_SCALE_F32
     if asymmetric:
         age = np.asarray(observation_age, dtype=np.float32)
         if age.shape != obs.shape[:-1]:
