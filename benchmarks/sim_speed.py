@@ -24,7 +24,8 @@ import numpy as np
 from swingrl import spaces
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
-from swingrl.sim.model import PhysicsOptions, build_model
+from swingrl.sim.config import PhysicsOptions
+from swingrl.sim.model import build_model
 from swingrl.sim.scenario import sample
 from swingrl.sim.vector import HoistVectorEnv
 

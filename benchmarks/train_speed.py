@@ -58,11 +58,10 @@ from swingrl import spaces  # noqa: E402
 from swingrl.agents.base import Agent  # noqa: E402
 from swingrl.agents.estimators import HoldLast  # noqa: E402
 from swingrl.agents.prior import AntiSwingPrior  # noqa: E402
-from swingrl.agents.residual import ResidualPolicy  # noqa: E402
+from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy, normalise_actor  # noqa: E402
 from swingrl.agents.world_model import WorldModel, WorldModelEstimator, load_artifact  # noqa: E402
 from swingrl.rl.batched_agent import BatchedAgent  # noqa: E402
 from swingrl.rl.curriculum import SCHEDULES  # noqa: E402
-from swingrl.rl.policy import PolicyConfig, ResidualActor, normalise_actor  # noqa: E402
 from swingrl.rl.train import SHIPPED_WORLD_MODEL, OnlineWorldModelConfig, TrainConfig, Trainer  # noqa: E402
 from swingrl.sim.core import EnvConfig  # noqa: E402
 from swingrl.sim.env import HoistEnv  # noqa: E402

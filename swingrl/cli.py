@@ -18,7 +18,7 @@ OutKind = Literal["dir", "file"]  # what a command writes at its --out
 
 # name -> (module, config class, entry function, one-line help, what --out names)
 _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
-    "render": ("swingrl.sim.render", "RenderConfig", "main",
+    "render": ("swingrl.eval.render", "RenderConfig", "main",
                "Write a video of one episode played by a method (default: the prior).", "file"),
     "eval": ("swingrl.eval.evaluate", "EvalConfig", "main",
              "Evaluate methods on the paired episodes of levels; write records, summary.json, summary.md.", "dir"),

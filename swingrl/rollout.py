@@ -1,19 +1,13 @@
 """The one episode loop: ``play(env, agent, episode, seed) -> EpisodeLog``, and the views every consumer takes.
 
-Evaluation, world-model data collection, tests and (next) the RL trainer all step an agent through an episode
-the same way: reset the env to an episode key, reset the agent on the first observation, then ``act`` →
-``step`` until the episode terminates or is truncated. :func:`play` is that loop; what each consumer keeps is a
-view of the :class:`EpisodeLog` it returns:
+Evaluation, world-model data collection, validation and tests all step an agent through an episode the same
+way: reset the env to an episode key, reset the agent on the first observation, then ``act`` → ``step`` until
+the episode terminates or is truncated (the RL trainer steps N simulations at once with the same agents).
+:func:`play` is that loop; what each consumer keeps is a view of the :class:`EpisodeLog` it returns:
 
-* :meth:`EpisodeLog.record` — the evaluation record (``swingrl.eval.metrics.EpisodeRecord``): the outcome
-  keys of the final ``info`` (``success_strict``, ``success_broad``, ``failure``), ``steps`` = T, and
-  ``swing_angle_sum`` / ``swing_energy_sum`` = ``math.fsum`` of ``info["swing_angle"]`` /
-  ``info["swing_energy"]`` over the post-step infos 1 … T (the reset info is not counted), ``time_to_seat`` =
-  T × control_dt (rounded to 9 digits) when it seated, else None, and the level's ``level_digest``: exactly what
-  ``eval.evaluate.run_episode`` computes;
-* :meth:`EpisodeLog.trace` — the per-step swing angle and energy, reset state first (``EpisodeTrace``);
-* :meth:`EpisodeLog.recorded_episode` — the world model's training data (:class:`RecordedEpisode`): what the
-  estimator saw, the commands as the env executed them (clipped to its limits) and the privileged state.
+* the evaluation record and trace: ``EpisodeRecord.from_log`` / ``EpisodeTrace.from_log`` in
+  :mod:`swingrl.eval.metrics` (evaluation owns its record);
+* the world model's training data: :func:`swingrl.wm_data.recorded_episode`: what the estimator saw, the commands as the env executed them (clipped to its limits) and the privileged state.
 
 Cost: the log holds references to what the env and the agent return anyway (observations and infos are fresh
 dicts of fresh arrays every step, ``agent.last`` a fresh ``AgentStep``), so playing through :func:`play`
@@ -42,42 +36,6 @@ class Policy(Protocol):
     def reset(self, obs: spaces.Observation) -> None: ...
 
     def act(self, obs: spaces.Observation) -> np.ndarray: ...
-
-
-@dataclass(frozen=True)
-class RecordedEpisode:
-    """One rollout, steps 0 … T, as the world model trains on it: what the estimator saw, the commands executed
-    and the true state."""
-
-    packet: np.ndarray  # (T+1, 15) newest received packet at each step
-    capture_step: np.ndarray  # (T+1,) capture step of that packet
-    proprio: np.ndarray  # (T+1, 5)
-    context: np.ndarray  # (T+1, 4) ξ at each step
-    command: np.ndarray  # (T+1, 3) command issued at each step, clipped to the limits (zero at the last step)
-    true_state: np.ndarray  # (T+1, 15) privileged, for supervision and metrics only
-
-    @property
-    def length(self) -> int:
-        """T: the number of control steps taken."""
-        return len(self.packet) - 1
-
-    @property
-    def observation_age(self) -> np.ndarray:
-        return np.arange(self.length + 1) - self.capture_step
-
-    def measurements(self) -> tuple[np.ndarray, np.ndarray]:
-        """(frames (T+1, 15), received (T+1,)): the packet of every capture step that arrived in the episode."""
-        frames = np.zeros_like(self.packet)
-        received = np.zeros(self.length + 1, dtype=bool)
-        frames[self.capture_step] = self.packet
-        received[self.capture_step] = True
-        return frames, received
-
-    def observation(self, step: int) -> spaces.Observation:
-        """The HoistEnv observation of ``step`` (for replaying estimators)."""
-        return {"proprio": self.proprio[step], "packet": self.packet[step],
-                "observation_age": np.array([float(step - self.capture_step[step])]),
-                "capture_step": np.array([float(self.capture_step[step])]), "context": self.context[step]}
 
 
 @dataclass
@@ -116,39 +74,6 @@ class EpisodeLog:
     def returns(self, discount: float = 1.0) -> float:
         """Σ_t γ^t r_t."""
         return float(sum(r * discount**t for t, r in enumerate(self.rewards)))
-
-    # ---------------------------------------------------------------------------------------------- views
-    def record(self, method: str):
-        """The evaluation record of this episode (see the module docstring for the mapping)."""
-        from swingrl.eval.metrics import EpisodeRecord
-
-        final = self.infos[-1]
-        return EpisodeRecord(
-            method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
-            success_strict=final["success_strict"], success_broad=final["success_broad"], failure=final["failure"],
-            steps=self.length, swing_angle_sum=math.fsum(i["swing_angle"] for i in self.infos[1:]),
-            swing_energy_sum=math.fsum(i["swing_energy"] for i in self.infos[1:]),
-            time_to_seat=round(self.length * self.control_dt, 9) if final["success_broad"] else None,
-            level_digest=self.level_digest)
-
-    def trace(self, method: str):
-        """Per-step swing angle and energy, reset state first (``swingrl.eval.metrics.EpisodeTrace``)."""
-        from swingrl.eval.metrics import EpisodeTrace
-
-        return EpisodeTrace(method=method, level=self.level, episode=int(self.episode), seed=int(self.seed),
-                            dt=self.control_dt, swing_angle=tuple(i["swing_angle"] for i in self.infos),
-                            swing_energy=tuple(i["swing_energy"] for i in self.infos), level_digest=self.level_digest)
-
-    def recorded_episode(self) -> RecordedEpisode:
-        """World-model training data: the commands are those the env executed (``info["command"]``, clipped to
-        its limits), issued at steps 0 … T−1; the command of the final step is zero."""
-        obs = self.observations
-        commands = [info["command"] for info in self.infos[1:]] + [np.zeros(3)]
-        return RecordedEpisode(
-            packet=np.array([o["packet"] for o in obs]),
-            capture_step=np.array([int(o["capture_step"][0]) for o in obs]),
-            proprio=np.array([o["proprio"] for o in obs]), context=np.array([o["context"] for o in obs]),
-            command=np.array(commands), true_state=self.column("state"))
 
 
 def play(env, agent: Policy, episode: int | None = None, seed: int | None = None, *, scenario=None,

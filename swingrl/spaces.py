@@ -11,8 +11,6 @@ from typing import TypedDict
 
 import numpy as np
 
-from swingrl.sim.config import ActuationLimits
-
 # --- 15-D task state --------------------------------------------------------------------------------------
 SWING_OFFSET = slice(0, 2)  # r = p_pl,xy - p_ee,xy (m)                        row 1, camera + proprioception
 SWING_RATE = slice(2, 4)  # ṙ (m/s)                                            row 1
@@ -46,7 +44,10 @@ OBS_DIM = 25
 
 CONTEXT_DIM = 4
 CONTEXT_SCALE = np.array([0.5, 6.0, 5.0, 5.0])
-ACTION_SCALE = ActuationLimits().max_speed  # m/s: the default end-effector velocity limits
+# m/s: the normalisation scale of commands in o_t, the rig's default end-effector velocity limits
+# (sim.config.ActuationLimits; a test holds the two equal). A scale, not a limit: the trained policies' inputs
+# are normalised by it whatever limits a rig runs with.
+ACTION_SCALE = np.array([0.30, 0.30, 0.15])
 OBS_SCALE = np.concatenate([STATE_SCALE, ACTION_SCALE, ACTION_SCALE, CONTEXT_SCALE])
 
 

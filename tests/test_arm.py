@@ -14,7 +14,8 @@ from swingrl.sim.config import EnvConfig, OutcomeConfig
 from swingrl.sim.end_effector import SlideGantry
 from swingrl.sim.env import HoistEnv
 from swingrl.sim.iiwa14 import ARM, Iiwa14Arm
-from swingrl.sim.model import Geometry, build_model
+from swingrl.sim.geometry import Geometry
+from swingrl.sim.model import build_model
 from swingrl.sim.scenario import sample
 from swingrl.sim.vector import HoistVectorEnv
 
@@ -200,7 +201,7 @@ def test_arm_episodes_do_not_depend_on_numpys_simd_dispatch():
 
 
 def test_an_arm_results_directory_refuses_gantry_records(tmp_path):
-    from swingrl.eval.episodes import paired_episodes
+    from swingrl.episodes import paired_episodes
     from swingrl.eval.evaluate import _stored
     from swingrl.eval.metrics import RECORDS_FILE, EpisodeRecord, load_records
 

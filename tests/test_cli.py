@@ -135,7 +135,7 @@ def test_eval_wm_needs_episodes(tmp_path, capsys):
 
 def test_eval_wm_finds_the_shipped_checkpoint_from_anywhere_and_shows_progress(tmp_path, monkeypatch):
     from swingrl.eval.wm_eval import EvalWMConfig, evaluate
-    from swingrl.rl.wm_train import CollectConfig
+    from swingrl.wm_data import CollectConfig
 
     monkeypatch.chdir(tmp_path)  # no checkpoints/ here
     progress = Progress(console=Console(file=io.StringIO()))

@@ -269,9 +269,10 @@ def test_configs_are_frozen():
     from swingrl.agents.prior import PriorConfig
     from swingrl.agents.world_model import Normalisation, WorldModelConfig
     from swingrl.levels import LEVELS, ChannelSpec
-    from swingrl.rl.wm_train import CollectConfig, TrainWMConfig, UpdateConfig
+    from swingrl.rl.wm_train import TrainWMConfig, UpdateConfig
     from swingrl.sim import config as sim_config
-    from swingrl.sim.model import Geometry, PhysicalParams
+    from swingrl.sim.geometry import Geometry, PhysicalParams
+    from swingrl.wm_data import CollectConfig
 
     configs = [EnvConfig(), sim_config.ActuationLimits(), sim_config.OutcomeConfig(), sim_config.RewardConfig(),
                sim_config.PhysicsOptions(), GATE, G, PriorConfig(), PIDConfig(), MPCConfig(), WorldModelConfig(),

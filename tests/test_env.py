@@ -105,7 +105,8 @@ def test_a_kept_rig_compiles_the_model_a_fresh_spec_compiles_byte_for_byte(end_e
     held before, the compiled model must be the fresh spec's, byte for byte (ids, masses, inertias, keyframe)."""
     import mujoco
 
-    from swingrl.sim.model import PhysicalParams, build_model, build_spec
+    from swingrl.sim.geometry import PhysicalParams
+    from swingrl.sim.model import build_model, build_spec
 
     def saved(model):
         buffer = np.zeros(mujoco.mj_sizeModel(model), np.uint8)

@@ -6,11 +6,19 @@ import itertools
 
 import numpy as np
 
-from swingrl.eval import episodes
-from swingrl.eval.episodes import (BENCHMARK, FRESH, RANGES, RL_TRAINING, TUNING, WM_TRAINING, paired_episodes,
-                                   range_of)
+from swingrl import episodes
+from swingrl.episodes import (
+    BENCHMARK,
+    FRESH,
+    PAIRED_EPISODES,
+    RANGES,
+    RL_TRAINING,
+    TUNING,
+    WM_TRAINING,
+    paired_episodes,
+    range_of,
+)
 from swingrl.sim.env import HoistEnv
-from swingrl.sim.scenario import PAIRED_EPISODES
 from swingrl.sim.vector import HoistVectorEnv
 
 
@@ -28,7 +36,7 @@ def test_the_benchmark_is_the_paired_set():
 
 
 def test_consumers_draw_from_their_ranges():
-    from swingrl.rl.wm_train import CollectConfig
+    from swingrl.wm_data import CollectConfig
 
     collect = CollectConfig()
     assert collect.first_episode in WM_TRAINING and collect.first_episode + collect.episodes - 1 in WM_TRAINING

@@ -21,7 +21,7 @@ import tyro
 
 from swingrl import cli, versions
 from swingrl.eval import evaluate as evaluate_module
-from swingrl.eval.episodes import paired_episodes
+from swingrl.episodes import paired_episodes
 from swingrl.eval.evaluate import LOCK_FILE, EpisodeError, EvalConfig, RunLocked, evaluate, run_episode
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, load_records, load_traces, summarize,
                                   wilson_interval)

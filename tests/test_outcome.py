@@ -9,7 +9,7 @@ import pytest
 
 from swingrl.sim.config import OutcomeConfig
 from swingrl.sim.env import HoistEnv
-from swingrl.sim.model import GRAVITY
+from swingrl.sim.geometry import GRAVITY
 from swingrl.sim.scenario import StartPose
 from swingrl.sim.task import failure_of, outcome, pins, swing_metrics
 

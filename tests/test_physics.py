@@ -6,7 +6,7 @@ import pytest
 
 from swingrl import spaces
 from swingrl.sim.env import HoistEnv
-from swingrl.sim.model import AIR_DENSITY, GRAVITY
+from swingrl.sim.geometry import AIR_DENSITY, GRAVITY
 from swingrl.sim.scenario import StartPose
 from swingrl.sim.wind import WindParams
 
@@ -85,7 +85,8 @@ def test_steady_wind_swing_matches_quadratic_drag_balance():
 
 
 def test_home_keyframe_is_a_consistent_rest_state():
-    from swingrl.sim.model import PhysicalParams, build_model
+    from swingrl.sim.geometry import PhysicalParams
+    from swingrl.sim.model import build_model
 
     model = build_model(PhysicalParams(cable_links=10, cable_length=0.45, payload_mass=6.5))
     data = mujoco.MjData(model)

@@ -10,11 +10,20 @@ import pytest
 import torch
 
 from swingrl import spaces
+from swingrl.agents import residual
 from swingrl.agents.prior import GateConfig, apply_gate
+from swingrl.agents.residual import PolicyConfig, ResidualActor, normalise_actor, validate_residual_bound
 from swingrl.rl import policy as P
-from swingrl.rl.policy import (CRITIC_AGE, CRITIC_DIM, CRITIC_FRESH, CRITIC_LATEST_OBS, CRITIC_PRIVILEGED,
-                               CRITIC_TRUE_STATE, Critic, PolicyConfig, ResidualActor, critic_observation,
-                               normalise_actor, validate_residual_bound)
+from swingrl.rl.policy import (
+    CRITIC_AGE,
+    CRITIC_DIM,
+    CRITIC_FRESH,
+    CRITIC_LATEST_OBS,
+    CRITIC_PRIVILEGED,
+    CRITIC_TRUE_STATE,
+    Critic,
+    critic_observation,
+)
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer, gae, next_values_from
 
@@ -33,7 +42,7 @@ def test_log_prob_1d_is_a_density_of_the_squashed_action():
 
     u = torch.linspace(-4, 4, 41, dtype=torch.float64).unsqueeze(-1)
     h = 1e-6
-    da_du = (P.squash(u + h, bound) - P.squash(u - h, bound)) / (2 * h)
+    da_du = (residual.squash(u + h, bound) - residual.squash(u - h, bound)) / (2 * h)
     normal = torch.distributions.Normal(mean, log_std.exp())
     expected = normal.log_prob(u).squeeze(-1) - torch.log(da_du.squeeze(-1))
     got = P.log_prob(u, mean.expand_as(u), log_std.expand_as(u), bound)
@@ -55,7 +64,7 @@ def test_log_prob_3d_factorises_and_is_finite_at_extremes():
     assert torch.isfinite(lp).all()
     # log(1 − tanh²(±50)) ≈ 2 log 2 − 100: the safe form, not log(0)
     torch.testing.assert_close(P.log_one_minus_tanh_sq(extreme), torch.full_like(extreme, 2 * math.log(2) - 100))
-    squashed = P.squash(extreme, bound.float())
+    squashed = residual.squash(extreme, bound.float())
     assert (squashed.abs() <= bound.float()).all()
 
 
@@ -202,7 +211,7 @@ def bandit_rollout(actor, critic, num_steps, num_envs, generator) -> RolloutBuff
         for _ in range(num_steps):
             mean, log_std = actor(obs)
             raw = P.sample(mean, log_std, generator)
-            reward = -(P.squash(raw, actor.bound) - TARGET).square().sum(-1) / 0.01
+            reward = -(residual.squash(raw, actor.bound) - TARGET).square().sum(-1) / 0.01
             buf.insert(obs, critic_obs, raw, P.log_prob(raw, mean, log_std, actor.bound), critic(critic_obs),
                        reward, done, ~done)
     buf.set_next_values(torch.zeros(num_envs), torch.zeros(num_steps, num_envs))  # every episode terminates
@@ -284,10 +293,10 @@ def test_export_round_trip():
     with torch.no_grad():
         actor.mean_head.bias.fill_(0.3)
     window = torch.randn(3, 4, spaces.OBS_DIM, generator=torch.Generator().manual_seed(1))
-    exported = P.export_actor(actor)
-    loaded = P.load_actor(exported)
+    exported = residual.export_actor(actor)
+    loaded = residual.load_actor(exported)
     assert torch.equal(loaded.deterministic(window), actor.deterministic(window))
-    numpy_actor = P.NumpyActor(exported)
+    numpy_actor = residual.NumpyActor(exported)
     np.testing.assert_allclose(numpy_actor.deterministic(window.numpy()), actor.deterministic(window).numpy(),
                                rtol=0, atol=1e-6)
     np.testing.assert_allclose(numpy_actor.deterministic(window[1].numpy()), actor.deterministic(window)[1].numpy(),

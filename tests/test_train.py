@@ -12,11 +12,11 @@ import torch
 
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
-from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGate, apply_gate
-from swingrl.agents.residual import ResidualPolicy
+from swingrl.agents.prior import AntiSwingPrior, apply_gate
+from swingrl.agents.prior import GateConfig as PriorGate
+from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy, validate_residual_bound
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, GateConfig, stage_level
-from swingrl.rl.policy import PolicyConfig, ResidualActor, validate_residual_bound
 from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, stage_start_dir, train
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv

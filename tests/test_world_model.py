@@ -10,15 +10,28 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.rl.wm_train import (
-    CollectConfig, RecordedEpisode, UpdateConfig, WorldModelTrainer, branch_rollout, chain_recurrent_states,
-    collect_episodes, make_batch, relative_survival, tail_weights, world_model_loss,
-)
 from swingrl.agents.world_model import (
-    NumpyWorldModel, WorldModel, WorldModelConfig, WorldModelEstimator,
-    complete_with_proprio_torch, estimate_batch, load_artifact, save_artifact,
+    NumpyWorldModel,
+    WorldModel,
+    WorldModelConfig,
+    WorldModelEstimator,
+    complete_with_proprio_torch,
+    estimate_batch,
+    load_artifact,
+    save_artifact,
 )
 from swingrl.eval.wm_eval import replay
+from swingrl.rl.wm_train import (
+    UpdateConfig,
+    WorldModelTrainer,
+    branch_rollout,
+    chain_recurrent_states,
+    make_batch,
+    relative_survival,
+    tail_weights,
+    world_model_loss,
+)
+from swingrl.wm_data import CollectConfig, RecordedEpisode, collect_episodes
 
 torch.set_num_threads(1)
 SMALL = WorldModelConfig(hidden_size=16)

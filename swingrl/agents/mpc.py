@@ -23,7 +23,7 @@ from swingrl import spaces
 from swingrl.agents.prior import GateConfig, GatedController, payload_velocity
 from swingrl.levels import NOMINAL_CABLE_LENGTH
 from swingrl.sim.config import EnvConfig
-from swingrl.sim.model import GRAVITY
+from swingrl.sim.geometry import GRAVITY
 
 # A solution that hit the iteration limit or is slightly inaccurate is still a feasible-enough plan; G
 # enforces the bounds exactly afterwards.

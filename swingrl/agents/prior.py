@@ -20,7 +20,7 @@ import numpy as np
 
 from swingrl import spaces
 from swingrl.sim.config import EnvConfig
-from swingrl.sim.model import Geometry
+from swingrl.sim.geometry import Geometry
 
 
 @dataclass(frozen=True)

@@ -1,17 +1,179 @@
 """The residual policy at deployment: the LSTM actor over the latest W actor observations o_t (paper Sec. III-D).
 
+Everything a deployment needs is here, below training: :class:`PolicyConfig`, the network
+(:class:`ResidualActor`), its float64 NumPy twin (:class:`NumpyActor`), the squash a_res = bound · tanh(μ), the
+actor's observation group (:func:`normalise_actor`: o_t ÷ ``spaces.OBS_SCALE``, windows (B, W, 25), oldest
+first), export / load, and the policy artifact. ``swingrl.rl.policy`` adds the critic and the sampling.
+
 :class:`ObservationWindow` keeps the latest W normalised o_t of N simulations; a new episode fills its window
 with its first o_t, so the actor never reads across episodes. The trainer's batched agent and the deployed
-:class:`ResidualPolicy` (N = 1) share it, so training and evaluation feed the network identically. Deployment
-applies the squashed mean: a_res = bound · tanh(μ).
+:class:`ResidualPolicy` (N = 1) share it, so training and evaluation feed the network identically. The LSTM
+reads the whole window from a zero recurrent state at every step, so no recurrent state crosses a step.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import asdict, dataclass
+
 import numpy as np
+import torch
+from torch import nn
 
 from swingrl import spaces
-from swingrl.rl.policy import OBS_SCALE_F32, NumpyActor, PolicyConfig, ResidualActor, export_actor
+
+ACTION_DIM = 3
+ACTOR_DIM = spaces.OBS_DIM
+_OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
+OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)  # the same scales for NumPy's float32 division
+
+
+def _tensor(x) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x, dtype=torch.float32)
+
+
+def normalise_actor(obs_si) -> torch.Tensor:
+    """o_t (SI units, (..., 25), NumPy or torch) → the actor's normalised input (float32 tensor)."""
+    obs = _tensor(obs_si)
+    if obs.shape[-1] != spaces.OBS_DIM:
+        raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {tuple(obs.shape)}")
+    return obs / _OBS_SCALE.to(obs.device)
+
+
+# --- configuration -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PolicyConfig:
+    window: int = 8  # latest o_t vectors the LSTM reads (paper: eight)
+    hidden_size: int = 64  # LSTM width
+    critic_hidden: tuple[int, ...] = (128, 128)
+    residual_bound: tuple[float, float, float] = (0.10, 0.10, 0.03)  # m/s; |a_res| < bound per axis
+    init_log_std: float = -1.0  # log σ of the pre-tanh Gaussian at the start
+    min_log_std: float = -5.0
+    max_log_std: float = 1.0
+
+    def __post_init__(self):
+        if self.window < 1 or self.hidden_size < 1 or any(h < 1 for h in self.critic_hidden):
+            raise ValueError(f"window, hidden_size and critic_hidden must be positive: {self}")
+        if len(self.residual_bound) != ACTION_DIM or not all(b > 0 for b in self.residual_bound):
+            raise ValueError(f"residual_bound must be {ACTION_DIM} positive speeds, got {self.residual_bound}")
+        if not self.min_log_std <= self.init_log_std <= self.max_log_std:
+            raise ValueError(f"need min_log_std <= init_log_std <= max_log_std: {self}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> PolicyConfig:
+        data = dict(data)
+        data["critic_hidden"] = tuple(data["critic_hidden"])
+        data["residual_bound"] = tuple(data["residual_bound"])
+        return cls(**data)
+
+
+def validate_residual_bound(cfg: PolicyConfig, descent_speed: float) -> None:
+    """Raise unless the vertical residual bound is below v0 (``GateConfig.descent_speed``).
+
+    u_base,z = −v0 and |a_res,z| < bound_z < v0, so the vertical target u_base,z + a_res,z stays in (−2 v0, 0):
+    the residual can speed up or slow down the descent, never reverse it, and G's descent factor still applies.
+    """
+    if not 0.0 < cfg.residual_bound[2] < descent_speed:
+        raise ValueError(f"vertical residual bound {cfg.residual_bound[2]} m/s must lie in (0, v0 = {descent_speed}"
+                         " m/s): a larger one could reverse the descent")
+
+
+# --- the network ------------------------------------------------------------------------------------------
+class ResidualActor(nn.Module):
+    """LSTM over the window of normalised o_t → linear → pre-tanh mean (B, 3); state-independent log σ (3,).
+
+    Initialisation: the LSTM uniformly in ±1/√hidden (PyTorch's rule), the output layer orthogonal with gain
+    0.01 and zero bias, so a_res ≈ 0 at the start and learning starts from the prior. ``generator`` makes the
+    initialisation reproducible without the global RNG.
+    """
+
+    def __init__(self, cfg: PolicyConfig = PolicyConfig(), generator: torch.Generator | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.lstm = nn.LSTM(ACTOR_DIM, cfg.hidden_size, batch_first=True)
+        self.mean_head = nn.Linear(cfg.hidden_size, ACTION_DIM)
+        self.log_std = nn.Parameter(torch.full((ACTION_DIM,), float(cfg.init_log_std)))
+        self.register_buffer("bound", torch.tensor(cfg.residual_bound, dtype=torch.float32))
+        k = 1.0 / math.sqrt(cfg.hidden_size)
+        with torch.no_grad():
+            for p in self.lstm.parameters():
+                nn.init.uniform_(p, -k, k, generator=generator)
+            nn.init.orthogonal_(self.mean_head.weight, gain=0.01, generator=generator)
+            self.mean_head.bias.zero_()
+
+    def forward(self, window: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, W, 25) normalised → (pre-tanh mean (B, 3), clamped log σ broadcast to (B, 3))."""
+        if window.dim() != 3 or window.shape[-1] != ACTOR_DIM:
+            raise ValueError(f"actor input must be (B, W, {ACTOR_DIM}), got {tuple(window.shape)}")
+        features, _ = self.lstm(window)
+        mean = self.mean_head(features[:, -1])
+        log_std = self.log_std.clamp(self.cfg.min_log_std, self.cfg.max_log_std).expand_as(mean)
+        return mean, log_std
+
+    @torch.no_grad()
+    def deterministic(self, window: torch.Tensor) -> torch.Tensor:
+        """The deployed residual a_res = bound · tanh(mean) (B, 3), m/s."""
+        mean, _ = self(window)
+        return squash(mean, self.bound)
+
+
+def squash(raw: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
+    """a = bound · tanh(u), per axis."""
+    return bound * torch.tanh(raw)
+
+
+
+# --- export ----------------------------------------------------------------------------------------------
+def export_actor(actor: ResidualActor) -> dict:
+    """A plain, CPU, deployment state: the policy config and the actor weights (rebuild with :func:`load_actor`)."""
+    return {"policy_config": actor.cfg.to_dict(),
+            "actor": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}}
+
+
+def load_actor(exported: dict) -> ResidualActor:
+    actor = ResidualActor(PolicyConfig.from_dict(exported["policy_config"]))
+    actor.load_state_dict(exported["actor"])
+    return actor.eval()
+
+
+class NumpyActor:
+    """The deployed residual bound · tanh(mean) in NumPy, from an exported actor (tens of µs per step).
+
+    Same input as :meth:`ResidualActor.deterministic` — a normalised window (B, W, 25) or (W, 25) — and the
+    same LSTM (PyTorch's gate order i, f, g, o, zero initial state) in float64. The sigmoid gates use
+    σ(x) = ½ (1 + tanh(x / 2)) with the ½ folded into their weights, so one tanh per step serves all four gates.
+    """
+
+    def __init__(self, exported: dict):
+        w = {k: v.detach().cpu().double().numpy() for k, v in exported["actor"].items()}
+        hidden = w["lstm.weight_hh_l0"].shape[1]
+        scale = np.full(4 * hidden, 0.5)
+        scale[2 * hidden:3 * hidden] = 1.0  # the cell candidate g is a plain tanh
+        self.w_ih = (w["lstm.weight_ih_l0"] * scale[:, None]).T.copy()
+        self.w_hh = (w["lstm.weight_hh_l0"] * scale[:, None]).T.copy()
+        self.b = (w["lstm.bias_ih_l0"] + w["lstm.bias_hh_l0"]) * scale
+        self.w_out, self.b_out = w["mean_head.weight"].T.copy(), w["mean_head.bias"]
+        self.bound = w["bound"]
+        self.hidden = hidden
+
+    def deterministic(self, window: np.ndarray) -> np.ndarray:
+        x = np.asarray(window, dtype=float)
+        single = x.ndim == 2
+        x = x[None] if single else x
+        h = np.zeros((x.shape[0], self.hidden))
+        c = np.zeros_like(h)
+        inputs = x @ self.w_ih + self.b  # (B, W, 4H): the input part of every step at once
+        n = self.hidden
+        for t in range(x.shape[1]):
+            y = np.tanh(inputs[:, t] + h @ self.w_hh)
+            y1 = 1.0 + y  # 2σ of the gates i, f, o (one op for all three)
+            c = 0.5 * (y1[:, n:2 * n] * c + y1[:, :n] * y[:, 2 * n:3 * n])
+            h = 0.5 * y1[:, 3 * n:] * np.tanh(c)
+        a_res = self.bound * np.tanh(h @ self.w_out + self.b_out)
+        return a_res[0] if single else a_res
 
 
 class ObservationWindow:
@@ -42,7 +204,7 @@ class ObservationWindow:
 class ResidualPolicy:
     """Residual protocol (agents.base): a_res from o_t with the trained actor's squashed mean.
 
-    The network runs as a NumPy copy of the actor (``rl.policy.NumpyActor``): a per-step batch of one is
+    The network runs as a NumPy copy of the actor (:class:`NumpyActor`): a per-step batch of one is
     dominated by torch's call overhead, and the copy keeps evaluation workers free of torch threads."""
 
     def __init__(self, actor: ResidualActor):

@@ -67,7 +67,7 @@ def run_episode(env: "HoistEnv", agent: "Agent", method: str, episode: int, seed
     from swingrl.rollout import play
 
     log = play(env, agent, episode, seed)
-    return log.record(method), (log.trace(method) if trace else None)
+    return EpisodeRecord.from_log(log, method), (EpisodeTrace.from_log(log, method) if trace else None)
 
 
 class EpisodePlayer:

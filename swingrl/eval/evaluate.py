@@ -38,13 +38,13 @@ from swingrl.agents.base import Agent
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.eval.backends import (AgentFactory, Backend, BackendName, EpisodeError, EpisodeTask, make_backend,
                                    run_episode)
-from swingrl.eval.episodes import EpisodeSet, paired_episodes
+from swingrl.episodes import EpisodeSet, paired_episodes
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, RecordKey, Summary, compare,
                                    load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
 from swingrl.sim.config import EndEffectorName
-from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
+from swingrl.episodes import BENCHMARK_SEED, PAIRED_EPISODES
 
 __all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory",
            "run_resumable"]

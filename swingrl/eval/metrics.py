@@ -17,12 +17,15 @@ import math
 from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
 from scipy.stats import binomtest
 
 from swingrl.sim.task import FAILURES
+
+if TYPE_CHECKING:
+    from swingrl.rollout import EpisodeLog
 
 RecordKey = tuple[str, str, int, int]  # (method, level, seed, episode)
 RECORDS_FILE = "episodes.jsonl"  # in a results directory: one EpisodeRecord per line
@@ -62,6 +65,20 @@ class EpisodeRecord:
         return dict(asdict(self), swing_angle_mean=self.swing_angle_mean, swing_energy_mean=self.swing_energy_mean)
 
     @classmethod
+    def from_log(cls, log: EpisodeLog, method: str) -> "EpisodeRecord":
+        """The record of a played episode (``swingrl.rollout.EpisodeLog``): the outcome keys of the final info,
+        ``steps`` = T, the ``math.fsum`` of the swing angle and energy over the post-step infos 1 … T (the reset
+        info is not counted), ``time_to_seat`` = T × control_dt (rounded to 9 digits) when it seated."""
+        final = log.infos[-1]
+        return cls(method=method, level=log.level, episode=int(log.episode), seed=int(log.seed),
+                   success_strict=final["success_strict"], success_broad=final["success_broad"],
+                   failure=final["failure"], steps=log.length,
+                   swing_angle_sum=math.fsum(i["swing_angle"] for i in log.infos[1:]),
+                   swing_energy_sum=math.fsum(i["swing_energy"] for i in log.infos[1:]),
+                   time_to_seat=round(log.length * log.control_dt, 9) if final["success_broad"] else None,
+                   level_digest=log.level_digest)
+
+    @classmethod
     def from_json(cls, obj: dict) -> "EpisodeRecord":
         """Inverse of :meth:`to_json`; the stored means are derived values and are recomputed, not trusted."""
         return cls(**_checked_fields(cls, obj, derived=("swing_angle_mean", "swing_energy_mean")))
@@ -91,6 +108,13 @@ class EpisodeTrace:
         obj["swing_angle"] = [float(f"{x:.6g}") for x in self.swing_angle]
         obj["swing_energy"] = [float(f"{x:.6g}") for x in self.swing_energy]
         return obj
+
+    @classmethod
+    def from_log(cls, log: EpisodeLog, method: str) -> "EpisodeTrace":
+        """The per-step swing angle and energy of a played episode, reset state first."""
+        return cls(method=method, level=log.level, episode=int(log.episode), seed=int(log.seed), dt=log.control_dt,
+                   swing_angle=tuple(i["swing_angle"] for i in log.infos),
+                   swing_energy=tuple(i["swing_energy"] for i in log.infos), level_digest=log.level_digest)
 
     @classmethod
     def from_json(cls, obj: dict) -> "EpisodeTrace":

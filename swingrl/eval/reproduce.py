@@ -48,7 +48,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, Comparison, Episode
                                   load_records, load_traces, summarize)
 from swingrl.eval.report import _interval, _millijoule, _percent, _readable, _seat_time, energy_figure
 from swingrl.levels import LEVELS, get_level
-from swingrl.sim.scenario import BENCHMARK_SEED
+from swingrl.episodes import BENCHMARK_SEED
 
 QUICK_EPISODES = 16
 REPORT_FILE = "REPORT.md"
@@ -237,7 +237,7 @@ def _figure4(cfg: ReproduceConfig, missing: dict[str, str], console: Console) ->
         return  # resumed: drawn before
     import mujoco
 
-    from swingrl.sim.render import MissingLibraryError, episode_frames  # a light module: the child imports it first
+    from swingrl.eval.render import MissingLibraryError, episode_frames  # a light module: the child imports it first
 
     folder.mkdir(parents=True, exist_ok=True)
     console.print(f"reproduce: Fig. 4: rendering {FIG4_LEVEL} episode {FIG4_EPISODE} for {', '.join(methods)}")

@@ -28,9 +28,9 @@ from rich.progress import Progress
 from swingrl import spaces
 from swingrl.agents.estimators import ConstantVelocity, HoldLast
 from swingrl.agents.methods import METHODS
-from swingrl.rl.wm_train import CollectConfig, RecordedEpisode, collect_episodes
 from swingrl.agents.world_model import WorldModelEstimator, load_artifact
 from swingrl.eval.evaluate import progress_bars
+from swingrl.wm_data import CollectConfig, RecordedEpisode, collect_episodes
 
 AGE_BINS = tuple(range(1, 10)) + (10,)  # the last bin holds every age >= 10
 

@@ -13,7 +13,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from swingrl.rl.policy import Critic, ResidualActor, entropy, log_prob
+from swingrl.agents.residual import ResidualActor
+from swingrl.rl.policy import Critic, entropy, log_prob
 from swingrl.rl.storage import RolloutBuffer
 
 

@@ -20,7 +20,8 @@ from typing import NamedTuple
 
 import torch
 
-from swingrl.rl.policy import ACTION_DIM, ACTOR_DIM, CRITIC_DIM
+from swingrl.agents.residual import ACTION_DIM, ACTOR_DIM
+from swingrl.rl.policy import CRITIC_DIM
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, terminated: torch.Tensor,

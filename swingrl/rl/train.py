@@ -34,21 +34,22 @@ import torch
 from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
-from swingrl.agents.prior import AntiSwingPrior, GateConfig as PriorGateConfig
-from swingrl.agents.residual import POLICY_ARTIFACT
+from swingrl.agents.prior import AntiSwingPrior
+from swingrl.agents.prior import GateConfig as PriorGateConfig
+from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, ResidualActor, squash, validate_residual_bound
 from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
-from swingrl.rl.wm_train import RecordedEpisode, UpdateConfig, WorldModelTrainer, make_batch, relative_survival, rng_stream
+from swingrl.episodes import RL_TRAINING
+from swingrl.levels import get_level
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
-from swingrl.rl.policy import (Critic, PolicyConfig, ResidualActor, critic_observation, log_prob, sample, squash,
-                               validate_residual_bound)
+from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.rl.validation import Snapshot, ValidationError, Validator
-from swingrl.eval.episodes import RL_TRAINING
-from swingrl.levels import get_level
+from swingrl.rl.wm_train import UpdateConfig, WorldModelTrainer, make_batch, relative_survival
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
+from swingrl.wm_data import EpisodeRecorder, RecordedEpisode, observation_row, rng_stream
 
 CHECKPOINT_DIR = "checkpoint"
 CHECKPOINT_FORMAT = 2  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
@@ -195,22 +196,13 @@ class Trainer:
         self.agents.restart(np.arange(n), self.obs)
         self._prepared = None  # (o_t, windows) of the current step once prepared
         self.episode_return = np.zeros(n)
-        self.recording = [self._new_recording() for _ in range(n)]
+        self.recording = [EpisodeRecorder() for _ in range(n)]  # online world-model data, one episode each
         for i in range(n):
             self._record_observation(i, self.obs, self.env.core.state[i])
 
-    def _new_recording(self) -> dict[str, list]:
-        return {k: [] for k in RecordedEpisode.__dataclass_fields__}
-
     def _record_observation(self, i: int, obs: dict, true_state: np.ndarray) -> None:
-        if not self._uses_world_model():
-            return
-        rec = self.recording[i]
-        rec["packet"].append(obs["packet"][i].copy())
-        rec["capture_step"].append(int(obs["capture_step"][i, 0]))
-        rec["proprio"].append(obs["proprio"][i].copy())
-        rec["context"].append(obs["context"][i].copy())
-        rec["true_state"].append(np.array(true_state, dtype=float))
+        if self._uses_world_model():
+            self.recording[i].observe(observation_row(obs, i), true_state)
 
     # ----------------------------------------------------------------------------------------------- rollout
     def _policy_step(self, actor_obs: np.ndarray, windows: np.ndarray, true_state: np.ndarray, age: np.ndarray):
@@ -228,7 +220,6 @@ class Trainer:
         cfg, env, clock = self.cfg, self.env, time.perf_counter
         self.buffer.clear()
         final_values = torch.zeros(cfg.num_steps, cfg.num_envs)
-        limit = env.config.limits.max_speed
         for t in range(cfg.num_steps + 1):
             t0 = clock()
             if self._prepared is None:
@@ -253,7 +244,7 @@ class Trainer:
             for i in range(cfg.num_envs):
                 self.actions[i].append(actions[i])
                 if self._uses_world_model():
-                    self.recording[i]["command"].append(np.clip(actions[i], -limit, limit))
+                    self.recording[i].command(infos["command"][i])  # as the env executed it (clipped)
             self.episode_return += reward
             if ended.any():
                 ids = np.flatnonzero(ended)
@@ -284,11 +275,9 @@ class Trainer:
         self.recent.append((strict, float(self.episode_return[i]), len(self.actions[i])))
         self.episode_return[i] = 0.0
         if self._uses_world_model():
-            rec = self.recording[i]
             self._record_observation(i, final_obs, infos["state"][i])
-            rec["command"].append(np.zeros(3))
-            self.replay.append(RecordedEpisode(**{k: np.asarray(v) for k, v in rec.items()}))
-            self.recording[i] = self._new_recording()
+            self.replay.append(self.recording[i].finish())
+            self.recording[i] = EpisodeRecorder()
         self.actions[i] = []
         self.episode_levels[i] = level_of_new_episode
         if self.curriculum.record_episode(strict, self.total_steps):

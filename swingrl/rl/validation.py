@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from swingrl.eval.episodes import VALIDATION
+from swingrl.episodes import VALIDATION
 from swingrl.sim.core import EnvConfig
 
 _BACKGROUND_NICE = 19
@@ -75,9 +75,9 @@ def validate(snapshot: Snapshot) -> dict:
     from swingrl.agents.base import Agent
     from swingrl.agents.estimators import HoldLast
     from swingrl.agents.prior import AntiSwingPrior
-    from swingrl.agents.residual import ResidualPolicy
+    from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy
     from swingrl.agents.world_model import Normalisation, WorldModel, WorldModelConfig, WorldModelEstimator
-    from swingrl.rl.policy import PolicyConfig, ResidualActor
+    from swingrl.eval.metrics import EpisodeRecord
     from swingrl.rollout import play
     from swingrl.sim.env import HoistEnv
 
@@ -97,7 +97,7 @@ def validate(snapshot: Snapshot) -> dict:
     try:
         for episode in VALIDATION.indices(snapshot.episodes):
             agent = Agent(estimator(), AntiSwingPrior(env=snapshot.env), ResidualPolicy(actor))
-            outcome = play(env, agent, episode, seed=0).record(snapshot.method)
+            outcome = EpisodeRecord.from_log(play(env, agent, episode, seed=0), snapshot.method)
             strict.append(outcome.success_strict)
             broad.append(outcome.success_broad)
             if outcome.time_to_seat is not None:

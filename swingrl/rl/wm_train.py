@@ -1,8 +1,8 @@
-"""World-model training: rollout data, the loss of eqs. (3)–(4), an online ``update`` API and `swingrl train-wm`.
+"""World-model training: the loss of eqs. (3)–(4), an online ``update`` API and `swingrl train-wm`.
 
-Data are episodes played by :func:`swingrl.rollout.play` and viewed as :class:`swingrl.rollout.RecordedEpisode`:
-exactly what the estimator sees (packets, capture steps, proprioception, context,
-commands) plus the privileged true state for supervision. A training batch replays the estimator's recurrence:
+Data are :class:`swingrl.wm_data.RecordedEpisode` (collected, saved and loaded by :mod:`swingrl.wm_data`):
+exactly what the estimator sees (packets, capture steps, proprioception, context, commands) plus the privileged
+true state for supervision. A training batch replays the estimator's recurrence:
 
 * the *chain* runs every episode in capture-time order, feeding the received packets and bridging lost frames
   with the model's own predictions; it provides the recurrent state entering each anchor;
@@ -30,99 +30,23 @@ import torch.nn.functional as F
 import tyro
 
 from swingrl import spaces
-from swingrl.agents.base import Agent
-from swingrl.agents.methods import make_agent
-from swingrl.agents.world_model import COMMAND_DIM, PREDICTED, Normalisation, WorldModel, WorldModelConfig, save_artifact
-from swingrl.eval.episodes import WM_TRAINING
-from swingrl.levels import get_level
-from swingrl.rollout import RecordedEpisode, play
-from swingrl.sim.env import HoistEnv
-
-# Independent random streams of one training seed: np.random.default_rng([seed, RNG_STREAMS[name]]).
-# "rl_trainer" is swingrl train's: the seeds of its fresh episode sets and its online world-model batches.
-RNG_STREAMS = {"collect": 1, "train": 2, "validation": 3, "rl_trainer": 7}
-
-
-def rng_stream(seed: int, name: str) -> np.random.Generator:
-    return np.random.default_rng([seed, RNG_STREAMS[name]])
-
-
-# ------------------------------------------------------------------------------------------------------ data
-class RandomExcitation:
-    """Exploration as a residual: an Ornstein–Uhlenbeck velocity added to the prior's target before its gate.
-
-    Added before G (like the RL residual), so trajectories stay policy-like; the amplitude is drawn per episode
-    in [0, max] so the data mix calm and strongly excited episodes.
-    """
-
-    def __init__(self, rng: np.random.Generator, max_amplitude: np.ndarray, time_constant: float, control_dt: float):
-        self.rng, self.max_amplitude = rng, np.asarray(max_amplitude, dtype=float)
-        self.decay = float(np.exp(-control_dt / time_constant))
-        self.amplitude = np.zeros(COMMAND_DIM)
-        self.value = np.zeros(COMMAND_DIM)
-
-    def reset(self) -> None:
-        self.amplitude = self.max_amplitude * self.rng.random()
-        self.value = self.amplitude * self.rng.standard_normal(COMMAND_DIM)
-
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        innovation = np.sqrt(1.0 - self.decay**2) * self.amplitude * self.rng.standard_normal(COMMAND_DIM)
-        self.value = self.decay * self.value + innovation
-        return self.value
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    """Which rollouts to record: episodes ``first_episode`` … of each level, the prior with random excitation."""
-
-    levels: Annotated[tuple[str, ...], tyro.conf.arg(aliases=("--level",))] = ("L3", "L4")  # L3/L4: real channels
-    episodes: int = 120  # per level
-    excitation: tuple[float, float, float] = (0.10, 0.10, 0.02)  # m/s, max OU amplitude per axis
-    excitation_time: float = 1.0  # s, OU time constant
-    first_episode: int = WM_TRAINING.start  # swingrl.eval.episodes.WM_TRAINING
-
-
-def collect_episodes(cfg: CollectConfig, seed: int, progress=None) -> list[RecordedEpisode]:
-    """Roll the ``prior`` method (hold-last + anti-swing prior) with random excitation on each level."""
-    rng = rng_stream(seed, "collect")
-    episodes = []
-    for level in cfg.levels:
-        env = HoistEnv(get_level(level))
-        excitation = RandomExcitation(rng, np.array(cfg.excitation), cfg.excitation_time, env.config.control_dt)
-        prior = make_agent("prior", level, env_config=env.config)
-        agent = Agent(prior.estimator, prior.controller, residual=excitation)
-        task = progress.add_task(f"collect {level}", total=cfg.episodes) if progress is not None else None
-        for i in range(cfg.episodes):
-            episodes.append(play(env, agent, cfg.first_episode + i, seed).recorded_episode())
-            if progress is not None:
-                progress.advance(task)
-        env.close()
-    return episodes
-
-
-def save_episodes(path: str | Path, episodes: list[RecordedEpisode], collection: dict | None = None) -> None:
-    """All episodes in one .npz: each field concatenated over episodes, plus their lengths, and ``collection``
-    (what produced them, as JSON) when given."""
-    fields = {k: np.concatenate([getattr(e, k) for e in episodes]) for k in RecordedEpisode.__dataclass_fields__}
-    if collection is not None:
-        fields["collection"] = np.array(json.dumps(collection, sort_keys=True, default=str))
-    np.savez_compressed(path, lengths=np.array([e.length for e in episodes]), **fields)
-
-
-def dataset_collection(path: str | Path) -> dict | None:
-    """The ``collection`` a dataset was saved with (None for one saved without it)."""
-    with np.load(path) as data:
-        return json.loads(str(data["collection"])) if "collection" in data.files else None
-
-
-def load_episodes(path: str | Path) -> list[RecordedEpisode]:
-    with np.load(path) as data:
-        missing = {"lengths", *RecordedEpisode.__dataclass_fields__} - set(data.files)
-        if missing:
-            raise ValueError(f"{path} is not a world-model dataset (missing {', '.join(sorted(missing))})")
-        bounds = np.concatenate([[0], np.cumsum(data["lengths"] + 1)])
-        arrays = {k: data[k] for k in RecordedEpisode.__dataclass_fields__}
-    return [RecordedEpisode(**{k: v[a:b] for k, v in arrays.items()}) for a, b in zip(bounds[:-1], bounds[1:])]
+from swingrl.agents.world_model import (
+    COMMAND_DIM,
+    PREDICTED,
+    Normalisation,
+    WorldModel,
+    WorldModelConfig,
+    save_artifact,
+)
+from swingrl.wm_data import (
+    CollectConfig,
+    RecordedEpisode,
+    collect_episodes,
+    dataset_collection,
+    load_episodes,
+    rng_stream,
+    save_episodes,
+)
 
 
 def relative_survival(observation_ages: np.ndarray, max_age: int) -> np.ndarray:

@@ -35,10 +35,11 @@ import numpy as np
 
 from swingrl import spaces
 from swingrl.levels import Level
-from swingrl.sim.end_effector import EndEffector, make_end_effector
 from swingrl.sim import task
 from swingrl.sim.config import ActuationLimits, EnvConfig, OutcomeConfig, RewardConfig
-from swingrl.sim.model import GRAVITY, build_model
+from swingrl.sim.end_effector import EndEffector, make_end_effector
+from swingrl.sim.geometry import GRAVITY
+from swingrl.sim.model import build_model
 from swingrl.sim.scenario import Scenario
 from swingrl.sim.task import FAILURES
 

@@ -15,7 +15,7 @@ privileged true ``state`` (15-D), ``swing_angle`` (rad), ``swing_energy`` (J), `
 and ``failure`` (None or one of ``swingrl.sim.task.FAILURES``).
 
 ``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
-of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index (``swingrl.eval.episodes.FRESH``) from the env's
+of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index (``swingrl.episodes.FRESH``) from the env's
 generator;
 ``reset(options={"scenario": sc})`` plays a hand-made :class:`~swingrl.sim.scenario.Scenario` (tests, studies).
 """
@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium import spaces as gym_spaces
 
 from swingrl import spaces
-from swingrl.eval.episodes import FRESH
+from swingrl.episodes import BENCHMARK_SEED, FRESH
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig, HoistCore
@@ -65,7 +65,7 @@ class HoistEnv(gym.Env):
         self.observation_space = observation_space()
         self.action_space = action_space(self.config)
         self.core = HoistCore(1, self.config)
-        self.benchmark_seed = scenario_lib.BENCHMARK_SEED
+        self.benchmark_seed = BENCHMARK_SEED
         self.scenario: scenario_lib.Scenario | None = None
         self._renderer = self._renderer_model = self._render_data = None
 

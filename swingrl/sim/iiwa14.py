@@ -42,6 +42,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from swingrl.sim.geometry import EE_MASS, Geometry, box_inertia  # the plate is the gantry's plate
+
 __all__ = ["ARM", "ArmKinematics", "Iiwa14", "Iiwa14Arm", "add_arm", "servo_gains"]
 
 JOINTS = tuple(f"iiwa_a{k}" for k in range(1, 8))
@@ -184,13 +186,11 @@ class ArmKinematics:
     placement IK. One instance serves every simulation: it holds no per-simulation state."""
 
     def __init__(self, arm: Iiwa14 = ARM):
-        from swingrl.sim.model import EE_MASS, Geometry, _box_inertia  # the plate is the gantry's plate
-
         g = Geometry()
         spec = mujoco.MjSpec()
         spec.modelname = "iiwa14_kinematics"
         spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_AUTO
-        add_arm(spec, arm, g.ee_size, EE_MASS, _box_inertia(EE_MASS, g.ee_size), gains=(np.zeros(7), np.zeros(7)),
+        add_arm(spec, arm, g.ee_size, EE_MASS, box_inertia(EE_MASS, g.ee_size), gains=(np.zeros(7), np.zeros(7)),
                 pedestal=False)
         self.arm = arm
         self.model = spec.compile()

@@ -14,14 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swingrl.episodes import BENCHMARK_SEED
 from swingrl.levels import Level, get_level
 from swingrl.sim.channel import ChannelParams, ChannelRealisation, realise
 from swingrl.sim.config import EnvConfig
-from swingrl.sim.model import PhysicalParams
+from swingrl.sim.geometry import PhysicalParams
 from swingrl.sim.wind import WindParams, sample_wind, wind_series
 
-BENCHMARK_SEED = 0
-PAIRED_EPISODES = 256  # episodes 0 … 255 of each level are the fixed paired set (swingrl.eval.episodes.BENCHMARK)
 STREAMS = ("physics", "wind", "start", "channel")  # the independent generators of an episode, in spawn order
 _DEFAULT = EnvConfig()
 

@@ -13,10 +13,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from swingrl.episodes import BENCHMARK_SEED, FRESH, EpisodeRange
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.core import EnvConfig, HoistCore
-from swingrl.eval.episodes import FRESH, EpisodeRange
 from swingrl.sim.env import action_space, observation_space
 
 
@@ -25,7 +25,7 @@ class HoistVectorEnv(VectorEnv):
 
     def __init__(self, level: str | Level = "L1", num_envs: int = 8, config: EnvConfig | None = None,
                  nthread: int = 1, episode_range: EpisodeRange = FRESH):
-        """``episode_range``: where episodes not named in ``reset`` are drawn from (``swingrl.eval.episodes``;
+        """``episode_range``: where episodes not named in ``reset`` are drawn from (``swingrl.episodes``;
         an RL trainer passes ``RL_TRAINING``)."""
         self.level = get_level(level)
         self.episode_range = episode_range
@@ -36,7 +36,7 @@ class HoistVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.core = HoistCore(self.num_envs, self.config, nthread=nthread)
-        self.benchmark_seed = scenario_lib.BENCHMARK_SEED
+        self.benchmark_seed = BENCHMARK_SEED
         self.episodes = np.zeros(self.num_envs, dtype=np.int64)
         self._rng = np.random.default_rng()
 

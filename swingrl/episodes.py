@@ -26,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from swingrl.levels import Level, get_level
-from swingrl.sim.scenario import BENCHMARK_SEED, PAIRED_EPISODES
+
+BENCHMARK_SEED = 0  # the seed of the paired benchmark episodes
+PAIRED_EPISODES = 256  # episodes 0 … 255 of each level are the fixed paired set (BENCHMARK)
 
 
 @dataclass(frozen=True)
