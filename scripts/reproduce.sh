@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerate every result the README shows and copy it under docs/ (2 cores, no GPU).
+# Regenerate every committed result (README, docs/results.md and the other docs pages) and copy it under docs/
+# (2 cores, no GPU).
 #
 #   scripts/reproduce.sh                 evaluate the shipped checkpoints (world model, SwingRL, Residual-RL)
 #   RETRAIN_WM=1 scripts/reproduce.sh    first retrain the world model into checkpoints/wm_l4 (≈ 18 min)
@@ -9,9 +10,9 @@
 #   QUICK=1 scripts/reproduce.sh         16 episodes per cell in `swingrl reproduce` (minutes; not for docs/)
 #
 # The paper's experiments (Tables II-IV, Figs. 3-4) are one command, `swingrl reproduce`, whose records the
-# README's result folders below reuse line for line instead of replaying them.
+# result folders below (docs/results.md) reuse line for line instead of replaying them.
 #
-# Run it from a clean checkout: training records the git commit, and the README's numbers should come from one
+# Run it from a clean checkout: training records the git commit, and the documented numbers should come from one
 # commit. Each step prints its wall time; raw outputs stay in results/ and runs/ (not committed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -57,7 +58,7 @@ mkdir -p docs/results/reproduce/fig4
 cp results/reproduce/{REPORT.md,reproduce.json,fig3_energy.png} docs/results/reproduce/
 cp results/reproduce/fig4/* docs/results/reproduce/fig4/ 2>/dev/null || true  # absent without OSMesa
 
-# The README's classical table and learned table are views of the same records: take them from reproduce's.
+# The classical table and learned table (docs/results.md) are views of the same records: take them from reproduce's.
 mkdir -p results/table2 results/learned
 grep -E '"method": "(pid|mpc|prior)", ' results/reproduce/table2/episodes.jsonl > results/table2/episodes.jsonl
 grep -E '"method": "(pid|mpc|prior)", ' results/reproduce/table2/traces.jsonl > results/table2/traces.jsonl
@@ -78,7 +79,7 @@ cp results/learned/{episodes.jsonl,summary.json,summary.md} docs/results/learned
 cp results/wm_eval_l4/{wm_eval.json,wm_eval.md} docs/results/wm_eval_l4/
 cp results/wm_eval_l4/wm_eval.png docs/fig_wm_error_vs_age.png
 
-# The iiwa14 arm (README "The iiwa14 arm"): its own records, compared with the gantry's learned folder.
+# The iiwa14 arm (docs/arm.md): its own records, compared with the gantry's learned folder.
 rm -rf results/arm
 step swingrl eval --robot iiwa14 --methods prior prior-wm --levels L1 L2 L3 L4 --episodes 256 --workers "$workers" \
   --out results/arm
@@ -92,4 +93,4 @@ step python benchmarks/eval_speed.py | tee docs/results/eval_speed.txt
 step python benchmarks/wm_latency.py --checkpoint checkpoints/wm_l4 | tee docs/results/wm_latency.txt
 step python benchmarks/train_speed.py | tee docs/results/train_speed.txt
 step python benchmarks/arm_speed.py | tee docs/results/arm_speed.txt
-echo; echo "done: docs/results/ and docs/*.png updated; put the new numbers into README.md"
+echo; echo "done: docs/results/ and docs/*.png updated; put the new numbers into README.md and docs/*.md"

@@ -27,7 +27,7 @@ def test_the_gymnasium_example_plays_an_episode_to_its_end():
 
 def test_every_python_block_of_the_readme_runs():
     blocks = _python_blocks()
-    assert len(blocks) >= 2
+    assert blocks  # the front door keeps one short example; the docs pages' blocks run in tests/test_docs.py
     for block in blocks:
         with contextlib.redirect_stdout(io.StringIO()):
             exec(compile(block, str(README), "exec"), {})
