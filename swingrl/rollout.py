@@ -91,7 +91,7 @@ def play(env, agent: Policy, episode: int | None = None, seed: int | None = None
     elif episode is None:
         raise ValueError("play() needs an episode index (or a scenario)")
     else:
-        obs, info = env.reset(seed=seed, options={"episode": int(episode)})
+        obs, info = env.reset(seed=seed, options={"episode": episode})  # the env checks the index
     log = EpisodeLog(level=env.level.name, level_digest=level_digest(env.level, env.config.end_effector),
                      episode=int(info["episode_index"]),
                      seed=int(info["seed"]), control_dt=env.config.control_dt, observations=[obs], infos=[info])

@@ -1,59 +1,226 @@
-"""Realistic one-line bugs and the tests that must catch them (issue #9). Run by hand from the repository root:
+"""Realistic one-line bugs and the tests that must catch them (issue #9). From the repository root:
 
-    python tests/mutants.py
+    python tests/mutants.py            # every mutation
+    python tests/mutants.py --quick    # one mutation of every group, a few minutes on 2 cores (.ci/run)
+    python tests/mutants.py --only "world model"    # the mutations whose group or name contains the text
 
-Each mutation is applied to the source, the named tests run (they must fail), and the source is restored."""
+The working tree is never edited: the repository is copied into a temporary folder (``COPIED``; ``LINKED`` folders
+are symlinked, read-only data), each mutation is applied to the copy, and its tests run there with the copy first
+on PYTHONPATH (checked before any mutation: ``swingrl`` must import from the copy, not from the editable install).
+The selected tests must pass on the unmutated copy, and fail under every mutation. One line per mutation; the
+exit status is 1 when a mutation was MISSED, its source line is gone (STALE) or the baseline fails.
+"""
 
-import subprocess, sys, os
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+ROOT = Path(__file__).resolve().parents[1]
+COPIED = ("swingrl", "tests", "benchmarks", "scripts", "requirements", "pyproject.toml", "README.md", "mkdocs.yml")
+LINKED = ("checkpoints", "docs")
+TIMEOUT_S = 600  # per mutation: a mutation that hangs its tests counts as caught (they did not pass)
+
+
+class Mutation(NamedTuple):
+    group: str
+    name: str
+    path: str
+    old: str  # must occur exactly once in the file
+    new: str
+    tests: str  # test files and node ids, separated by spaces (no options: the baseline runs them all at once)
+    quick: bool = False  # in the --quick subset (one per group at least)
+
+
+ENDINGS = " ".join(f"tests/test_env.py::test_a_timeout_is_truncated_not_terminated_and_a_seating_or_failure_"
+                   f"terminated_in_the_{kind}_env" for kind in ("single", "vector"))
+BAD_KEYS = ("tests/test_inputs.py::test_both_envs_refuse_an_episode_index_that_is_not_a_whole_int64_index "
+            "tests/test_inputs.py::test_both_envs_refuse_a_seed_that_is_not_a_32_bit_benchmark_seed")
+CONTROL_PERIOD = ("tests/test_controllers.py::test_a_non_default_control_period_reaches_every_controller "
+                  "tests/test_controllers.py::test_a_non_default_control_period_reaches_the_world_model")
+T = "tests/test_trainer_behaviour.py::"
+SURROGATE = T + "test_the_ppo_surrogate_normalises_the_advantages_and_clips_the_ratio_as_configured"
 MUTATIONS = [
-    ("latency removed", "swingrl/sim/config.py", "latency_steps: int = 1", "latency_steps: int = 0",
-     "tests/test_env.py::test_commands_execute_one_control_period_late"),
-    ("same cable length", "swingrl/sim/scenario.py", "cable_length=_uniform(u[0], level.cable_length)",
-     "cable_length=_uniform(0.5, level.cable_length)", "tests/test_env.py::test_episodes_of_a_level_draw_their_own_physics_start_and_channel"),
-    ("WM ignores age (torch)", "swingrl/agents/world_model.py", "            steps / self.normalisation.steps_scale,\n            (steps == 0).to(state.dtype),",
-     "            0 * steps / self.normalisation.steps_scale,\n            0 * (steps == 0).to(state.dtype),", "tests/test_world_model.py::test_the_age_input_changes_the_prediction_in_torch_and_numpy"),
-    ("WM ignores age (numpy)", "swingrl/agents/world_model.py", "(steps_since_measurement / self.steps_scale, float(steps_since_measurement == 0))",
-     "(0.0, 0.0)", "tests/test_world_model.py::test_the_age_input_changes_the_prediction_in_torch_and_numpy"),
-    ("lambda default changed", "swingrl/rl/wm_train.py", "nll_weight: float = 0.25", "nll_weight: float = 0.5",
-     "tests/test_world_model.py::test_loss_matches_a_hand_computation_with_the_papers_weights"),
-    ("lambda in formula", "swingrl/rl/wm_train.py", "huber + cfg.nll_weight * nll", "huber + 0.5 * nll",
-     "tests/test_world_model.py::test_loss_matches_a_hand_computation_with_the_papers_weights"),
-    ("swing energy potential dropped", "swingrl/sim/task.py", "float(kinetic + mass * gravity * cable_length * (1.0 - math.cos(theta)))",
-     "float(kinetic)", "tests/test_outcome.py"),
-    ("shaping sign flipped", "swingrl/sim/task.py", "shaping=cfg.discount * after - potential_before",
-     "shaping=potential_before - cfg.discount * after", "tests/test_reward.py"),
-    ("potential sign flipped", "swingrl/sim/task.py", "    return -(cfg.alignment * min(", "    return (cfg.alignment * min(",
-     "tests/test_reward.py"),
-    ("failure penalty dropped", "swingrl/sim/task.py", "failure=cfg.failure if failed else 0.0", "failure=0.0",
-     "tests/test_reward.py"),
-    ("timeout penalty dropped", "swingrl/sim/task.py", "timeout=cfg.timeout if result.truncated else 0.0", "timeout=0.0",
-     "tests/test_reward.py"),
-    ("bonus after premature contact", "swingrl/sim/task.py", "return Outcome(seated, seated and not premature_contact,",
-     "return Outcome(seated, seated,", "tests/test_reward.py tests/test_outcome.py"),
-    ("PID control period default", "swingrl/agents/methods.py", "return Agent(HoldLast(), PID(env=env))", "return Agent(HoldLast(), PID())",
-     "tests/test_controllers.py -k control_period"),
-    ("acceleration limit removed", "swingrl/sim/core.py",
-     "v = v_prev + np.minimum(np.maximum(applied - v_prev, self._min_dv), self._max_dv)", "v = applied",
-     "tests/test_env.py::test_the_executed_command_is_rate_limited"),
-    ("camera noise dropped", "swingrl/sim/core.py", "self.frames[ids, t] = self.state[sel] + self.noise[ids, t]",
-     "self.frames[ids, t] = self.state[sel]", "tests/test_channel.py::test_received_packets_carry_the_camera_noise_of_their_frame"),
-    ("swing mean frozen", "swingrl/agents/prior.py",
-     "self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])", "pass",
-     "tests/test_controllers.py::test_prior_swing_mean_is_a_low_pass_of_the_swing_offset"),
-    ("WM period unchecked", "swingrl/agents/methods.py", "load_artifact(checkpoint)[0], control_dt=env.control_dt)", "load_artifact(checkpoint)[0])",
-     "tests/test_controllers.py -k control_period"),
+    # the simulator
+    Mutation("sim", "latency removed", "swingrl/sim/config.py", "latency_steps: int = 1", "latency_steps: int = 0",
+             "tests/test_env.py::test_commands_execute_one_control_period_late", quick=True),
+    Mutation("sim", "same cable length", "swingrl/sim/scenario.py", "cable_length=_uniform(u[0], level.cable_length)",
+             "cable_length=_uniform(0.5, level.cable_length)",
+             "tests/test_env.py::test_episodes_of_a_level_draw_their_own_physics_start_and_channel"),
+    Mutation("sim", "acceleration limit removed", "swingrl/sim/core.py",
+             "v = v_prev + np.minimum(np.maximum(applied - v_prev, self._min_dv), self._max_dv)", "v = applied",
+             "tests/test_env.py::test_the_executed_command_is_rate_limited"),
+    Mutation("channel", "camera noise dropped", "swingrl/sim/core.py",
+             "self.frames[ids, t] = self.state[sel] + self.noise[ids, t]", "self.frames[ids, t] = self.state[sel]",
+             "tests/test_channel.py::test_received_packets_carry_the_camera_noise_of_their_frame", quick=True),
+    Mutation("wind", "gust direction frozen", "swingrl/sim/wind.py",
+             "direction = wind.direction + wind.direction_amplitude * _drift(",
+             "direction = wind.direction + 0.0 * _drift(",
+             "tests/test_env.py::test_gusts_drift_speed_and_direction_within_the_papers_bands", quick=True),
+    Mutation("episode end", "single env: the horizon terminates", "swingrl/sim/env.py",
+             "terminated, truncated = bool(core.terminated[0]), bool(core.truncated[0])",
+             "terminated, truncated = bool(core.done[0]), False",
+             ENDINGS, quick=True),
+    Mutation("episode end", "vector env: the horizon terminates", "swingrl/sim/vector.py",
+             "reward, terminated, truncated = core.reward.copy(), core.terminated.copy(), core.truncated.copy()",
+             "reward, terminated, truncated = core.reward.copy(), core.done.copy(), 0 * core.done",
+             ENDINGS),
+    Mutation("episode end", "task: a timeout terminates", "swingrl/sim/task.py",
+             "terminated = seated or (failure is not None and not truncated)",
+             "terminated = seated or failure is not None", ENDINGS),
+    Mutation("arm", "A4 target limit removed", "swingrl/sim/iiwa14.py",
+             "        high[3] = math.radians(self.elbow_max_deg)\n", "",
+             "tests/test_arm.py::test_the_arm_model_has_the_datasheet_ranges_speeds_and_target_limits", quick=True),
+    # bad input
+    Mutation("inputs", "index bound dropped (OverflowError)", "swingrl/sim/core.py", "or not 0 <= value < stop:",
+             "or value < 0:", BAD_KEYS, quick=True),
+    Mutation("inputs", "vector env truncates episode indices", "swingrl/sim/vector.py",
+             "episodes = [validate_episode(e, f\"options['episodes'][{k}]\") for k, e in enumerate(listed)]",
+             "episodes = [int(e) for e in listed]", BAD_KEYS.split()[0]),
+    Mutation("inputs", "bool and complex actions accepted", "swingrl/sim/core.py",
+             'if a.dtype.kind not in "fiu":', 'if a.dtype.kind not in "fiubc":',
+             "tests/test_inputs.py::test_both_envs_refuse_bool_complex_and_string_actions"),
+    Mutation("inputs", "render size unchecked", "swingrl/eval/render.py", "if cfg.width < 1 or cfg.height < 1:",
+             "if False:", "tests/test_inputs.py::test_render_refuses_a_non_positive_size_in_one_line", quick=True),
+    # outcome and reward
+    Mutation("reward", "swing energy potential dropped", "swingrl/sim/task.py",
+             "float(kinetic + mass * gravity * cable_length * (1.0 - math.cos(theta)))", "float(kinetic)",
+             "tests/test_outcome.py"),
+    Mutation("reward", "shaping sign flipped", "swingrl/sim/task.py", "shaping=cfg.discount * after - potential_before",
+             "shaping=potential_before - cfg.discount * after", "tests/test_reward.py", quick=True),
+    Mutation("reward", "potential sign flipped", "swingrl/sim/task.py", "    return -(cfg.alignment * min(",
+             "    return (cfg.alignment * min(", "tests/test_reward.py"),
+    Mutation("reward", "failure penalty dropped", "swingrl/sim/task.py", "failure=cfg.failure if failed else 0.0",
+             "failure=0.0", "tests/test_reward.py"),
+    Mutation("reward", "timeout penalty dropped", "swingrl/sim/task.py",
+             "timeout=cfg.timeout if result.truncated else 0.0", "timeout=0.0", "tests/test_reward.py"),
+    Mutation("reward", "bonus after premature contact", "swingrl/sim/task.py",
+             "return Outcome(seated, seated and not premature_contact,", "return Outcome(seated, seated,",
+             "tests/test_reward.py tests/test_outcome.py"),
+    # controllers and the agent
+    Mutation("controllers", "PID control period default", "swingrl/agents/methods.py",
+             "return Agent(HoldLast(), PID(env=env))", "return Agent(HoldLast(), PID())",
+             CONTROL_PERIOD),
+    Mutation("controllers", "swing mean frozen", "swingrl/agents/prior.py",
+             "self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])", "pass",
+             "tests/test_controllers.py::test_prior_swing_mean_is_a_low_pass_of_the_swing_offset"),
+    Mutation("controllers", "WM period unchecked", "swingrl/agents/methods.py",
+             "WorldModelEstimator(world_model, control_dt=env.control_dt)", "WorldModelEstimator(world_model)",
+             CONTROL_PERIOD),
+    Mutation("controllers", "residual added after the gate", "swingrl/agents/base.py",
+             "action = self.controller.gate(step.target + residual, step.state_estimate)",
+             "action = step.base_action + residual",
+             "tests/test_controllers.py::test_the_agent_adds_the_residual_before_the_gate", quick=True),
+    # the world model
+    Mutation("world model", "WM ignores age (torch)", "swingrl/agents/world_model.py",
+             "            steps / self.normalisation.steps_scale,\n            (steps == 0).to(state.dtype),",
+             "            0 * steps / self.normalisation.steps_scale,\n            0 * (steps == 0).to(state.dtype),",
+             "tests/test_world_model.py::test_the_age_input_changes_the_prediction_in_torch_and_numpy", quick=True),
+    Mutation("world model", "WM ignores age (numpy)", "swingrl/agents/world_model.py",
+             "steps / self.steps_scale, (steps == 0).astype(float),", "0 * steps, 0 * steps,",
+             "tests/test_world_model.py::test_the_age_input_changes_the_prediction_in_torch_and_numpy"),
+    Mutation("world model", "lambda default changed", "swingrl/rl/wm_train.py", "nll_weight: float = 0.25",
+             "nll_weight: float = 0.5",
+             "tests/test_world_model.py::test_loss_matches_a_hand_computation_with_the_papers_weights"),
+    Mutation("world model", "lambda in formula", "swingrl/rl/wm_train.py", "huber + cfg.nll_weight * nll",
+             "huber + 0.5 * nll",
+             "tests/test_world_model.py::test_loss_matches_a_hand_computation_with_the_papers_weights"),
+    # PPO and the trainer
+    Mutation("ppo", "advantage normalisation removed", "swingrl/rl/ppo.py", "if cfg.normalise_advantages:",
+             "if False:", SURROGATE, quick=True),
+    Mutation("ppo", "PPOConfig.clip ignored", "swingrl/rl/ppo.py",
+             "-advantages * ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip)", "-advantages * ratio.clamp(0.8, 1.2)",
+             SURROGATE),
+    Mutation("trainer", "timeout bootstrap dropped", "swingrl/rl/train.py", "final_values[t, trunc_ids] = v",
+             "final_values[t, trunc_ids] = 0.0",
+             T + "test_a_timeout_bootstraps_from_the_critics_value_of_the_final_observation", quick=True),
+    Mutation("trainer", "curriculum gate fed broad success", "swingrl/rl/train.py",
+             "if self.curriculum.record_episode(strict, self.total_steps):",
+             'if self.curriculum.record_episode(bool(infos["final_info"]["success_broad"][i]), self.total_steps):',
+             T + "test_the_curriculum_gate_counts_strict_successes_only", quick=True),
+    Mutation("trainer", "validation on the benchmark episodes", "swingrl/rl/validation.py",
+             "for episode in VALIDATION.indices(snapshot.episodes):", "for episode in range(snapshot.episodes):",
+             T + "test_validation_plays_the_first_episodes_of_the_validation_range", quick=True),
 ]
-env = dict(os.environ, PYTHONPATH=os.getcwd())
-missed = 0
-for name, path, old, new, tests in MUTATIONS:
-    src = open(path).read()
-    assert src.count(old) == 1, (name, src.count(old))
-    open(path, "w").write(src.replace(old, new))
+
+
+def make_copy(folder: Path) -> Path:
+    copy = folder / "repo"
+    copy.mkdir()
+    for name in COPIED:
+        source = ROOT / name
+        if source.is_dir():
+            shutil.copytree(source, copy / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        elif source.exists():
+            shutil.copy2(source, copy / name)
+    for name in LINKED:
+        if (ROOT / name).exists():
+            (copy / name).symlink_to(ROOT / name, target_is_directory=True)
+    return copy
+
+
+def pytest_run(copy: Path, env: dict, tests: list[str]) -> tuple[int, str]:
+    """(exit status, a summary: the count line and the first failure's reason)."""
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", *tests]
     try:
-        r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests.split()],
-                           capture_output=True, text=True, env=env)
-        missed += r.returncode == 0
-        print(f"{'CAUGHT' if r.returncode != 0 else 'MISSED'}  {name}: {r.stdout.strip().splitlines()[-1]}")
-    finally:
-        open(path, "w").write(src)
-sys.exit(1 if missed else 0)
+        r = subprocess.run(command, cwd=copy, env=env, capture_output=True, text=True, timeout=TIMEOUT_S,
+                           check=False)
+    except subprocess.TimeoutExpired:
+        return 124, f"timed out after {TIMEOUT_S} s"
+    lines = (r.stdout.strip() or r.stderr.strip() or "(no output)").splitlines()
+    failure = next((line for line in lines if line.startswith(("FAILED", "ERROR"))), "")
+    return r.returncode, lines[-1].strip("= ") + (f" | {failure[:160]}" if failure else "")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="only the quick subset (one mutation per group)")
+    parser.add_argument("--only", default="", help="only the mutations whose group or name contains this text")
+    args = parser.parse_args()
+    chosen = [m for m in MUTATIONS if (m.quick or not args.quick) and args.only in f"{m.group} {m.name}"]
+    if not chosen:
+        print(f"error: no mutation's group or name contains {args.only!r}")
+        return 2
+    started = time.time()
+    with tempfile.TemporaryDirectory(prefix="swingrl-mutants-") as folder:
+        copy = make_copy(Path(folder))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(copy), os.environ.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep), PYTHONDONTWRITEBYTECODE="1")
+        where = subprocess.run([sys.executable, "-c", "import swingrl; print(swingrl.__file__)"], cwd=copy, env=env,
+                               capture_output=True, text=True, check=False).stdout.strip()
+        if not Path(where).resolve().is_relative_to(copy.resolve()):
+            print(f"error: swingrl imports from {where!r}, not from the copy {copy}; nothing was mutated")
+            return 1
+        code, last = pytest_run(copy, env, list(dict.fromkeys(t for m in chosen for t in m.tests.split())))
+        if code != 0:
+            print(f"error: the selected tests fail without any mutation: {last}")
+            return 1
+        bad = 0
+        for m in chosen:
+            path = copy / m.path
+            source = path.read_text()
+            if source.count(m.old) != 1:
+                bad += 1
+                print(f"STALE   [{m.group}] {m.name}: its line occurs {source.count(m.old)} times in {m.path}")
+                continue
+            path.write_text(source.replace(m.old, m.new))
+            try:
+                code, last = pytest_run(copy, env, m.tests.split())
+            finally:
+                path.write_text(source)
+            bad += code == 0
+            print(f"{'CAUGHT' if code != 0 else 'MISSED'}  [{m.group}] {m.name}: {last}", flush=True)
+    groups = len({m.group for m in chosen})
+    print(f"{len(chosen)} mutations in {groups} groups, {bad} missed or stale, {time.time() - started:.0f} s")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -74,6 +74,37 @@ def test_plate_stays_level_and_at_zero_yaw_while_moving():
     assert np.abs(xmat - np.eye(3)).max() < 2e-3  # < 0.1°: flange pointing down, no yaw
 
 
+# KUKA LBR iiwa 14 R820 datasheet: joint ranges (± degrees) and speeds (degrees/s) of A1 … A7, written out here
+# rather than read from iiwa14.ARM, so that a changed table cannot carry its own test along.
+DATASHEET_RANGE_DEG = (170, 120, 170, 120, 170, 120, 175)
+DATASHEET_SPEED_DEG = (85, 85, 100, 75, 130, 135, 135)
+# The module's design limits on the servo targets: 5° inside the datasheet ranges, the elbow (A4) bent at -15° or
+# more, the wrist (A6) at 10° or more.
+TARGET_LOW_DEG = (-165, -115, -165, -115, -165, 10, -170)
+TARGET_HIGH_DEG = (165, 115, 165, -15, 165, 115, 170)
+TARGET_LOW, TARGET_HIGH = np.radians(TARGET_LOW_DEG), np.radians(TARGET_HIGH_DEG)
+
+
+def test_the_arm_model_has_the_datasheet_ranges_speeds_and_target_limits():
+    np.testing.assert_array_equal(ARM.joint_range_deg, DATASHEET_RANGE_DEG)
+    np.testing.assert_array_equal(ARM.joint_speed_deg, DATASHEET_SPEED_DEG)
+    low, high = ARM.target_range
+    np.testing.assert_allclose(low, TARGET_LOW, atol=1e-12)
+    np.testing.assert_allclose(high, TARGET_HIGH, atol=1e-12)
+    model = build_model(sample("L1", 0).physical, end_effector="iiwa14")
+    for k in range(7):
+        joint, servo = model.joint(iiwa14.JOINTS[k]), model.actuator(iiwa14.ACTUATORS[k])
+        assert joint.limited[0] and servo.actlimited[0] and servo.ctrllimited[0], k
+        np.testing.assert_allclose(joint.range, np.radians([-DATASHEET_RANGE_DEG[k], DATASHEET_RANGE_DEG[k]]))
+        np.testing.assert_allclose(servo.actrange, [TARGET_LOW[k], TARGET_HIGH[k]], atol=1e-12)
+        np.testing.assert_allclose(servo.ctrlrange, np.radians([-DATASHEET_SPEED_DEG[k], DATASHEET_SPEED_DEG[k]]))
+    arm = Iiwa14Arm(model, 0.1)
+    np.testing.assert_allclose(arm.target_low, TARGET_LOW, atol=1e-12)  # what the IK clamps the targets to
+    np.testing.assert_allclose(arm.target_high, TARGET_HIGH, atol=1e-12)
+    np.testing.assert_allclose(arm.speed, np.radians(DATASHEET_SPEED_DEG) * ARM.speed_fraction)
+    assert ARM.speed_fraction < 1.0
+
+
 SATURATING = OutcomeConfig(max_tilt=10.0, workspace_radius=10.0, min_cable_height=-10.0, rest_on_pin_steps=10**6)
 
 
@@ -90,7 +121,6 @@ def test_saturating_commands_keep_joints_in_limits_and_the_simulation_stable():
     env = HoistEnv("L4", config=config)
     env.reset(seed=0, options={"episode": 1})
     core, arm = env.core, env.core.end_effector
-    low, high = ARM.target_range
     positions = []
     for action in _saturating_commands():
         _, _, terminated, truncated, info = env.step(action)
@@ -98,9 +128,9 @@ def test_saturating_commands_keep_joints_in_limits_and_the_simulation_stable():
         js = core.joint_state(0)
         q, qd, act = js.qpos[arm.qpos_adr], js.qvel[arm.dof_adr], js.act[arm.act_adr]
         assert np.isfinite(js.qpos).all() and np.isfinite(js.qvel).all()
-        assert (np.abs(q) < ARM.joint_range).all()  # datasheet ranges
-        assert (act >= low - 1e-12).all() and (act <= high + 1e-12).all()  # targets inside the margins
-        assert (np.abs(qd) <= ARM.joint_speed).all(), np.degrees(qd)  # datasheet speeds
+        assert (np.abs(q) < np.radians(DATASHEET_RANGE_DEG)).all()  # datasheet ranges
+        assert (act >= TARGET_LOW - 1e-12).all() and (act <= TARGET_HIGH + 1e-12).all()  # targets inside the margins
+        assert (np.abs(qd) <= np.radians(DATASHEET_SPEED_DEG)).all(), np.degrees(qd)  # datasheet speeds
         assert (np.abs(core._ctrl[0, arm.ctrl_adr]) <= ARM.joint_speed * ARM.speed_fraction + 1e-12).all()
         positions.append(_plate(core)[0])
     positions = np.array(positions)

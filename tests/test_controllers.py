@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from swingrl import spaces
+from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.agents.mpc import MPC, MPCConfig
@@ -128,6 +129,32 @@ def test_prior_gate_is_pure_and_a_residual_cannot_bypass_it():
     prior.commit(first, state)
     np.testing.assert_allclose(prior.ee_reference, reference + prior.control_dt * first[:2])
     np.testing.assert_array_equal(prior.prev_action, first)
+
+
+def test_the_agent_adds_the_residual_before_the_gate():
+    """Paper eq. merge: a = G(u_base + a_res), with G evaluated from the controller state of that step; a residual
+    added after the gate would bypass the descent rule and the speed and change limits."""
+    env = HoistEnv("L1")
+    obs, _ = env.reset(seed=0, options={"episode": 3})
+    agent = Agent(HoldLast(), AntiSwingPrior())
+    agent.reset(obs)
+    near_pins = GATE.pin_top_height + 0.5 * GATE.hover_height
+    cases = [  # (state estimate or None: the estimator's, residual)
+        (task_state(payload=(0.01, 0.0), ee=(0.01, 0.0), height=near_pins), np.array([0.0, 0.0, -0.03])),  # closed
+        (None, np.array([1.0, -1.0, 0.0])),  # far beyond the speed and change limits
+        (None, np.array([0.02, 0.01, -0.02])),
+        (task_state(payload=(0.02, -0.01), height=near_pins), np.array([-0.5, 0.0, -0.05])),
+    ]
+    for state, residual in cases:
+        step = agent.prepare(obs, state)
+        prev = agent.controller.prev_action.copy()
+        expected = G(step.target + residual, step.state_estimate, prev)
+        assert not np.allclose(expected, step.base_action + residual)  # G binds: the order matters here
+        action = agent.finish(residual)
+        np.testing.assert_array_equal(action, expected)
+        np.testing.assert_array_equal(agent.last.action, expected)
+        np.testing.assert_array_equal(agent.controller.prev_action, expected)  # what was committed
+        obs, *_ = env.step(action)
 
 
 def test_prior_swing_mean_is_a_low_pass_of_the_swing_offset():

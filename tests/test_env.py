@@ -168,14 +168,42 @@ def test_commands_execute_one_control_period_late():
     assert np.abs(info["state"][spaces.EE_VELOCITY]).max() < 3e-3  # the zero commands follow, one period late
 
 
-def test_gusts_stay_within_their_bands():
-    s = scenario_lib.sample("L4", 3, horizon=600)
-    speed = np.linalg.norm(s.wind_xy, axis=1)
-    amp = max(0.5, 0.15 * s.wind.mean_speed)
-    assert np.all(np.abs(speed - s.wind.mean_speed) <= amp + 1e-9)
-    assert speed.max() - speed.min() > 0.2 * amp  # it does drift
-    heading = np.unwrap(np.arctan2(s.wind_xy[:, 1], s.wind_xy[:, 0]))
-    assert np.all(np.abs(heading - s.wind.direction - 2 * np.pi * np.round((heading - s.wind.direction) / (2 * np.pi))) <= 0.35 + 1e-9)
+def test_gusts_drift_speed_and_direction_within_the_papers_bands():
+    """Sec. IV-A: the speed drifts by up to max(0.5 m/s, 15 % of the mean), the direction by up to ±0.35 rad, each
+    the mean of two sinusoids of 4–20 s periods: over a 60 s episode both must move, and stay in their bands."""
+    for episode in range(3):
+        s = scenario_lib.sample("L4", episode, horizon=600)
+        w = s.wind
+        assert w.gusts and 4.0 <= w.mean_speed  # L4's band
+        speed = np.linalg.norm(s.wind_xy, axis=1)
+        amp = max(0.5, 0.15 * w.mean_speed)
+        assert np.all(np.abs(speed - w.mean_speed) <= amp + 1e-9)
+        assert np.ptp(speed) > 0.5 * amp  # it does drift
+        heading = np.arctan2(s.wind_xy[:, 1], s.wind_xy[:, 0])
+        drift = np.angle(np.exp(1j * (heading - w.direction)))  # wrapped to (-π, π]
+        assert np.all(np.abs(drift) <= 0.35 + 1e-9)
+        assert np.ptp(drift) > 0.35, np.ptp(drift)  # the direction moves too, not only the speed
+        for f, p in zip(w.speed_frequencies + w.direction_frequencies, w.speed_phases + w.direction_phases):
+            assert 1 / 20 <= f <= 1 / 4 and 0 <= p < 2 * np.pi
+        t = 0.1 * np.arange(601)
+        law = [0.5 * (np.sin(2 * np.pi * f0 * t + p0) + np.sin(2 * np.pi * f1 * t + p1))
+               for (f0, f1), (p0, p1) in ((w.speed_frequencies, w.speed_phases),
+                                          (w.direction_frequencies, w.direction_phases))]
+        np.testing.assert_allclose(speed, w.mean_speed + amp * law[0], atol=1e-9)
+        np.testing.assert_allclose(drift, 0.35 * law[1], atol=1e-9)
+    calm_wind = scenario_lib.sample("L1", 0, horizon=600)  # no gusts: the mean wind, constant
+    assert np.ptp(calm_wind.wind_xy, axis=0).max() == 0.0
+
+
+def test_the_env_feeds_the_gust_series_to_the_physics_and_the_context():
+    env = HoistEnv("L4", config=EnvConfig(episode_steps=30))
+    obs, _ = env.reset(seed=0, options={"episode": 2})
+    series = env.scenario.wind_xy
+    np.testing.assert_array_equal(obs["context"][2:], series[0])
+    for t in range(1, 20):  # step t runs under the wind of period t - 1; ξ then shows the wind of step t
+        obs, *_ = env.step(np.zeros(3))
+        np.testing.assert_array_equal(obs["context"][2:], series[t])
+        np.testing.assert_array_equal(env.core.models[0].opt.wind[:2], series[t - 1])
 
 
 def test_bad_actions_raise_clear_errors():
@@ -207,6 +235,43 @@ def test_hovering_until_the_horizon_is_a_timeout_truncation():
     infos, info = run(env, calm("L1"), lambda s, i: np.zeros(3))
     assert len(infos) == 15 and info["failure"] == "timeout"
     assert not info["success_broad"] and not info["success_strict"]
+
+
+ENDINGS = {"timeout": lambda s, i: np.zeros(3), "seated": lambda s, i: np.array([0.0, 0.0, -0.05]),
+           "workspace_exit": lambda s, i: np.array([0.3, 0.0, 0.0])}
+HORIZON = 50  # > the 41 steps of the seating, the 23 of the exit
+
+
+def test_a_timeout_is_truncated_not_terminated_and_a_seating_or_failure_terminated_in_the_single_env():
+    """Gymnasium's contract, which the trainer's bootstrap relies on: the horizon truncates (the future is unknown),
+    a seating or a failure terminates (nothing follows)."""
+    for ending, policy in ENDINGS.items():
+        env = HoistEnv("L1", config=EnvConfig(episode_steps=HORIZON))
+        _, info = env.reset(options={"scenario": calm("L1")})
+        for t in range(1, HORIZON + 1):
+            _, _, terminated, truncated, info = env.step(policy(info["state"], info))
+            if terminated or truncated:
+                break
+        assert (info["failure"] or "seated") == ending
+        assert (terminated, truncated) == ((False, True) if ending == "timeout" else (True, False)), ending
+        assert (t == HORIZON) == (ending == "timeout")
+
+
+def test_a_timeout_is_truncated_not_terminated_and_a_seating_or_failure_terminated_in_the_vector_env():
+    env = HoistVectorEnv("L1", num_envs=3, config=EnvConfig(episode_steps=HORIZON))
+    env.reset(seed=0)
+    env.core.reset([0, 1, 2], [calm("L1")] * 3)  # the vector env plays no hand-made scenario: its core does
+    policies = list(ENDINGS.values())
+    ended = {}
+    for t in range(1, HORIZON + 1):
+        actions = np.stack([p(env.core.state[i], None) for i, p in enumerate(policies)])
+        _, _, terminated, truncated, infos = env.step(actions)
+        assert terminated.dtype == truncated.dtype == bool
+        for i in np.flatnonzero(terminated | truncated):
+            if i not in ended:
+                ended[i] = (infos["final_info"]["failure"][i] or "seated", terminated[i], truncated[i], t)
+    assert ended[0] == ("timeout", False, True, HORIZON)
+    assert ended[1][:3] == ("seated", True, False) and ended[2][:3] == ("workspace_exit", True, False)
 
 
 def test_leaving_the_workspace_ends_the_episode():

@@ -29,7 +29,9 @@ class RenderConfig:
     method: str = "prior"
     """Any method of the method table (`swingrl eval --help`), e.g. swingrl; learned ones load the shipped artifact."""
     width: int = 320
+    """Video width in pixels (>= 1)."""
     height: int = 240
+    """Video height in pixels (>= 1)."""
     robot: EndEffectorName = "gantry"
     """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm."""
 
@@ -37,7 +39,9 @@ class RenderConfig:
 def main(cfg: RenderConfig) -> int:
     from swingrl.levels import get_level
 
-    level = get_level(cfg.level)  # a bad level is reported before the library check and any simulation
+    level = get_level(cfg.level)  # a bad level or size is reported before the library check and any simulation
+    if cfg.width < 1 or cfg.height < 1:
+        raise ValueError(f"--width and --height must be positive pixel counts, got {cfg.width} x {cfg.height}")
     use_offscreen_gl()
     import imageio.v2 as imageio
 

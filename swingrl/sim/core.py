@@ -27,6 +27,7 @@ so an episode is the same on every machine. ``benchmarks/sim_speed.py`` measures
 from __future__ import annotations
 
 import math
+import numbers
 from typing import NamedTuple
 
 import mujoco
@@ -44,7 +45,10 @@ from swingrl.sim.scenario import Scenario
 from swingrl.sim.task import FAILURES
 
 __all__ = ["ActuationLimits", "EnvConfig", "FAILURES", "HoistCore", "JointState", "OutcomeConfig", "RewardConfig",
-           "validate_actions"]
+           "validate_actions", "validate_episode", "validate_seed"]
+
+EPISODE_STOP = 2**63  # episode indices are kept in int64 arrays
+SEED_STOP = 2**32  # a benchmark seed keys its episodes' generators with 32 bits (scenario._streams): larger ones alias
 
 
 class JointState(NamedTuple):
@@ -345,11 +349,15 @@ class HoistCore:
 
 
 def validate_actions(actions, n: int) -> np.ndarray:
-    """(n, 3) float array of velocity commands; NaN/inf or a wrong shape is a ValueError naming the problem."""
+    """(n, 3) float array of velocity commands; NaN/inf, a wrong shape or a non-real type (bool, complex, str)
+    is a ValueError naming the problem."""
     try:
-        a = np.asarray(actions, dtype=np.float64)
+        a = np.asarray(actions)
     except (TypeError, ValueError) as err:
         raise ValueError(f"action must be numeric end-effector velocities (m/s): {err}") from None
+    if a.dtype.kind not in "fiu":  # NumPy would read True as 1 m/s and drop an imaginary part with a warning
+        raise ValueError(f"action must be real numeric end-effector velocities (m/s), got dtype {a.dtype}")
+    a = a.astype(np.float64, copy=False)
     if a.shape == (3,) and n == 1:
         a = a[None]
     if a.shape != (n, 3):
@@ -359,6 +367,23 @@ def validate_actions(actions, n: int) -> np.ndarray:
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(f"action contains a non-finite value ({a[tuple(bad)]}) at index {tuple(int(b) for b in bad)}")
     return a
+
+
+def validate_episode(episode, name: str = "episode") -> int:
+    """An episode index as an int in 0 … 2⁶³ − 1; a float, bool, string or out-of-range index is a ValueError.
+    Both envs check their episode keys here, so they accept and refuse the same ones."""
+    return _whole(episode, name, "episode index", EPISODE_STOP)
+
+
+def validate_seed(seed, name: str = "seed") -> int:
+    """A benchmark seed as an int in 0 … 2³² − 1 (see ``SEED_STOP``); anything else is a ValueError."""
+    return _whole(seed, name, "benchmark seed", SEED_STOP)
+
+
+def _whole(value, name: str, what: str, stop: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 0 <= value < stop:
+        raise ValueError(f"{name} must be a whole {what} >= 0 and < 2**{stop.bit_length() - 1}, got {value!r}")
+    return int(value)
 
 
 class _Addresses:

@@ -7,7 +7,7 @@ Observation (a ``Dict``; what a real controller has):
   ``capture_step`` (1)     c_t = t - τ_t
   ``context`` (4)          ξ = [L_eff, m, w_x, w_y] (known in simulation, measured on the rig)
 (the keys of :class:`swingrl.spaces.Observation`). Action: end-effector Cartesian velocity command (m/s), clipped
-to ``EnvConfig.limits``; NaN/inf or a wrong shape raises ``ValueError``. ``info`` (built by
+to ``EnvConfig.limits``; NaN/inf, a bool or complex dtype or a wrong shape raises ``ValueError``. ``info`` (built by
 :meth:`HoistCore.info`, the same keys in the vector env) carries ``episode_index`` and ``seed``
 (``info["episode"]`` is left to Gymnasium's ``RecordEpisodeStatistics`` and SB3's ``Monitor``), ``step``, the
 privileged true ``state`` (15-D), ``swing_angle`` (rad), ``swing_energy`` (J), ``observation_age``,
@@ -15,14 +15,12 @@ privileged true ``state`` (15-D), ``swing_angle`` (rad), ``swing_energy`` (J), `
 and ``failure`` (None or one of ``swingrl.sim.task.FAILURES``).
 
 ``reset(seed=s, options={"episode": i})`` plays episode i of the level under benchmark seed s (a pure function
-of (level, i, s)); ``reset(seed=s)`` draws a fresh episode index (``swingrl.episodes.FRESH``) from the env's
-generator;
+of (level, i, s); whole numbers 0 ≤ i < 2⁶³ and 0 ≤ s < 2³², anything else is a ``ValueError``, as in the vector
+env); ``reset(seed=s)`` draws a fresh episode index (``swingrl.episodes.FRESH``) from the env's generator;
 ``reset(options={"scenario": sc})`` plays a hand-made :class:`~swingrl.sim.scenario.Scenario` (tests, studies).
 """
 
 from __future__ import annotations
-
-import numbers
 
 import gymnasium as gym
 import numpy as np
@@ -32,7 +30,7 @@ from swingrl import spaces
 from swingrl.episodes import BENCHMARK_SEED, FRESH
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
-from swingrl.sim.core import EnvConfig, HoistCore
+from swingrl.sim.core import EnvConfig, HoistCore, validate_episode, validate_seed
 
 
 def observation_space() -> gym_spaces.Dict:
@@ -70,27 +68,22 @@ class HoistEnv(gym.Env):
         self._renderer = self._renderer_model = self._render_data = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
-        if seed is not None:
-            self.benchmark_seed = int(seed)
+        options = dict(options or {})  # every argument is checked before anything changes
+        seed = None if seed is None else validate_seed(seed)
+        episode = validate_episode(options.pop("episode"), "options['episode']") if "episode" in options else None
         scenario = options.pop("scenario", None)
-        if "episode" in options:
-            episode = options.pop("episode")
-            if isinstance(episode, bool) or not isinstance(episode, numbers.Integral) or episode < 0:
-                raise ValueError(f"options['episode'] must be a whole episode index >= 0, got {episode!r}")
-            episode = int(episode)
-        else:
-            episode = int(FRESH.draw(self.np_random))
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episode', 'scenario'")
+        if scenario is not None and scenario.wind_xy.shape[0] < self.config.episode_steps + 1:
+            raise ValueError("scenario was sampled for a shorter horizon than this env's episode_steps")
+        super().reset(seed=seed)
+        if seed is not None:
+            self.benchmark_seed = seed
+        if episode is None:
+            episode = int(FRESH.draw(self.np_random))
         if scenario is None:
             scenario = scenario_lib.sample(self.level, episode, self.benchmark_seed,
                                            horizon=self.config.episode_steps, control_dt=self.config.control_dt)
-        elif scenario.wind_xy.shape[0] < self.config.episode_steps + 1:
-            raise ValueError("scenario was sampled for a shorter horizon than this env's episode_steps")
-        else:
-            episode = scenario.episode
         self.scenario = scenario
         self.core.reset([0], [self.scenario])
         return self._obs(), self._info()

@@ -16,7 +16,7 @@ from gymnasium.vector.utils import batch_space
 from swingrl.episodes import BENCHMARK_SEED, FRESH, EpisodeRange
 from swingrl.levels import Level, get_level
 from swingrl.sim import scenario as scenario_lib
-from swingrl.sim.core import EnvConfig, HoistCore
+from swingrl.sim.core import EnvConfig, HoistCore, validate_episode, validate_seed
 from swingrl.sim.env import action_space, observation_space
 
 
@@ -56,19 +56,25 @@ class HoistVectorEnv(VectorEnv):
         return self.episode_range.draw(self._rng, size=n)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """``options={"episodes": [...]}`` plays those episode indices (one per sub-env); else fresh ones."""
+        """``options={"episodes": [...]}`` plays those episode indices (one per sub-env); else fresh ones. Seeds
+        and indices are checked as the single env checks them (``validate_seed``, ``validate_episode``)."""
         if seed is not None:
-            self.benchmark_seed = int(seed)
-            self._rng = np.random.default_rng(seed)
+            seed = validate_seed(seed)
         options = dict(options or {})
         episodes = options.pop("episodes", None)
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; supported: 'episodes'")
+        if episodes is not None:
+            listed = np.asarray(episodes, dtype=object)
+            if listed.shape != (self.num_envs,):
+                raise ValueError(f"options['episodes'] must list {self.num_envs} episode indices, got shape "
+                                 f"{listed.shape}")
+            episodes = [validate_episode(e, f"options['episodes'][{k}]") for k, e in enumerate(listed)]
+        if seed is not None:  # only once the options are known to be good: a refused reset changes nothing
+            self.benchmark_seed, self._rng = seed, np.random.default_rng(seed)
         if episodes is None:
             episodes = self._fresh_episodes(self.num_envs)
         episodes = np.asarray(episodes, dtype=np.int64)
-        if episodes.shape != (self.num_envs,):
-            raise ValueError(f"'episodes' must list {self.num_envs} episode indices, got shape {episodes.shape}")
         ids = np.arange(self.num_envs)
         self.core.reset(ids, [self._scenario(int(e)) for e in episodes])
         self.episodes[:] = episodes
