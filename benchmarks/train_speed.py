@@ -55,11 +55,9 @@ import torch  # noqa: E402
 from gymnasium import spaces as gym_spaces  # noqa: E402
 
 from swingrl import spaces  # noqa: E402
-from swingrl.agents.base import Agent  # noqa: E402
-from swingrl.agents.estimators import HoldLast  # noqa: E402
-from swingrl.agents.prior import AntiSwingPrior  # noqa: E402
-from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy, normalise_actor  # noqa: E402
-from swingrl.agents.world_model import WorldModel, WorldModelEstimator, load_artifact  # noqa: E402
+from swingrl.agents.methods import assemble  # noqa: E402
+from swingrl.agents.residual import PolicyConfig, ResidualActor, normalise_actor  # noqa: E402
+from swingrl.agents.world_model import WorldModel, load_artifact  # noqa: E402
 from swingrl.rl.batched_agent import BatchedAgent  # noqa: E402
 from swingrl.rl.curriculum import SCHEDULES  # noqa: E402
 from swingrl.rl.train import SHIPPED_WORLD_MODEL, OnlineWorldModelConfig, TrainConfig, Trainer  # noqa: E402
@@ -74,10 +72,6 @@ REFERENCE_SIM_SPEED = Path(__file__).resolve().parents[1] / "docs" / "results" /
 PHASES = ("simulation", "agents", "policy", "ppo_update", "world_model_update")
 RAW_KEYS = ("proprio", "packet", "observation_age", "capture_step", "context")  # 5 + 15 + 1 + 1 + 4 = 26
 TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.6, 60.0, 1000.0
-
-
-def prior_agent() -> Agent:
-    return Agent(HoldLast(), AntiSwingPrior())
 
 
 # ------------------------------------------------------------------------------------------ the contenders
@@ -106,7 +100,7 @@ class PriorRunner:
     def __init__(self, level, num_envs: int, threads: int, config, seed: int = 1):
         self.env = HoistVectorEnv(level, num_envs, config=config, nthread=threads)
         self.obs, _ = self.env.reset(seed=seed)
-        self.agents = BatchedAgent(prior_agent, num_envs, window=1)
+        self.agents = BatchedAgent(lambda: assemble(self.env.config), num_envs, window=1)
         self.agents.restart(np.arange(num_envs), self.obs)
 
     def run(self, level, steps: int) -> Sample:
@@ -180,7 +174,7 @@ def make_sb3_bridge(venv: HoistVectorEnv, residual: bool, bound):
             act_space = (gym_spaces.Box(-np.float32(bound), np.float32(bound), dtype=np.float32) if residual
                          else venv.single_action_space)
             super().__init__(n, obs_space, act_space)
-            self.agents = BatchedAgent(prior_agent, n, window=1) if residual else None
+            self.agents = BatchedAgent(lambda: assemble(venv.config), n, window=1) if residual else None
             self._actions = None
 
         def _flat(self, obs: dict) -> np.ndarray:
@@ -285,15 +279,14 @@ def run_sb3(model, steps: int) -> Sample:
 def latency(steps: int, level: str = "L4") -> dict[str, np.ndarray]:
     """µs per control step of each agent's ``act`` on the same observation stream (one thread)."""
     model = load_artifact(SHIPPED_WORLD_MODEL)[0] if SHIPPED_WORLD_MODEL.is_dir() else WorldModel()
+    env = HoistEnv(level)
     agents = {
-        "SwingRL (world model + prior + residual)": Agent(WorldModelEstimator(model), AntiSwingPrior(),
-                                                          ResidualPolicy(ResidualActor(PolicyConfig()))),
-        "prior + world model": Agent(WorldModelEstimator(model), AntiSwingPrior()),
-        "prior alone (hold-last)": prior_agent(),
+        "SwingRL (world model + prior + residual)": assemble(env.config, model, ResidualActor(PolicyConfig())),
+        "prior + world model": assemble(env.config, model),
+        "prior alone (hold-last)": assemble(env.config),
     }
     names = list(agents)
     samples = {name: [] for name in names}
-    env = HoistEnv(level)
     episode, n = 0, 0
     while n < steps:
         obs, _ = env.reset(seed=0, options={"episode": episode})
@@ -319,7 +312,7 @@ def at_ramp_position(trainer: Trainer, position: float) -> None:
     """Move the trainer's current stage to ramp ``position`` (the gate would get there by itself) and start fresh
     episodes of that level in every simulation, as the trainer does at a stage switch."""
     curriculum = trainer.curriculum
-    curriculum.position_index = int(round(min(max(position, 0.0), 1.0) * curriculum.gate.increments))
+    curriculum.position_index = int(round(min(max(position, 0.0), 1.0) * curriculum.promotion.increments))
     trainer._start_episodes()
 
 

@@ -26,6 +26,9 @@ import torch  # noqa: E402
 
 from swingrl import spaces  # noqa: E402
 from swingrl.agents.world_model import WorldModel, WorldModelEstimator, load_artifact  # noqa: E402
+from swingrl.sim.config import EnvConfig  # noqa: E402
+
+CONTROL_DT = EnvConfig().control_dt
 
 TARGET_AGE, TARGET_SECONDS = 5, 1e-3
 
@@ -92,7 +95,7 @@ def main() -> int:
     at_target = None
     for name, capture_of, measured in cases:
         stream = list(observations(args.steps, capture_of, rng))
-        seconds = float(np.median([time_stream(WorldModelEstimator(model), stream, measured)
+        seconds = float(np.median([time_stream(WorldModelEstimator(model, control_dt=CONTROL_DT), stream, measured)
                                    for _ in range(args.repeats)]))
         t = next(t for t in range(1, args.steps) if measured(t))
         age, bridged = t - capture_of(t), capture_of(t) - capture_of(t - 1)

@@ -1,4 +1,4 @@
-"""One directory format for every learned artifact: the world model now, the residual policy next.
+"""One directory format for every learned artifact: the world model, the residual policy, a trainer's checkpoint.
 
 A directory holds
 
@@ -34,6 +34,8 @@ INDEX_FILE = "artifact.json"
 NORMALISATION_FILE = "normalisation.json"
 METADATA_FILE = "metadata.json"
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+REPOSITORY_ROOT = Path(__file__).resolve().parents[1]  # the checkout this package runs from
+SHIPPED_CHECKPOINTS = REPOSITORY_ROOT / "checkpoints"  # the trained artifacts the repository ships
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,35 @@ ACTION_SCALE = np.array([0.30, 0.30, 0.15])
 OBS_SCALE = np.concatenate([STATE_SCALE, ACTION_SCALE, ACTION_SCALE, CONTEXT_SCALE])
 
 
+# --- entry names (an exported controller's metadata, logs): every entry named once, placed by the slices above --
+def _entry_names(dim: int, *fields: tuple[str | tuple[str, ...], slice]) -> tuple[str, ...]:
+    """A field is (names of its entries, slice), or (one name, slice): ``name`` for a single entry, ``name_x``,
+    ``name_y`` (, ``name_z``) for a vector."""
+    names: list[str | None] = [None] * dim
+    for name, s in fields:
+        size = s.stop - s.start
+        if isinstance(name, tuple):
+            given = name
+        else:
+            given = (name,) if size == 1 else tuple(f"{name}_{axis}" for axis in "xyz"[:size])
+        if len(given) != size or any(names[k] is not None for k in range(s.start, s.stop)):
+            raise AssertionError(f"names {given} do not fit the free entries {s}")
+        names[s] = given
+    if None in names:
+        raise AssertionError(f"entries {[k for k, n in enumerate(names) if n is None]} have no name")
+    return tuple(names)
+
+
+STATE_NAMES = _entry_names(STATE_DIM, ("swing_offset", SWING_OFFSET), ("swing_rate", SWING_RATE),
+                           ("height_error", HEIGHT_ERROR), ("payload_vz", PAYLOAD_VZ),
+                           ("payload_offset", PAYLOAD_OFFSET), ("tilt", TILT), ("yaw", YAW),
+                           ("ee_offset", EE_OFFSET), ("ee_velocity", EE_VELOCITY))
+PROPRIO_NAMES = STATE_NAMES[PROPRIO]
+CONTEXT_NAMES = ("cable_length", "payload_mass", "wind_x", "wind_y")  # ξ = [L_eff, m, w_x, w_y]
+OBS_NAMES = _entry_names(OBS_DIM, (STATE_NAMES, OBS_STATE), ("base_action", OBS_BASE_ACTION),
+                         ("prev_residual", OBS_PREV_RESIDUAL), (CONTEXT_NAMES, OBS_CONTEXT))
+
+
 # --- what a controller observes -----------------------------------------------------------------------
 class Observation(TypedDict):
     """One control step's observation of :class:`swingrl.sim.env.HoistEnv` (float64 arrays, SI units).

@@ -84,6 +84,14 @@ class EpisodeRecorder:
         """The command the env executed this step (``info["command"]``: already clipped to its limits)."""
         self.columns["command"].append(np.array(executed, dtype=float))
 
+    def state_dict(self) -> dict:
+        """The columns so far, each as one array (rows stacked), for a trainer's checkpoint."""
+        return {k: np.array(v) for k, v in self.columns.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.columns = {k: [int(x) for x in state[k]] if k == "capture_step" else list(np.asarray(state[k]))
+                        for k in RecordedEpisode.__dataclass_fields__}
+
     def finish(self) -> RecordedEpisode:
         self.command(np.zeros(COMMAND_DIM))  # no command follows the final observation
         c = self.columns

@@ -16,7 +16,7 @@ from swingrl.agents.prior import AntiSwingPrior, apply_gate
 from swingrl.agents.prior import GateConfig as PriorGate
 from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy, validate_residual_bound
 from swingrl.rl.batched_agent import BatchedAgent
-from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, GateConfig, stage_level
+from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, PromotionGate, stage_level
 from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, stage_start_dir, train
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.env import HoistEnv
@@ -121,7 +121,7 @@ def test_stage_rows_give_the_schedule_table_at_their_ramp_ends():
 
 
 def test_the_gate_advances_only_on_enough_recent_successes_and_logs_each_advance():
-    cur = Curriculum((STAGE1, STAGE2), GateConfig(window=4, threshold=0.75, increments=4))
+    cur = Curriculum((STAGE1, STAGE2), PromotionGate(window=4, threshold=0.75, increments=4))
     for ok in (True, True, False, True):  # 3/4 = 0.75 passes on the 4th episode
         advanced = cur.record_episode(ok, total_steps=10)
     assert advanced and cur.position == 0.25 and cur.history[-1]["event"] == "advance"
@@ -220,14 +220,17 @@ def test_training_refuses_to_overwrite_a_run_and_a_mismatched_resume(tmp_path):
         train(dataclasses.replace(cfg, resume=True, num_envs=2))
     with pytest.raises(TrainingError, match="ppo"):  # a resumed run keeps its optimiser: no new learning rate
         train(dataclasses.replace(cfg, resume=True, ppo=dataclasses.replace(cfg.ppo, learning_rate=1e-3)))
-    import pickle
+    from swingrl import artifacts
 
-    state_file = cfg.out / "checkpoint" / "state.pkl"
-    state = pickle.loads(state_file.read_bytes())
-    state_file.write_bytes(pickle.dumps({**state, "format": 99}))
+    index_file, state_file = cfg.out / "checkpoint" / "artifact.json", cfg.out / "checkpoint" / "state.pt"
+    index = json.loads(index_file.read_text())
+    index_file.write_text(json.dumps({**index, "config": {**index["config"], "format": 99}}))
     with pytest.raises(TrainingError, match="format 99"):
         train(dataclasses.replace(cfg, resume=True))
-    state_file.write_bytes(pickle.dumps({k: v for k, v in state.items() if k != "curriculum"}))
+    state = torch.load(state_file, weights_only=True)
+    torch.save({k: v for k, v in state.items() if k != "curriculum"}, state_file)  # as another writer would, …
+    index["weights"]["state"]["sha256"] = artifacts.sha256(state_file)  # … with its index naming its checksum
+    index_file.write_text(json.dumps(index))
     with pytest.raises(TrainingError, match="incomplete .missing curriculum"):
         train(dataclasses.replace(cfg, resume=True))
     state_file.write_bytes(b"garbage")

@@ -8,10 +8,14 @@ An :class:`Agent` sees only what a real controller sees — the observation dict
   2. asks its :class:`Controller` for the pre-gate target ``u_base`` and the gated command ``G(u_base)``;
   3. optionally adds a residual ``a_res`` *before* the gate: ``a = G(u_base + a_res)`` (paper eq. merge);
   4. commits the executed command to the controller and the estimator.
+
+Every piece has ``state_dict()`` / ``load_state_dict()`` of plain arrays and numbers (no live objects), so that a
+trainer's checkpoint is data: an agent rebuilt by the same factory and loaded continues bit for bit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -29,6 +33,10 @@ class Estimator(Protocol):
     def record_command(self, action: np.ndarray) -> None:
         """The velocity command executed at step t (needed to roll the state forward)."""
 
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
+
 
 class Controller(Protocol):
     def reset(self, obs: dict) -> None: ...
@@ -43,12 +51,20 @@ class Controller(Protocol):
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
         """Advance the controller state with the command actually executed."""
 
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
+
 
 class Residual(Protocol):
     def reset(self) -> None: ...
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """a_res (3,) from the 25-D actor observation o_t (spaces.actor_observation)."""
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
 
 
 @dataclass
@@ -60,7 +76,14 @@ class AgentStep:
     base_action: np.ndarray  # a_base = G(u_base) (3,)
     actor_observation: np.ndarray  # o_t = [ŝ_t, a_base, a_res_{t-1}, ξ] (25,), SI units
     residual: np.ndarray | None = None  # a_res (3,), set by finish()
-    action: np.ndarray | None = None  # a = G(u_base + a_res) (3,), set by finish()
+    action: np.ndarray | None = None  # a = G(u_base + a_res) (3,), set by finish() (as supervised, if it was)
+
+    def state_dict(self) -> dict:
+        return {k: None if v is None else np.array(v) for k, v in vars(self).items()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict | None) -> "AgentStep | None":
+        return None if state is None else cls(**{k: None if v is None else np.asarray(v) for k, v in state.items()})
 
 
 class Agent:
@@ -98,8 +121,13 @@ class Agent:
         self._pending = AgentStep(state, target, base_action, o)
         return self._pending
 
-    def finish(self, residual: np.ndarray | None = None) -> np.ndarray:
-        """Execute a = G(u_base + a_res) (a_base when there is no residual) and commit it."""
+    def finish(self, residual: np.ndarray | None = None,
+               supervise: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """Execute a = G(u_base + a_res) (a_base when there is no residual) and commit it.
+
+        ``supervise``: a safety layer between the agent and the robot (``swingrl.rig.supervisor``) mapping a to the
+        command the robot will really execute; that command is committed and returned, so the controller and the
+        estimator follow what the robot did."""
         step = self._pending
         if step is None:
             raise RuntimeError("finish() needs a prepare() of the same control step first")
@@ -108,6 +136,8 @@ class Agent:
         else:
             residual = np.asarray(residual, dtype=float)
             action = self.controller.gate(step.target + residual, step.state_estimate)
+        if supervise is not None:
+            action = np.asarray(supervise(action), dtype=float)
         self.controller.commit(action, step.state_estimate)
         self.estimator.record_command(action)
         self._prev_residual = residual
@@ -119,3 +149,23 @@ class Agent:
         step = self.prepare(obs)
         residual = None if self.residual is None else self.residual.act(step.actor_observation)
         return self.finish(residual)
+
+    def state_dict(self) -> dict:
+        """Every piece's state and the step in progress: what continues this episode after a restart."""
+        return {"estimator": self.estimator.state_dict(), "controller": self.controller.state_dict(),
+                "residual": None if self.residual is None else self.residual.state_dict(),
+                "prev_residual": self._prev_residual.copy(),
+                "pending": None if self._pending is None else self._pending.state_dict(),
+                "last": None if self.last is None else self.last.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Into an agent of the same composition (built by the same factory)."""
+        if (state["residual"] is None) != (self.residual is None):
+            raise ValueError("the saved agent and this one differ in having a residual")
+        self.estimator.load_state_dict(state["estimator"])
+        self.controller.load_state_dict(state["controller"])
+        if self.residual is not None:
+            self.residual.load_state_dict(state["residual"])
+        self._prev_residual = np.array(state["prev_residual"], dtype=float)
+        self._pending = AgentStep.from_state_dict(state["pending"])
+        self.last = AgentStep.from_state_dict(state["last"])

@@ -3,7 +3,9 @@
 Every estimator ends with the same completion step (``spaces.complete_with_proprio``): current
 proprioception replaces the end-effector entries and the swing offset r and rate ṙ are recomputed. They
 differ only in what they do with the packet before that step: :class:`HoldLast` uses it as it is, however old;
-the world model (later) rolls it forward to the current step under the commands executed since its capture.
+:class:`ConstantVelocity` moves it at its own velocities; the world model
+(:class:`~swingrl.agents.world_model.WorldModelEstimator`) rolls it forward to the current step under the commands
+executed since its capture.
 """
 
 from __future__ import annotations
@@ -25,6 +27,12 @@ class HoldLast:
     def record_command(self, action: np.ndarray) -> None:
         """Hold-last ignores the executed commands (it does not propagate the packet)."""
 
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Stateless."""
+
 
 class ConstantVelocity:
     """The newest packet's payload moved at its captured velocity for τ control periods, then completed.
@@ -44,3 +52,9 @@ class ConstantVelocity:
 
     def record_command(self, action: np.ndarray) -> None:
         """Constant-velocity extrapolation ignores the commands."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Stateless (the transition is fixed by the control period)."""

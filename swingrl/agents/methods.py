@@ -7,24 +7,34 @@ Classical controllers are tuned once and identical on every level; the level is 
 pick level-dependent pieces. Every factory receives the :class:`EnvConfig` of the env the agent will run in, and
 builds every piece for its control period and actuation limits (a learned piece trained for another period refuses
 to load). A learned method also refuses an artifact trained as another method, so a row's name says how its policy
-was trained."""
+was trained.
+
+:func:`assemble` is the one place the prior-based agents (prior, prior-wm, SwingRL and its ablations, Residual-RL)
+are put together from their parts; the registered methods, the trainer's simulations and its validation all call
+it, so each gets the env's control period in every piece."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.mpc import MPC
 from swingrl.agents.pid import PID
-from swingrl.agents.prior import AntiSwingPrior
+from swingrl.agents.prior import AntiSwingPrior, PriorConfig
+from swingrl.artifacts import SHIPPED_CHECKPOINTS
 from swingrl.levels import Level, get_level
 from swingrl.sim.config import EnvConfig
 
+if TYPE_CHECKING:  # torch only when a learned part is asked for
+    from swingrl.agents.base import Residual
+    from swingrl.agents.residual import ResidualActor
+    from swingrl.agents.world_model import StepModel, WorldModel
+
 Factory = Callable[[Level, Path | None, EnvConfig], Agent]  # (level, checkpoint or None, env config) -> Agent
-SHIPPED_CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"  # the repository's checkpoints/
 
 
 @dataclass(frozen=True)
@@ -74,6 +84,28 @@ def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | No
     return method.build(get_level(level), None if checkpoint is None else Path(checkpoint), env_config or EnvConfig())
 
 
+def assemble(env: EnvConfig, world_model: WorldModel | StepModel | None = None,
+             actor: ResidualActor | Residual | None = None, prior: PriorConfig | None = None) -> Agent:
+    """The anti-swing prior for ``env`` (its gains ``prior``, default the tuned ones), with the world model as its
+    estimator (hold-last without one) and a residual (none without one): a = G(u_base + a_res).
+
+    ``world_model``: a ``WorldModel`` or any ``StepModel`` with its step (e.g. ONNX Runtime in a deployment
+    bundle); ``actor``: a trained ``ResidualActor`` (its squashed mean is the residual) or any ``Residual``
+    (e.g. the bundle's ONNX actor). Every agent over the prior is built here, so every estimator gets the env's
+    control period."""
+    estimator = HoldLast()
+    if world_model is not None:
+        from swingrl.agents.world_model import WorldModelEstimator
+
+        estimator = WorldModelEstimator(world_model, control_dt=env.control_dt)
+    residual = actor
+    if actor is not None and not hasattr(actor, "act"):  # a network, not a Residual yet
+        from swingrl.agents.residual import ResidualPolicy
+
+        residual = ResidualPolicy(actor)
+    return Agent(estimator, AntiSwingPrior(prior or PriorConfig(), env=env), residual)
+
+
 @register("pid", "hold-last estimator + PID on the payload position error")
 def _pid(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return Agent(HoldLast(), PID(env=env))
@@ -86,17 +118,16 @@ def _mpc(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
 
 @register("prior", "hold-last estimator + anti-swing prior, no residual")
 def _prior(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    return Agent(HoldLast(), AntiSwingPrior(env=env))
+    return assemble(env)
 
 
 @register("prior-wm", "world-model estimator (checkpoints/wm_l4, trained offline on prior rollouts) + anti-swing "
                       "prior, no residual",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "wm_l4")
 def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
-    from swingrl.agents.world_model import WorldModelEstimator, load_artifact  # torch only when asked for
+    from swingrl.agents.world_model import load_artifact  # torch only when asked for
 
-    return Agent(WorldModelEstimator(load_artifact(checkpoint)[0], control_dt=env.control_dt),
-                 AntiSwingPrior(env=env))
+    return assemble(env, world_model=load_artifact(checkpoint)[0])
 
 
 def reported_as(training: dict) -> tuple[str, ...]:
@@ -112,8 +143,7 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
                     with_residual: bool = True) -> Agent:
     """The prior with a trained residual policy (a = G(u_base + a_res)); the estimator is the artifact's world
     model or hold-last. Without the residual it is the prior alone on the artifact's world model."""
-    from swingrl.agents.residual import ResidualPolicy, load_policy  # torch only when asked for
-    from swingrl.agents.world_model import WorldModelEstimator
+    from swingrl.agents.residual import load_policy  # torch only when asked for
 
     actor, world_model, art = load_policy(checkpoint)
     allowed = reported_as(art.config.get("training", {}))
@@ -122,8 +152,7 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
                          f"evaluate it with --methods {allowed[0]}")
     if with_world_model and world_model is None:
         raise ValueError(f"{checkpoint} holds no world model, which {method} needs (a damaged artifact?)")
-    estimator = WorldModelEstimator(world_model, control_dt=env.control_dt) if with_world_model else HoldLast()
-    return Agent(estimator, AntiSwingPrior(env=env), ResidualPolicy(actor) if with_residual else None)
+    return assemble(env, world_model if with_world_model else None, actor if with_residual else None)
 
 
 @register("swingrl", "world model (trained online) + anti-swing prior + recurrent residual policy (the paper's method)",

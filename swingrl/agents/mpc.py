@@ -121,3 +121,8 @@ class MPC(GatedController):
 
     def target(self, state: np.ndarray, obs: dict) -> np.ndarray:
         return np.array([*self.solve(state)[0], -self.gate_config.descent_speed])
+
+    def state_dict(self) -> dict:
+        """Refused: OSQP's warm start (the previous solution and its adapted ρ) shapes the next plan and cannot be
+        read out, so a saved MPC would not continue bit for bit."""
+        raise TypeError("an MPC controller's state cannot be saved: OSQP's warm start is not readable")

@@ -162,6 +162,12 @@ class GatedController:
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
         self.prev_action = np.array(action, dtype=float)
 
+    def state_dict(self) -> dict:
+        return {"prev_action": self.prev_action.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.prev_action = np.array(state["prev_action"], dtype=float)
+
 
 @dataclass(frozen=True)
 class PriorConfig:
@@ -226,3 +232,12 @@ class AntiSwingPrior(GatedController):
         self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])
         self.ee_reference = np.array([rx + dt * a[0], ry + dt * a[1]])
         super().commit(action, state)
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "integral": self.integral.copy(), "ee_reference": self.ee_reference.copy(),
+                "swing_mean": self.swing_mean.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.integral, self.ee_reference, self.swing_mean = (np.array(state[k], dtype=float)
+                                                             for k in ("integral", "ee_reference", "swing_mean"))

@@ -200,6 +200,15 @@ class ObservationWindow:
             self.fresh[:] = False
         return self.data
 
+    def state_dict(self) -> dict:
+        return {"data": self.data.copy(), "fresh": self.fresh.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        data, fresh = np.asarray(state["data"]), np.asarray(state["fresh"])
+        if data.shape != self.data.shape or fresh.shape != self.fresh.shape:
+            raise ValueError(f"an observation window of shape {data.shape} does not fit this one {self.data.shape}")
+        self.data[:], self.fresh[:] = data, fresh
+
 
 class ResidualPolicy:
     """Residual protocol (agents.base): a_res from o_t with the trained actor's squashed mean.
@@ -218,6 +227,13 @@ class ResidualPolicy:
         window = self.window.push(np.asarray(observation)[None])
         return self.network.deterministic(window)[0]
 
+    def state_dict(self) -> dict:
+        """The window (the weights are the artifact's, not state)."""
+        return {"window": self.window.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.window.load_state_dict(state["window"])
+
 
 POLICY_ARTIFACT = "swingrl-policy"  # the artifact kind `swingrl train` writes (rl.train.Trainer.save_policy)
 
@@ -225,7 +241,7 @@ POLICY_ARTIFACT = "swingrl-policy"  # the artifact kind `swingrl train` writes (
 def load_policy(directory):
     """(actor, world model or None, artifact) from a policy artifact directory; damaged or foreign: ValueError."""
     from swingrl import artifacts
-    from swingrl.agents.world_model import Normalisation, WorldModel, WorldModelConfig
+    from swingrl.agents.world_model import WorldModel
 
     art = artifacts.load(directory, POLICY_ARTIFACT)
     scales = art.normalisation or {}
@@ -237,10 +253,8 @@ def load_policy(directory):
         actor.load_state_dict(art.weights["actor"])
         world_model = None
         if art.config.get("world_model") is not None:
-            wm_scales = {k: tuple(v) if isinstance(v, list) else v for k, v in scales.get("world_model", {}).items()}
-            world_model = WorldModel(WorldModelConfig(**art.config["world_model"]), Normalisation(**wm_scales))
-            world_model.load_state_dict(art.weights["world_model"])
-            world_model.eval()
-    except (KeyError, TypeError, RuntimeError) as err:
+            world_model = WorldModel.from_parts(art.config["world_model"], scales.get("world_model"),
+                                                art.weights["world_model"])
+    except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
     return actor.eval(), world_model, art

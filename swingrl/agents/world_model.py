@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -107,6 +108,22 @@ class WorldModel(nn.Module):
         self._numpy = None  # other weights, whatever weights_version says
         return super().load_state_dict(state_dict, *args, **kwargs)
 
+    @classmethod
+    def from_parts(cls, config: dict, normalisation: dict | None, state_dict: dict) -> "WorldModel":
+        """The model (in eval mode) an artifact or a snapshot describes: its config and normalisation as stored
+        (JSON: tuples as lists; no normalisation: the defaults) and its weights. Fields of another version or
+        weights that do not fit the config are a ValueError."""
+        try:
+            scales = {k: tuple(v) if isinstance(v, list) else v for k, v in (normalisation or {}).items()}
+            model = cls(WorldModelConfig(**config), Normalisation(**scales))
+        except TypeError as err:
+            raise ValueError(f"the world model's config or normalisation has unexpected fields: {err}") from None
+        try:
+            model.load_state_dict(state_dict)
+        except (RuntimeError, TypeError, AttributeError) as err:  # e.g. a config edited to another hidden size
+            raise ValueError(f"the weights do not fit the world model configured with them: {err}") from None
+        return model.eval()
+
     def initial_recurrent_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         like = self.state_scale
         zeros = torch.zeros(batch, self.config.hidden_size, dtype=like.dtype, device=like.device)
@@ -140,6 +157,10 @@ class WorldModel(nn.Module):
 class NumpyWorldModel:
     """The same step in NumPy float64 on a snapshot of the weights: cheap enough for every control step."""
 
+    FIELDS = ("hidden_size", "w_input", "w_recurrent", "bias", "w_mean", "b_mean", "state_scale", "command_scale",
+              "command_low", "context_scale", "steps_scale", "predicted_scale", "transition", "control_dt",
+              "weights_version")
+
     def __init__(self, model: WorldModel):
         sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
         n = model.normalisation
@@ -155,7 +176,23 @@ class NumpyWorldModel:
         self.steps_scale = n.steps_scale
         self.predicted_scale = self.state_scale[PREDICTED].copy()
         self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(model.config.control_dt)
+        self.control_dt = model.config.control_dt
         self.weights_version = model.weights_version
+
+    def state_dict(self) -> dict:
+        """The snapshot as arrays (the same arrays on every call, so a checkpoint stores a shared one once)."""
+        return {name: getattr(self, name) for name in self.FIELDS}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "NumpyWorldModel":
+        """The snapshot :meth:`state_dict` gave, bit for bit (not derived again from torch weights: the summed
+        biases cannot be)."""
+        net = cls.__new__(cls)
+        for name in cls.FIELDS:
+            setattr(net, name, state[name])
+        net.hidden_size, net.weights_version = int(net.hidden_size), int(net.weights_version)
+        net.steps_scale, net.control_dt = float(net.steps_scale), float(net.control_dt)
+        return net
 
     def initial_recurrent_state(self) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(self.hidden_size), np.zeros(self.hidden_size)
@@ -202,6 +239,17 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
+class StepModel(Protocol):
+    """One world-model step as :class:`WorldModelEstimator` runs it: :class:`NumpyWorldModel`, or the same step
+    exported (``swingrl.rig.onnx_models.OnnxWorldModel``, on ONNX Runtime), with the same shapes and meaning."""
+
+    control_dt: float  # s, the control period the model was trained for
+
+    def initial_recurrent_state(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def step(self, state, command, prev_command, context, steps_since_measurement, next_proprio, recurrent): ...
+
+
 class WorldModelEstimator:
     """ŝ_t from the newest packet rolled forward to step t by the world model (Estimator protocol).
 
@@ -215,23 +263,64 @@ class WorldModelEstimator:
     never arrive later.
     """
 
-    def __init__(self, model: WorldModel, control_dt: float | None = None):
-        """``control_dt``: the period of the env it will run in; a model trained for another one is refused."""
-        if control_dt is not None and abs(control_dt - model.config.control_dt) > 1e-12:
-            raise ValueError(f"the world model was trained for a control period of {model.config.control_dt} s, "
+    def __init__(self, model: WorldModel | StepModel, control_dt: float | None = None):
+        """``model``: the torch model (its NumPy snapshot is refreshed at every reset: it may be training online) or
+        a fixed :class:`StepModel`; ``control_dt``: the period of the env it will run in; a model trained for another
+        one is refused."""
+        trained_dt = model.config.control_dt if isinstance(model, WorldModel) else model.control_dt
+        if control_dt is not None and abs(control_dt - trained_dt) > 1e-12:
+            raise ValueError(f"the world model was trained for a control period of {trained_dt} s, "
                              f"but the env steps every {control_dt} s; retrain it for that period")
         self.model = model
-        self._net = model.numpy_snapshot()
+        self._net = self._snapshot()
         self._proprio: list[np.ndarray] = []
         self._context: list[np.ndarray] = []
         self._commands: list[np.ndarray] = []
+        self._anchor_step = 0
+        self._rollout: list[tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]] = []
 
     def reset(self, obs: dict) -> None:
-        self._net = self.model.numpy_snapshot()  # the current weights (trained online since the last episode?)
+        self._net = self._snapshot()  # the current weights (trained online since the last episode?)
         self._proprio, self._context, self._commands = [], [], []
         self._anchor_step = int(obs["capture_step"][0])
         self._rollout = [(np.asarray(obs["packet"], dtype=float), self._net.initial_recurrent_state())]
         self._record(obs)
+
+    def _snapshot(self) -> StepModel:
+        return self.model.numpy_snapshot() if isinstance(self.model, WorldModel) else self.model
+
+    def state_dict(self) -> dict:
+        """The episode so far as arrays, and the weights it began with: ``snapshot`` None when they are the model's
+        current ones (taken from it again on load), else the snapshot's arrays (a model trained online has moved
+        on since this episode began, and the old weights cannot be had from it)."""
+        if isinstance(self.model, WorldModel):  # the model's cached snapshot, if it is of its current weights
+            current = self.model._numpy if self._net.weights_version == self.model.weights_version else None
+        else:
+            current = self.model
+        hidden = len(self._net.initial_recurrent_state()[0])
+        return {"weights_version": getattr(self._net, "weights_version", 0),
+                "snapshot": None if self._net is current else self._net.state_dict(),
+                "anchor_step": self._anchor_step, "proprio": _stacked(self._proprio, spaces.PROPRIO_DIM),
+                "context": _stacked(self._context, spaces.CONTEXT_DIM),
+                "commands": _stacked(self._commands, COMMAND_DIM),
+                "rollout_state": _stacked([s for s, _ in self._rollout], spaces.STATE_DIM),
+                "rollout_h": _stacked([h for _, (h, _) in self._rollout], hidden),
+                "rollout_c": _stacked([c for _, (_, c) in self._rollout], hidden)}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["snapshot"] is None:
+            self._net = self._snapshot()
+            version = getattr(self._net, "weights_version", 0)
+            if version != int(state["weights_version"]):
+                raise ValueError(f"the estimator began its episode with world-model weights version "
+                                 f"{state['weights_version']}, which were not saved; the model is at {version}")
+        else:
+            self._net = NumpyWorldModel.from_state_dict(state["snapshot"])
+        self._anchor_step = int(state["anchor_step"])
+        self._proprio, self._context = list(state["proprio"]), list(state["context"])
+        self._commands = list(state["commands"])
+        self._rollout = [(s, (h, c)) for s, h, c in zip(state["rollout_state"], state["rollout_h"],
+                                                          state["rollout_c"])]
 
     def estimate(self, obs: dict) -> np.ndarray:
         return estimate_batch([self], [obs])[0]
@@ -272,6 +361,26 @@ class WorldModelEstimator:
         prev_command = self._commands[k - 1] if k > 0 else np.zeros(COMMAND_DIM)
         return (state, self._commands[k], prev_command, self._context[k], k - self._anchor_step,
                 self._proprio[k + 1], h, c)
+
+
+def _stacked(rows: list[np.ndarray], width: int) -> np.ndarray:
+    """Equal vectors as one (n, width) array; (0, width) for none."""
+    return np.stack(rows) if rows else np.zeros((0, width))
+
+
+def share_snapshots(estimators: list) -> None:
+    """Let the world-model estimators whose weight snapshots are equal share one object again (as before their
+    state was saved and loaded), so that ``estimate_batch`` runs their steps as one batch."""
+    kept: list[NumpyWorldModel] = []
+    for e in estimators:
+        if isinstance(e, WorldModelEstimator) and isinstance(e._net, NumpyWorldModel):
+            e._net = next((net for net in kept if _same_weights(net, e._net)), e._net)
+            if e._net not in kept:
+                kept.append(e._net)
+
+
+def _same_weights(a: NumpyWorldModel, b: NumpyWorldModel) -> bool:
+    return a is b or all(np.array_equal(getattr(a, k), getattr(b, k)) for k in NumpyWorldModel.FIELDS)
 
 
 def estimate_batch(estimators: list[WorldModelEstimator], observations: list[dict]) -> list[np.ndarray]:
@@ -328,16 +437,10 @@ def load_artifact(directory: str | Path) -> tuple[WorldModel, dict]:
     """(model in eval mode, config dict with "model" and "training") from a world-model artifact directory;
     anything foreign or damaged is a ValueError (a missing file: FileNotFoundError)."""
     artifact = artifacts.load(directory, ARTIFACT_KIND)
+    if not isinstance(artifact.config.get("model"), dict) or WEIGHTS_NAME not in artifact.weights:
+        raise ValueError(f"{directory}: the world-model artifact has no model config or no {WEIGHTS_NAME} weights")
     try:
-        model_config = WorldModelConfig(**artifact.config["model"])
-        normalisation = Normalisation(**{k: tuple(v) if isinstance(v, list) else v
-                                         for k, v in (artifact.normalisation or {}).items()})
-        model = WorldModel(model_config, normalisation)
-    except (KeyError, TypeError) as err:
-        raise ValueError(f"{directory}: config or normalisation has unexpected fields: {err}") from None
-    try:
-        model.load_state_dict(artifact.weights[WEIGHTS_NAME])
-    except (KeyError, RuntimeError) as err:  # e.g. the config edited to another hidden size
-        raise ValueError(f"the weights in {directory} do not fit the world model configured there: {err}") from None
-    model.eval()
+        model = WorldModel.from_parts(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
+    except ValueError as err:
+        raise ValueError(f"{directory}: {err}") from None
     return model, artifact.config

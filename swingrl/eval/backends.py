@@ -92,7 +92,8 @@ class EpisodePlayer:
         try:
             key = (task.level, task.robot)
             if key not in self.envs:
-                self.envs[key] = HoistEnv(task.level, config=EnvConfig(end_effector=task.robot))
+                config = EnvConfig(end_effector=task.robot).for_level(task.level)  # a level may set its horizon
+                self.envs[key] = HoistEnv(task.level, config=config)
             agent = factory(task.method, task.level)
             _one_torch_thread()
             return run_episode(self.envs[key], agent, task.method, task.episode, task.seed, task.trace)

@@ -34,6 +34,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swingrl import versions
+from swingrl.artifacts import REPOSITORY_ROOT
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.eval.backends import (AgentFactory, Backend, BackendName, EpisodeError, EpisodeTask, make_backend,
@@ -50,7 +51,7 @@ __all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate",
            "run_resumable"]
 
 LOCK_FILE = ".lock"  # in a results directory: held by the run writing to it
-SHIPPED_SUMMARY = Path(__file__).resolve().parents[2] / "docs" / "results" / "table2" / "summary.json"
+SHIPPED_SUMMARY = REPOSITORY_ROOT / "docs" / "results" / "table2" / "summary.json"
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet], ro
     another variant under the same name, another --robot) is not an episode of the level evaluated now: refuse to
     mix the two."""
     stored = load(path)
-    digests = {s.level.name: level_digest(s.level, robot) for s in sets}
+    digests = _digests(sets, robot)
     for item in stored.values():
         if item.level in digests and item.level_digest != digests[item.level]:
             raise ValueError(f"{path} holds episodes of {item.level} with level digest {item.level_digest}, but "
@@ -163,15 +164,21 @@ def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet], ro
     return stored
 
 
+def _digests(sets: list[EpisodeSet], robot: str) -> dict[str, str]:
+    """The digest a record of each level must carry: the level's fields, and the robot when it is not the gantry."""
+    return {s.level.name: level_digest(s.level, robot) for s in sets}
+
+
 def adopt_records(cfg: EvalConfig, sources: Iterable[Path]) -> int:
     """Copy into ``cfg.out`` the records that ``cfg`` needs and other results directories already hold, line for
     line, so that the evaluation plays only the episodes none of them has; returns how many were copied.
 
     Sound because an episode is a pure function of its key and its level's definition: only records of the same
-    key (method, level, seed, episode) and level digest are taken. The sources must have been made with the same
-    checkpoints (one checkpoint set per results directory, as for ``--out``)."""
+    key (method, level, seed, episode) and level digest (which names ``cfg.robot`` unless it is the gantry) are
+    taken, the same digests ``evaluate`` then requires. The sources must have been made with the same checkpoints
+    (one checkpoint set per results directory, as for ``--out``)."""
     sets = _episode_sets(cfg)
-    digests = {s.level.name: level_digest(s.level) for s in sets}
+    digests = _digests(sets, cfg.robot)
     wanted = {(m, s.level.name, s.seed, e) for m in dict.fromkeys(cfg.methods) for s in sets for e in s.indices}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,7 @@ from swingrl.agents.estimators import ConstantVelocity, HoldLast
 from swingrl.agents.methods import METHODS
 from swingrl.agents.world_model import WorldModelEstimator, load_artifact
 from swingrl.eval.evaluate import progress_bars
+from swingrl.sim.config import EnvConfig
 from swingrl.wm_data import CollectConfig, RecordedEpisode, collect_episodes
 
 AGE_BINS = tuple(range(1, 10)) + (10,)  # the last bin holds every age >= 10
@@ -131,8 +132,9 @@ def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
         raise ValueError(f"evaluation episodes {cfg.collect.first_episode}…"
                          f"{cfg.collect.first_episode + cfg.collect.episodes - 1} overlap the training episodes "
                          f"{train_first}…{train_last}; choose --collect.first-episode outside that range")
-    estimators = {"world model": WorldModelEstimator(model), "hold-last": HoldLast(),
-                  "const. velocity": ConstantVelocity(model.config.control_dt)}
+    control_dt = EnvConfig().control_dt  # the episodes collect_episodes plays
+    estimators = {"world model": WorldModelEstimator(model, control_dt=control_dt), "hold-last": HoldLast(),
+                  "const. velocity": ConstantVelocity(control_dt)}
     per_estimator = {}
     with progress or Progress(disable=True) as bars:
         episodes = collect_episodes(cfg.collect, cfg.seed, bars)

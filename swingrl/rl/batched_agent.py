@@ -15,7 +15,7 @@ import numpy as np
 
 from swingrl.agents.base import Agent
 from swingrl.agents.residual import ObservationWindow
-from swingrl.agents.world_model import WorldModelEstimator, estimate_batch
+from swingrl.agents.world_model import WorldModelEstimator, estimate_batch, share_snapshots
 
 
 def split_observations(obs: dict, ids) -> list[dict]:
@@ -64,3 +64,15 @@ class BatchedAgent:
             return np.stack([agent.finish(None) for agent in self.agents])
         residuals = np.asarray(residuals, dtype=np.float64)
         return np.stack([agent.finish(r) for agent, r in zip(self.agents, residuals)])
+
+    def state_dict(self) -> dict:
+        return {"agents": [agent.state_dict() for agent in self.agents], "window": self.window.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Into a batched agent built by the same factory for as many simulations."""
+        if len(state["agents"]) != self.n:
+            raise ValueError(f"a state of {len(state['agents'])} agents does not fit {self.n} simulations")
+        for agent, saved in zip(self.agents, state["agents"]):
+            agent.load_state_dict(saved)
+        share_snapshots([agent.estimator for agent in self.agents])
+        self.window.load_state_dict(state["window"])

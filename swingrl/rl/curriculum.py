@@ -2,12 +2,13 @@
 
 A :class:`Stage` is a frozen row: its step budget, the distribution of the training episodes at the start and
 at the end of its within-stage ramp, and what the learner uses (world model, asymmetric critic). The ramp
-position p ∈ [0, 1] moves in ``GateConfig.increments`` equal steps, and only when the gate passes: the strict
+position p ∈ [0, 1] moves in ``PromotionGate.increments`` equal steps, and only when the gate passes: the strict
 success rate over the last ``window`` training episodes finished since the previous advance is at least
 ``threshold``. (The episodes still running at an advance finish after it, so up to ``num_envs`` of a window's
 first episodes began at the previous, easier position; the shipped runs were trained so, and filtering them by
-their level is left for a retraining of all the policies, so that they stay comparable.) :func:`stage_level` turns (stage, p) into an ordinary :class:`~swingrl.levels.Level`, so the
-simulator knows nothing about curricula. Every advance is logged by the trainer (``gate_history``).
+their level is left for a retraining of all the policies, so that they stay comparable.) :func:`stage_level`
+turns (stage, p) into an ordinary :class:`~swingrl.levels.Level`, so the simulator knows nothing about curricula.
+Every advance is logged by the trainer (``gate_history``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from swingrl.levels import LEVELS, ChannelSpec, Level
+from swingrl.levels import LEVELS, NOMINAL_CABLE_LENGTH, NOMINAL_PAYLOAD_MASS, ChannelSpec, Level
 
 Band = tuple[float, float]
 
@@ -52,8 +53,8 @@ class Stage:
 
 
 _DIVERSE = LEVELS["L1"]  # 10-link cables, 7.5 mm clearance, L1's start speed and tilt ranges
-_NOMINAL_LENGTH = (0.50, 0.50)
-_NOMINAL_MASS = (6.15, 6.15)
+_NOMINAL_LENGTH = (NOMINAL_CABLE_LENGTH, NOMINAL_CABLE_LENGTH)  # the rig's cable and payload, no spread
+_NOMINAL_MASS = (NOMINAL_PAYLOAD_MASS, NOMINAL_PAYLOAD_MASS)
 
 STAGE1 = Stage(  # zero-delay, loss-free channel, no world model, symmetric critic; widen physics and wind
     name="stage1", steps=1_200_000,
@@ -117,8 +118,9 @@ def stage_level(stage: Stage, position: float) -> Level:
 
 
 @dataclass(frozen=True)
-class GateConfig:
-    """The performance gate of the ramps: advance by 1/increments when the rolling strict success passes."""
+class PromotionGate:
+    """The performance gate of the ramps: advance by 1/increments when the rolling strict success passes (not the
+    prior's descent gate G, ``swingrl.agents.prior.GateConfig``)."""
 
     window: int = 64  # training episodes finished since the last advance that the rate is taken over
     threshold: float = 0.8  # strict success rate needed to advance
@@ -130,7 +132,7 @@ class Curriculum:
     """Where training is in the schedule: the stage, its ramp position, and the episodes since the last advance."""
 
     stages: tuple[Stage, ...]
-    gate: GateConfig = field(default_factory=GateConfig)
+    promotion: PromotionGate = field(default_factory=PromotionGate)
     stage_index: int = 0
     position_index: int = 0
     stage_steps: int = 0  # environment steps spent in the current stage
@@ -143,7 +145,7 @@ class Curriculum:
 
     @property
     def position(self) -> float:
-        return self.position_index / self.gate.increments
+        return self.position_index / self.promotion.increments
 
     @property
     def finished(self) -> bool:
@@ -155,17 +157,17 @@ class Curriculum:
     def rolling_success(self) -> float | None:
         """Strict success over the last ``window`` episodes finished since the last advance (None until there are
         that many)."""
-        if len(self._outcomes) < self.gate.window:
+        if len(self._outcomes) < self.promotion.window:
             return None
         return sum(self._outcomes) / len(self._outcomes)
 
     def record_episode(self, strict_success: bool, total_steps: int) -> bool:
         """Count a finished training episode; True when the ramp advanced (the caller switches the level)."""
         self._outcomes.append(bool(strict_success))
-        while len(self._outcomes) > self.gate.window:
+        while len(self._outcomes) > self.promotion.window:
             self._outcomes.popleft()
         rate = self.rolling_success()
-        if rate is None or rate < self.gate.threshold or self.position_index >= self.gate.increments:
+        if rate is None or rate < self.promotion.threshold or self.position_index >= self.promotion.increments:
             return False
         self.position_index += 1
         self._outcomes.clear()

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swingrl.eval.backends import BackendName, init_ray, make_backend
+from swingrl.rl import checkpoint
 from swingrl.rl.train import CHECKPOINT_DIR, POLICY_DIR, TrainConfig, TrainingError, train
 
 ARTIFACT_STEMS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> published folder stem
@@ -55,9 +56,10 @@ class SweepConfig:
 
 
 def run_config(cfg: SweepConfig, seed: int) -> TrainConfig:
-    """The TrainConfig of the sweep's run with ``seed``: its own out, resumed if it has a checkpoint."""
+    """The TrainConfig of the sweep's run with ``seed``: its own out, resumed if it has a checkpoint (or a complete
+    one that a kill while checkpointing left beside it)."""
     out = cfg.out / f"{cfg.train.method}_s{seed}"
-    resume = (out / CHECKPOINT_DIR).exists()
+    resume = checkpoint.resumable(out / CHECKPOINT_DIR)
     init_from = None if resume or cfg.init_from is None else Path(cfg.init_from.format(seed=seed))
     return dataclasses.replace(cfg.train, seed=seed, out=out, resume=resume, init_from=init_from)
 

@@ -7,18 +7,19 @@ is executed. Then PPO updates actor and critic (``rl.ppo``), and in stage 2 the 
 on the policy's own recent episodes with its own optimiser (no PPO gradient reaches it; the estimators pick up
 the new weights at their next episode). Finished episodes feed the curriculum's gate (``rl.curriculum``).
 
-Resume: every ``checkpoint_minutes`` (and at each stage end) the trainer writes ``OUT/checkpoint/``: the networks
-and optimisers (torch state dicts, loaded with ``weights_only=True``), and ``state.pkl`` with the curriculum, the
-random generators, the agents' estimator/controller state and, per simulation, the episode it is playing and the
-commands executed so far. ``--resume`` rebuilds each simulation by replaying those commands (an episode is a pure
-function of its key and its commands), so a resumed run takes exactly the updates an uninterrupted one would
-have taken from that checkpoint on. A run killed with -9 loses only the steps since its last checkpoint.
+Resume: every ``checkpoint_minutes`` (and at each stage end) the trainer writes ``OUT/checkpoint/``
+(``rl.checkpoint``: data only, SHA-256 of every file): the networks and optimisers, the config as a dict, and
+every part's ``state_dict()`` — the curriculum, the random generators, the agents' estimator and controller
+state and, per simulation, the episode it is playing and the commands executed so far. ``--resume`` rebuilds each
+simulation by replaying those commands (an episode is a pure function of its key and its commands), so a resumed
+run takes exactly the updates an uninterrupted one would have taken from that checkpoint on. A run killed with -9
+loses only the steps since its last checkpoint. One run at a time writes to an OUT (a lock on ``OUT/.lock``, as
+``swingrl eval`` holds on its results).
 """
 
 from __future__ import annotations
 
 import json
-import pickle
 import shutil
 import sys
 import time
@@ -33,15 +34,16 @@ import torch
 
 from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
-from swingrl.agents.estimators import HoldLast
-from swingrl.agents.prior import AntiSwingPrior
-from swingrl.agents.prior import GateConfig as PriorGateConfig
+from swingrl.agents.methods import assemble
+from swingrl.agents.prior import GateConfig as DescentGate
 from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, ResidualActor, squash, validate_residual_bound
-from swingrl.agents.world_model import WorldModel, WorldModelConfig, WorldModelEstimator, load_artifact
+from swingrl.agents.world_model import WorldModel, WorldModelConfig, load_artifact
 from swingrl.episodes import RL_TRAINING
-from swingrl.levels import get_level
+from swingrl.eval.evaluate import RunLocked, locked
+from swingrl.levels import Level, get_level
+from swingrl.rl import checkpoint
 from swingrl.rl.batched_agent import BatchedAgent
-from swingrl.rl.curriculum import SCHEDULES, Curriculum, GateConfig
+from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
 from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
@@ -52,7 +54,7 @@ from swingrl.sim.vector import HoistVectorEnv
 from swingrl.wm_data import EpisodeRecorder, RecordedEpisode, observation_row, rng_stream
 
 CHECKPOINT_DIR = "checkpoint"
-CHECKPOINT_FORMAT = 2  # state.pkl's layout; a checkpoint of another layout is refused, not half-read
+CHECKPOINT_FORMAT = 3  # the layout of rl.checkpoint's folder and of its state; another one is refused, not half-read
 POLICY_DIR = "policy"
 VALIDATION_FILE = "validation.jsonl"
 
@@ -61,7 +63,10 @@ def stage_start_dir(stage: str) -> str:
     """The checkpoint a run keeps from the start of each later stage: ``--init-from OUT/checkpoint_at_stage2``."""
     return f"checkpoint_at_{stage}"
 
-SHIPPED_WORLD_MODEL = Path(__file__).resolve().parents[2] / "checkpoints" / "wm_l4"
+SHIPPED_WORLD_MODEL = artifacts.SHIPPED_CHECKPOINTS / "wm_l4"
+_STATE_KEYS = ("total_steps", "iteration", "train_seconds", "wm_weights_version", "curriculum", "data_rng", "env",
+               "episode_levels", "actions", "agents", "prepared", "episode_return", "recording", "replay", "recent",
+               "timings", "pending_validations")  # what state.pt holds
 
 
 @dataclass(frozen=True)
@@ -100,8 +105,10 @@ class TrainConfig:
     """Exploration starts narrow: the descent gate waits for 2–4 mm and 5–15 mm/s alignment, and the prior with a
     fixed residual noise of pre-tanh log σ = −1 / −2 / −3 seated 0 / 8 / 12 of 12 L2 tuning episodes."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(value_clip=None))
-    """Value clipping is off: its ε is in return units, and the terminal rewards are several units large."""
-    gate: GateConfig = field(default_factory=GateConfig)
+    """Value clipping is off: its ε is in return units, and the terminal rewards are several units large. Its gamma
+    must equal --env.reward.discount, the γ of the reward's potential shaping (refused otherwise)."""
+    promotion: PromotionGate = field(default_factory=PromotionGate)
+    """The curriculum's performance gate: when a ramp advances."""
     world_model: OnlineWorldModelConfig = field(default_factory=OnlineWorldModelConfig)
     checkpoint_minutes: float = 3.0
     validate_every: int = 50  # iterations between validations of the deterministic policy (0: never)
@@ -116,7 +123,7 @@ class TrainConfig:
     """A checkpoint written at the start of stage 2 by another run (``runs/swingrl_s0/checkpoint_at_stage2``): start
     from its networks, optimiser and curriculum, with fresh episodes. Stage 1 uses neither the world model nor the
     asymmetric critic, so SwingRL and Residual-RL share it; ``--method`` may differ from that run's."""
-    max_iterations: int | None = None  # stop after this many PPO updates (tests, benchmarks)
+    max_iterations: int | None = None  # stop after this many PPO updates, >= 1 (tests, benchmarks)
     progress: bool = True
 
 
@@ -126,9 +133,16 @@ class TrainingError(RuntimeError):
 
 class Trainer:
     def __init__(self, cfg: TrainConfig):
-        validate_residual_bound(cfg.policy, PriorGateConfig().descent_speed)
+        validate_residual_bound(cfg.policy, DescentGate().descent_speed)
         if cfg.num_envs < 1 or cfg.num_steps < 1:
             raise TrainingError(f"num_envs and num_steps must be >= 1, got {cfg.num_envs} and {cfg.num_steps}")
+        if cfg.max_iterations is not None and cfg.max_iterations < 1:
+            raise TrainingError(f"--max-iterations must be >= 1 (or None: the whole schedule), got "
+                                f"{cfg.max_iterations}")
+        if cfg.validate_every < 0 or cfg.validation_episodes < 1:
+            raise TrainingError(f"--validate-every must be >= 0 and --validation-episodes >= 1, got "
+                                f"{cfg.validate_every} and {cfg.validation_episodes}")
+        _check_discount(cfg)
         try:
             get_level(cfg.validation_level)
         except ValueError as err:
@@ -145,7 +159,7 @@ class Trainer:
             if len(cfg.stage_steps) != len(stages) or min(cfg.stage_steps) < 1:
                 raise TrainingError(f"--stage-steps needs {len(stages)} positive step counts, got {cfg.stage_steps}")
             stages = tuple(s.__class__(**{**asdict(s), "steps": int(n)}) for s, n in zip(stages, cfg.stage_steps))
-        self.curriculum = Curriculum(stages, cfg.gate)
+        self.curriculum = Curriculum(stages, cfg.promotion)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.actor = ResidualActor(cfg.policy, generator=self.generator)
         self.critic = Critic(cfg.policy, generator=self.generator)
@@ -180,9 +194,8 @@ class Trainer:
         return self.world_model is not None and self.curriculum.stage.world_model
 
     def _make_agent(self) -> Agent:
-        estimator = (WorldModelEstimator(self.world_model, control_dt=self.cfg.env.control_dt)
-                     if self._uses_world_model() else HoldLast())
-        return Agent(estimator, AntiSwingPrior(env=self.cfg.env))
+        """The prior with the stage's estimator; the residual is the trainer's batched network."""
+        return assemble(self.cfg.env, self.world_model if self._uses_world_model() else None)
 
     def _start_episodes(self) -> None:
         """Fresh agents (the estimator follows the stage) and fresh episodes of the current level everywhere."""
@@ -333,108 +346,99 @@ class Trainer:
 
     # ----------------------------------------------------------------------------------------------- checkpoint
     def save_checkpoint(self, directory: Path, pending_validations: list[Snapshot] = ()) -> None:
-        """Everything a resume needs, written to a temporary folder first and then swapped in.
+        """Everything a resume needs, as data (``rl.checkpoint``), written to a temporary folder and swapped in.
 
         ``pending_validations``: the validations submitted but not yet written to the log; a resume submits again
         those whose rows the log lacks (``train``), so a checkpoint never waits for the background worker."""
-        tmp = directory.with_name(directory.name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
         tensors = {"ppo": self.ppo.state_dict(), "generator": self.generator.get_state()}
         if self.world_model is not None:
             tensors.update(world_model=self.world_model.state_dict(),
                            world_model_optimizer=self.wm_trainer.optimizer.state_dict())
-        torch.save(tensors, tmp / "trainer.pt")
-        models = [getattr(a.estimator, "model", None) for a in self.agents.agents]
-        for agent in self.agents.agents:  # the shared live model is in trainer.pt (each estimator keeps its own
-            if isinstance(agent.estimator, WorldModelEstimator):  # snapshot of the weights its episode began with)
-                agent.estimator.model = None
+        env = self.env.state_dict()
         state = {
-            "format": CHECKPOINT_FORMAT, "config": self.cfg, "total_steps": self.total_steps, "iteration": self.iteration,
-            "train_seconds": self.train_seconds, "wm_weights_version": getattr(self.world_model, "weights_version", 0),
+            "total_steps": self.total_steps, "iteration": self.iteration, "train_seconds": self.train_seconds,
+            "wm_weights_version": getattr(self.world_model, "weights_version", 0),
             "curriculum": self.curriculum.state_dict(), "data_rng": self.data_rng.bit_generator.state,
-            "env": self.env.state_dict(),
-            "episode_levels": self.episode_levels, "actions": self.actions, "agents": self.agents.agents,
-            "window": self.agents.window.data.copy(), "window_fresh": self.agents.window.fresh.copy(),
-            "prepared": self._prepared,
-            "episode_return": self.episode_return, "recording": self.recording, "replay": list(self.replay),
-            "recent": list(self.recent), "timings": self.timings, "provenance": artifacts.provenance(),
-            "pending_validations": list(pending_validations),
+            "env": {**env, "level": checkpoint.config_to_dict(env["level"])},
+            "episode_levels": [checkpoint.config_to_dict(level) for level in self.episode_levels],
+            "actions": [np.array(a, dtype=float).reshape(-1, 3) for a in self.actions],
+            "agents": self.agents.state_dict(), "prepared": self._prepared, "episode_return": self.episode_return,
+            "recording": [r.state_dict() for r in self.recording],
+            "replay": [{k: getattr(e, k) for k in RecordedEpisode.__dataclass_fields__} for e in self.replay],
+            "recent": list(self.recent), "timings": dict(self.timings),
+            "pending_validations": [s.state_dict() for s in pending_validations],
         }
-        try:
-            with open(tmp / "state.pkl", "wb") as f:
-                pickle.dump(state, f)
-        finally:
-            for agent, model in zip(self.agents.agents, models):
-                if isinstance(agent.estimator, WorldModelEstimator):
-                    agent.estimator.model = model
-        old = directory.with_name(directory.name + ".old")
-        shutil.rmtree(old, ignore_errors=True)
-        if directory.exists():
-            directory.rename(old)
-        tmp.rename(directory)
-        shutil.rmtree(old, ignore_errors=True)
+        checkpoint.write(directory, {"format": CHECKPOINT_FORMAT, "training": checkpoint.config_to_dict(self.cfg)},
+                         tensors, checkpoint.to_plain(state), {"steps": self.total_steps, "iterations": self.iteration})
 
     def load_checkpoint(self, directory: Path) -> None:
         """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
-        tensors, state = self._read_checkpoint(directory)
-        self._check_compatible(state["config"], ("method", "seed", "curriculum", "stage_steps", "env", "num_envs",
-                                                 "num_steps", "policy", "ppo", "gate", "world_model"))
-        self._restore_learning(tensors, state)
-        if self.world_model is not None:
-            self.world_model.load_state_dict(tensors["world_model"])
-            self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
-            self.world_model.weights_version = state["wm_weights_version"]
-        self.env.load_state_dict(state["env"])
-        self.episode_levels, self.actions = state["episode_levels"], state["actions"]
-        self.obs = self.env.restore(self.episode_levels, self.actions)
-        self.agents.agents = state["agents"]  # into the batched agent __init__ built: same N and window
-        for agent in self.agents.agents:
-            if isinstance(agent.estimator, WorldModelEstimator):
-                agent.estimator.model = self.world_model
-        self.agents.window.data[:], self.agents.window.fresh[:] = state["window"], state["window_fresh"]
-        self._prepared = state["prepared"]
-        self.episode_return, self.recording = state["episode_return"], state["recording"]
-        self.replay = deque(state["replay"], maxlen=self.cfg.world_model.replay_episodes)
-        self.recent = deque(state["recent"], maxlen=100)
-        self.timings = state["timings"]
-        self.pending_validations = state.get("pending_validations", [])
+        tensors, state, saved, _ = self._read_checkpoint(directory, "--resume")
+        self._check_compatible(saved, ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
+                                       "policy", "ppo", "promotion", "world_model"))
+        try:
+            self._restore_learning(tensors, state)
+            if self.world_model is not None:
+                self.world_model.load_state_dict(tensors["world_model"])
+                self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
+                self.world_model.weights_version = int(state["wm_weights_version"])
+            env = state["env"]
+            self.env.load_state_dict({**env, "level": checkpoint.config_from_dict(Level, env["level"])})
+            self.episode_levels = [checkpoint.config_from_dict(Level, level) for level in state["episode_levels"]]
+            self.actions = [list(a) for a in state["actions"]]
+            self.obs = self.env.restore(self.episode_levels, self.actions)
+            self.agents = BatchedAgent(self._make_agent, self.cfg.num_envs, self.cfg.policy.window)  # the stage's
+            self.agents.load_state_dict(state["agents"])
+            self._prepared = None if state["prepared"] is None else tuple(state["prepared"])
+            self.episode_return = np.array(state["episode_return"], dtype=float)
+            self.recording = [EpisodeRecorder() for _ in range(self.cfg.num_envs)]
+            for recorder, saved_recorder in zip(self.recording, state["recording"], strict=True):
+                recorder.load_state_dict(saved_recorder)
+            self.replay = deque((RecordedEpisode(**e) for e in state["replay"]),
+                                maxlen=self.cfg.world_model.replay_episodes)
+            self.recent = deque((tuple(r) for r in state["recent"]), maxlen=100)
+            self.timings = dict(state["timings"])
+            self.pending_validations = [Snapshot.from_state_dict(s) for s in state["pending_validations"]]
+        except (KeyError, ValueError, TypeError, RuntimeError) as err:
+            raise TrainingError(f"--resume: checkpoint {directory} does not fit this trainer "
+                                f"({type(err).__name__}: {err})") from None
 
     def start_from_stage_checkpoint(self, directory: Path) -> dict:
         """Start from another run's checkpoint taken at the start of a stage (see ``TrainConfig.init_from``);
         returns what the metadata records about that run."""
-        tensors, state = self._read_checkpoint(directory)
+        tensors, state, source, metadata = self._read_checkpoint(directory, "--init-from")
         curriculum = state["curriculum"]
         if curriculum["stage_steps"] != 0 or curriculum["stage_index"] == 0:
             raise TrainingError(f"{directory} was not written at the start of a later stage (stage "
                                 f"{curriculum['stage_index']}, {curriculum['stage_steps']} steps into it)")
-        self._check_compatible(state["config"], ("seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
-                                                 "policy", "ppo", "gate"))  # seed: its RNG streams come along
+        self._check_compatible(source, ("seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
+                                        "policy", "ppo", "promotion"))  # seed: its RNG streams come along
         self._restore_learning(tensors, state)
         self._start_episodes()
-        source = state["config"]
         return {"checkpoint": str(directory), "method": source.method, "seed": source.seed,
-                "steps": state["total_steps"], "iterations": state["iteration"],
-                "provenance": state.get("provenance")}
+                "steps": state["total_steps"], "iterations": state["iteration"], "provenance": metadata}
 
-    def _read_checkpoint(self, directory: Path) -> tuple[dict, dict]:
+    def _read_checkpoint(self, directory: Path, flag: str) -> tuple[dict, dict, TrainConfig, dict]:
+        """(tensors, state, the config of its run, metadata) of a checkpoint folder; anything else is one line."""
         try:
-            tensors = torch.load(directory / "trainer.pt", map_location="cpu", weights_only=True)
-            with open(directory / "state.pkl", "rb") as f:
-                state = pickle.load(f)
-        except FileNotFoundError as err:
-            raise TrainingError(f"no checkpoint to resume in {directory} ({err.filename} is missing)") from None
-        except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError, ImportError) as err:
-            raise TrainingError(f"checkpoint {directory} is damaged or was written by another version of swingrl "
-                                f"({type(err).__name__}: {err})") from None
-        if not isinstance(state, dict) or state.get("format", 1) != CHECKPOINT_FORMAT:
-            found = state.get("format") if isinstance(state, dict) else type(state).__name__
-            raise TrainingError(f"checkpoint {directory} has format {found!r}; this swingrl reads format "
+            read = checkpoint.read(Path(directory))
+        except checkpoint.CheckpointError as err:
+            raise TrainingError(f"{flag}: {err}") from None
+        found = read.config.get("format")
+        if found != CHECKPOINT_FORMAT:
+            raise TrainingError(f"{flag}: checkpoint {directory} has format {found!r}; this swingrl reads format "
                                 f"{CHECKPOINT_FORMAT}")
-        missing = {"config", "total_steps", "iteration", "curriculum", "data_rng", "env"} - state.keys()
-        if missing or not {"ppo", "generator"} <= set(tensors):
-            raise TrainingError(f"checkpoint {directory} is incomplete (missing {', '.join(sorted(missing)) or 'ppo'})")
-        return tensors, state
+        try:
+            saved = checkpoint.config_from_dict(TrainConfig, read.config.get("training"))
+        except ValueError as err:
+            raise TrainingError(f"{flag}: checkpoint {directory} was written by another version of swingrl (its "
+                                f"config: {err})") from None
+        tensors, state = read.weights[checkpoint.TRAINER_FILE], read.weights[checkpoint.STATE_FILE]
+        missing = sorted(set(_STATE_KEYS) - set(state) if isinstance(state, dict) else _STATE_KEYS)
+        if missing or not isinstance(tensors, dict) or not {"ppo", "generator"} <= set(tensors):
+            raise TrainingError(f"{flag}: checkpoint {directory} is incomplete (missing "
+                                f"{', '.join(missing) or 'ppo'})")
+        return tensors, checkpoint.from_plain(state), saved, read.metadata
 
     def _check_compatible(self, saved: TrainConfig, names: tuple[str, ...]) -> None:
         for name in names:
@@ -446,8 +450,8 @@ class Trainer:
         """Networks, optimiser, sampling generator, progress counters and curriculum."""
         self.ppo.load_state_dict(tensors["ppo"])
         self.generator.set_state(tensors["generator"])
-        self.total_steps, self.iteration = state["total_steps"], state["iteration"]
-        self.train_seconds = state["train_seconds"]
+        self.total_steps, self.iteration = int(state["total_steps"]), int(state["iteration"])
+        self.train_seconds = float(state["train_seconds"])
         self.curriculum.load_state_dict(state["curriculum"])
         self.data_rng.bit_generator.state = state["data_rng"]
 
@@ -458,7 +462,7 @@ class Trainer:
             weights["world_model"] = self.world_model.state_dict()
         config = {"method": self.cfg.method, "policy": self.cfg.policy.to_dict(),
                   "world_model": asdict(self.world_model.config) if self.world_model is not None else None,
-                  "training": json.loads(json.dumps(asdict(self.cfg), default=str))}
+                  "training": checkpoint.config_to_dict(self.cfg)}
         normalisation = {"observation_scale": list(spaces.OBS_SCALE)}
         if self.world_model is not None:
             normalisation["world_model"] = asdict(self.world_model.normalisation)
@@ -476,23 +480,72 @@ class Trainer:
                 "length": float(np.mean(lengths))}
 
 
-def train(cfg: TrainConfig) -> Path:
-    """Run (or resume) training into ``cfg.out``; returns the policy artifact directory."""
-    from torch.utils.tensorboard import SummaryWriter
+def _check_discount(cfg: TrainConfig) -> None:
+    """One γ: the learner's must be the shaping's, and with it standing still must cost more than the shaping can
+    pay (``RewardConfig``): else the potential shaping no longer leaves the optimal policy alone, and waiting pays."""
+    reward, gamma = cfg.env.reward, cfg.ppo.gamma
+    if gamma != reward.discount:
+        raise TrainingError(f"--ppo.gamma {gamma} differs from --env.reward.discount {reward.discount}, the γ of the "
+                            "reward's potential shaping: give both the same value")
+    most = (1.0 - gamma) * (reward.alignment + reward.swing)  # (1 − γ)·max|Φ|: what one step of waiting earns
+    if not reward.time_cost > most:
+        raise TrainingError(f"with γ = {gamma} a step of standing still earns up to {most:g} from the shaping, not "
+                            f"less than --env.reward.time-cost {reward.time_cost}: waiting would pay; raise γ or the "
+                            "time cost")
 
-    out = Path(cfg.out)
-    checkpoint = out / CHECKPOINT_DIR
-    if not cfg.resume and checkpoint.exists():
-        raise TrainingError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+
+def _run_folders(out: Path, stages) -> list[Path]:
+    """The checkpoint folders a run in ``out`` writes: the resume one and one per later stage's start."""
+    return [out / CHECKPOINT_DIR, *(out / stage_start_dir(s.name) for s in stages[1:])]
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) training into ``cfg.out``; returns the policy artifact directory. One run at a time writes
+    to an ``out``: a second is refused while the first holds ``out/.lock``."""
     if cfg.resume and cfg.init_from is not None:
         raise TrainingError("--resume continues this run; --init-from starts a new one: give one of them")
-    trainer = Trainer(cfg)
-    forked_from = None
-    if cfg.resume:
-        trainer.load_checkpoint(checkpoint)
-    elif cfg.init_from is not None:
-        forked_from = trainer.start_from_stage_checkpoint(Path(cfg.init_from))
+    trainer = Trainer(cfg)  # every setting is checked before anything is written
+    out = Path(cfg.out)
+    if cfg.resume and not out.is_dir():
+        raise TrainingError(f"no checkpoint to resume in {out}: there is no such folder")
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        with locked(out, "swingrl train"):
+            return _train_locked(cfg, trainer, out)
+    except RunLocked as err:
+        raise TrainingError(str(err)) from None
+
+
+def _start(cfg: TrainConfig, trainer: Trainer, out: Path) -> dict | None:
+    """Finish a checkpoint swap a kill interrupted, refuse to start over an unfinished run, and load the
+    checkpoint (``--resume``) or the stage checkpoint (``--init-from``); returns what ``--init-from`` records."""
+    folders = _run_folders(out, trainer.curriculum.stages)
+    for folder in folders:
+        note = checkpoint.recover(folder)
+        if note:
+            print(f"swingrl train: {note}", file=sys.stderr)
+    resume_from = folders[0]
+    if cfg.resume:
+        if not resume_from.exists():
+            partial = ", ".join(p.name for p in checkpoint.leftovers(resume_from))
+            raise TrainingError(f"no checkpoint to resume in {out}" + (f" ({partial}: incomplete)" if partial else ""))
+        trainer.load_checkpoint(resume_from)
+        return None
+    if resume_from.exists():
+        raise TrainingError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    unfinished = [p.name for f in folders for p in (f, *checkpoint.leftovers(f)) if p.exists()]
+    unfinished += [name for name in (VALIDATION_FILE, "tensorboard") if (out / name).exists()]
+    if unfinished:
+        raise TrainingError(f"{out} holds {', '.join(unfinished)} of a run with no checkpoint to resume (killed "
+                            "before its first one?); remove them or choose another --out")
+    return None if cfg.init_from is None else trainer.start_from_stage_checkpoint(Path(cfg.init_from))
+
+
+def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
+    from torch.utils.tensorboard import SummaryWriter
+
+    forked_from = _start(cfg, trainer, out)
+    resume_from = out / CHECKPOINT_DIR
     logged = set()
     if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
         logged = _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
@@ -543,11 +596,11 @@ def train(cfg: TrainConfig) -> Path:
                 write_validation(validator.finished())
                 new_stage = trainer.curriculum.stage_index != stage_before
                 if new_stage or time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes:
-                    save_checkpoint(checkpoint)
+                    save_checkpoint(resume_from)
                     last_checkpoint = time.time()
                 if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
                     save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
-        save_checkpoint(checkpoint)
+        save_checkpoint(resume_from)
         write_validation(validator.finished(wait=True))
     except ValidationError as err:
         raise TrainingError(f"{err}; the run stopped at its last checkpoint (--resume continues it)") from None

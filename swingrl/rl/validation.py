@@ -17,6 +17,7 @@ its end.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import signal
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 
 from swingrl.episodes import VALIDATION
+from swingrl.rl.checkpoint import config_from_dict, config_to_dict
 from swingrl.sim.core import EnvConfig
 
 _BACKGROUND_NICE = 19
@@ -61,6 +63,14 @@ class Snapshot:
         return cls(trainer.total_steps, trainer.iteration, cfg.method, cfg.validation_level,
                    cfg.validation_episodes, cfg.env, cfg.policy.to_dict(), _numpy(trainer.actor.state_dict()), wm)
 
+    def state_dict(self) -> dict:
+        """Plain data for a checkpoint: the fields, with the env config as a dict."""
+        return {**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "env": config_to_dict(self.env)}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "Snapshot":
+        return cls(**{**state, "env": config_from_dict(EnvConfig, state["env"])})
+
 
 def _numpy(state: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy().copy() for k, v in state.items()}
@@ -72,31 +82,25 @@ def _torch(state: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 def validate(snapshot: Snapshot) -> dict:
     """Play the snapshot's validation episodes; the row ``validation.jsonl`` gets."""
-    from swingrl.agents.base import Agent
-    from swingrl.agents.estimators import HoldLast
-    from swingrl.agents.prior import AntiSwingPrior
-    from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy
-    from swingrl.agents.world_model import Normalisation, WorldModel, WorldModelConfig, WorldModelEstimator
+    from swingrl.agents.methods import assemble
+    from swingrl.agents.residual import PolicyConfig, ResidualActor
+    from swingrl.agents.world_model import WorldModel
     from swingrl.eval.metrics import EpisodeRecord
     from swingrl.rollout import play
     from swingrl.sim.env import HoistEnv
 
     actor = ResidualActor(PolicyConfig.from_dict(snapshot.policy_config))
     actor.load_state_dict(_torch(snapshot.actor))
-    estimator = HoldLast
+    model = None
     if snapshot.world_model is not None:
         wm = snapshot.world_model
-        scales = {k: tuple(v) if isinstance(v, list) else v for k, v in wm["normalisation"].items()}
-        model = WorldModel(WorldModelConfig(**wm["config"]), Normalisation(**scales))
-        model.load_state_dict(_torch(wm["weights"]))
-        model.eval()
-        estimator = lambda: WorldModelEstimator(model, control_dt=snapshot.env.control_dt)  # noqa: E731
+        model = WorldModel.from_parts(wm["config"], wm["normalisation"], _torch(wm["weights"]))
 
     env = HoistEnv(snapshot.level, config=snapshot.env)
     strict, broad, seconds = [], [], []
     try:
         for episode in VALIDATION.indices(snapshot.episodes):
-            agent = Agent(estimator(), AntiSwingPrior(env=snapshot.env), ResidualPolicy(actor))
+            agent = assemble(snapshot.env, model, actor)
             outcome = EpisodeRecord.from_log(play(env, agent, episode, seed=0), snapshot.method)
             strict.append(outcome.success_strict)
             broad.append(outcome.success_broad)
@@ -177,7 +181,10 @@ class Validator:
 
     def close(self) -> None:
         if self.worker is not None:
-            self.worker.stdin.close()  # the worker ends after the snapshot it is playing
+            try:
+                self.worker.stdin.close()  # the worker ends after the snapshot it is playing
+            except BrokenPipeError:  # it died with a snapshot unsent: submit() or finished() has said so
+                pass
             self.worker = None
 
     def _read_replies(self) -> None:
@@ -210,18 +217,21 @@ def _serve(reply_fd: int) -> None:
     os.nice(_BACKGROUND_NICE)
     torch.set_num_threads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's: it closes our stdin
-    replies = os.fdopen(reply_fd, "wb")
     while True:
         try:
             snapshot = pickle.load(sys.stdin.buffer)
-        except EOFError:
+        except (EOFError, pickle.UnpicklingError):  # stdin closed, or the trainer died in the middle of a snapshot
             return
         try:
             reply = ("row", validate(snapshot))
         except Exception as err:  # reported by the trainer, which stops the run
             reply = ("error", f"{type(err).__name__}: {err}\n{traceback.format_exc()}")
-        pickle.dump(reply, replies)
-        replies.flush()
+        data = memoryview(pickle.dumps(reply))
+        try:  # plain writes, no buffered file: nothing is left to flush into the pipe at exit
+            while data:
+                data = data[os.write(reply_fd, data):]
+        except BrokenPipeError:  # the trainer is gone: nobody is left to answer
+            return
 
 
 if __name__ == "__main__":

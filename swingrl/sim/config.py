@@ -8,7 +8,7 @@ from here instead of copying numbers. :class:`EnvConfig` is what an env is built
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -109,7 +109,7 @@ class RewardConfig:
     alignment_scale: float = 0.05  # m
     swing: float = 0.5  # weight of the swing potential (at θ >= swing_scale: −0.5)
     swing_scale: float = 0.0873  # rad (5°)
-    discount: float = 0.99  # γ of the shaping: set it to the learner's discount
+    discount: float = 0.99  # γ of the shaping, the learner's: `swingrl train` refuses another --ppo.gamma
     time_cost: float = 0.015  # per control step
     success: float = 10.0  # strict seating
     failure: float = -10.0  # any failure but timeout
@@ -136,6 +136,11 @@ class EnvConfig:
     def __post_init__(self):
         if self.end_effector not in END_EFFECTORS:
             raise ValueError(f"end_effector must be one of {', '.join(END_EFFECTORS)}, got {self.end_effector!r}")
+
+    def for_level(self, level) -> "EnvConfig":
+        """This config with the episode length of a level that sets its own (a ``Level.horizon``, e.g.
+        ``L6:horizon=60``); other levels keep ``episode_steps``."""
+        return replace(self, episode_steps=level.episode_steps(self.control_dt, self.episode_steps))
 
     @property
     def substeps(self) -> int:
