@@ -26,8 +26,14 @@ class SupervisorConfig:
     max_accel: tuple[float, float, float] = (_LIMITS.max_accel_xy, _LIMITS.max_accel_xy, _LIMITS.max_accel_z)
     workspace_min: tuple[float, float, float] = (-_REACH, -_REACH, 0.0)  # m, end-effector box, target frame
     workspace_max: tuple[float, float, float] = (_REACH, _REACH, 2.0)
-    hold_after: float = 1.0  # s without a camera packet: stop the descent and hold position
-    stop_after: float = 3.0  # s without a camera packet: zero command, reported
+    # s since the newest camera packet was captured: stop the descent and hold position / zero command, reported.
+    # A simulated rig must not trip them, or its trials through the wire are not the paper's. On the hardest
+    # channel of Table IV, L5:injected_loss=0.5, the newest packet is more than 10 steps (1 s) old at some step of
+    # 74.8 % of the tuning episodes 10000-11999 (full 300-step channel realisations), more than 30 steps in 0.1 %,
+    # at most 36 steps; on L5 at most 20. Hence 3 s and 5 s rather than 1 s and 3 s
+    # (`python -m pytest tests/test_supervisor.py -k thresholds -s` prints these numbers and checks the defaults).
+    hold_after: float = 3.0
+    stop_after: float = 5.0
     max_payload_speed: float = 3.0  # m/s; a packet implying a faster payload motion since the last is rejected
     max_clock_jump: float = 1.0  # s; a tick more than this late (or any backwards step) is a clock jump
 

@@ -14,6 +14,7 @@ camera      :class:`CameraPacket`        the payload entries of the 15-D task st
 context     :class:`Context`             ξ = [L_eff, m, w_x, w_y] (cable length, payload mass, wind), measured
 estop       :class:`EStop`               engaged=True latches a zero command; engaged=False is the explicit reset
 command     :class:`Command`             the velocity command of one controller tick (controller → rig)
+trial       :class:`Trial`               a trial starts (a fresh agent, tick 0 at ``stamp``), ends, or the server stops
 =========== ============================ ==================================================================
 
 Keys are published under a prefix (``swingrl/<rig>/``; ``transport``). Every message carries ``kind`` and the
@@ -108,10 +109,25 @@ class Command:
     stamp: float  # s, rig clock: when the tick computed it
     tick: int  # the controller's tick count since it started (10 Hz nominal)
     velocity: Vector3  # m/s, end-effector velocity, target frame, after the safety supervisor
-    mode: str  # the supervisor's state: "run", "hold" (descent stopped), "stop" (zero, stale camera), "estop"
+    mode: str  # the supervisor's state: "run", "hold" (descent stopped), "stop" (zero, stale camera), "estop",
+    # "wait" (zero: no camera packet, proprio or context yet this trial), "fault" (zero: clock jump, until a restart)
 
 
-MESSAGES = {"proprio": Proprio, "camera": CameraPacket, "context": Context, "estop": EStop, "command": Command}
+@dataclass(frozen=True)
+class Trial:
+    """The rig operator's trial boundaries (rig → controller server, not the controller): see ``TRIAL_EVENTS``."""
+
+    stamp: float  # s, rig clock: for "start", the time of the controller's tick 0
+    event: str  # one of TRIAL_EVENTS
+
+    def __post_init__(self):
+        if self.event not in TRIAL_EVENTS:
+            raise MessageError(f"trial.event must be one of {', '.join(TRIAL_EVENTS)}, got {self.event!r}")
+
+
+TRIAL_EVENTS = ("start", "end", "stop")  # restart the controller at ``stamp``; idle it; shut the server down
+MESSAGES = {"proprio": Proprio, "camera": CameraPacket, "context": Context, "estop": EStop, "command": Command,
+            "trial": Trial}
 KIND = {cls: kind for kind, cls in MESSAGES.items()}
 
 

@@ -1,0 +1,293 @@
+"""`swingrl export`: a learned method as a deployment bundle, and the controller a bundle defines.
+
+A bundle is a directory:
+
+* ``actor.onnx`` (methods with a residual) and ``world_model.onnx`` (methods with the world-model estimator):
+  the networks, described in their ONNX metadata (:mod:`swingrl.rig.onnx_export` writes them,
+  :mod:`swingrl.rig.onnx_models` runs them);
+* ``controller.json``: everything else the controller is made of — the method and its composition (estimator,
+  controller, residual), the prior's gains and gate G, the end-effector limits and control period the gate was
+  built for, the residual bound, the state / o_t / context layouts by entry name, the rig's
+  :class:`SupervisorConfig` and :class:`RuntimeConfig`, where the networks came from (the source artifact's
+  SHA-256), the versions of the packages that wrote it, and the manifest: the SHA-256 of every other file.
+
+:func:`load_bundle` checks the format, the keys and the manifest before anything runs, and refuses a damaged,
+incomplete or foreign bundle with one line (:class:`BundleError`). ``controller.json`` is the file a rig edits
+(its supervisor limits, say); its fields are validated by the configs they rebuild. :meth:`Bundle.make_agent` is
+the controller: the networks on ONNX Runtime, the prior and G in NumPy, as an :class:`Agent` with the API of
+``make_agent``'s, so the rig runtime and the evaluation run either.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from swingrl import artifacts, spaces, versions
+from swingrl.agents.base import Agent
+from swingrl.agents.estimators import HoldLast
+from swingrl.agents.methods import METHODS, assemble, make_agent, method_names
+from swingrl.agents.prior import AntiSwingPrior, GateConfig, PriorConfig
+from swingrl.rig.config import RuntimeConfig, SupervisorConfig
+from swingrl.sim.config import ActuationLimits, EnvConfig
+
+FORMAT = "swingrl-bundle"
+VERSION = 1
+CONTROLLER_FILE = "controller.json"
+ACTOR_FILE = "actor.onnx"
+WORLD_MODEL_FILE = "world_model.onnx"
+MODEL_FILES = {"actor": ACTOR_FILE, "world_model": WORLD_MODEL_FILE}
+ESTIMATORS = ("world-model", "hold-last")
+CONTROLLER = "anti-swing-prior"  # the controller every learned method composes with
+KEYS = ("format", "version", "method", "composition", "models", "prior", "gate", "limits", "residual_bound",
+        "window", "layout", "supervisor", "runtime", "source", "versions", "manifest")  # what load_bundle requires
+EXPORTABLE = tuple(name for name in method_names() if METHODS[name].needs_checkpoint)  # the learned methods
+
+
+class BundleError(ValueError):
+    """A bundle that is damaged, incomplete or not a bundle of this version."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Which learned method to export, from which artifact, into which directory."""
+
+    out: Path
+    """The bundle directory: new, empty, or an earlier bundle (replaced)."""
+    method: Annotated[str, tyro.conf.arg(help=f"The learned method to export; one of: {', '.join(EXPORTABLE)}.")] = (
+        "swingrl")
+    checkpoint: Path | None = None
+    """The method's artifact directory; default: its shipped one (checkpoints/)."""
+
+
+# ---------------------------------------------------------------------------------------------- export
+def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -> Path:
+    """Write the bundle of ``method`` (its ``checkpoint``, default the shipped one) into ``out``; returns ``out``.
+
+    The composition is read off the agent ``make_agent`` assembles (methods.py is the one place that knows it),
+    so a bundle is that agent, and the artifact is refused there if it was trained as another method."""
+    from swingrl.agents.residual import load_policy
+    from swingrl.agents.world_model import WorldModelEstimator
+    from swingrl.rig import onnx_export
+
+    if method not in METHODS:
+        raise BundleError(f"unknown method {method!r}; exportable methods are {', '.join(EXPORTABLE)}")
+    if method not in EXPORTABLE:
+        raise BundleError(f"method {method!r} has no learned parts, so there is no policy to export; exportable "
+                          f"methods are {', '.join(EXPORTABLE)}")
+    out = Path(out)
+    existing = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    foreign = [name for name in existing if name not in (CONTROLLER_FILE, *MODEL_FILES.values())]
+    if foreign:
+        raise BundleError(f"--out {out} holds files that are not a bundle's ({', '.join(foreign[:3])}"
+                          f"{', …' if len(foreign) > 3 else ''}); export into a new or empty directory, or over an "
+                          "earlier bundle")
+    source = Path(checkpoint) if checkpoint is not None else METHODS[method].default_checkpoint
+    agent = make_agent(method, checkpoint=source)
+    parts = (type(agent.estimator), type(agent.controller))
+    if parts[0] not in (WorldModelEstimator, HoldLast) or parts[1] is not AntiSwingPrior:
+        raise BundleError(f"method {method!r} composes a {parts[0].__name__} with a {parts[1].__name__}; a bundle "
+                          f"holds an estimator ({' or '.join(ESTIMATORS)}) and the {CONTROLLER}")
+    world_model = agent.estimator.model if parts[0] is WorldModelEstimator else None
+    actor = load_policy(source)[0] if agent.residual is not None else None
+    env = agent.controller.env_config
+
+    index = artifacts.read_json(source / artifacts.INDEX_FILE)
+    origin = {"checkpoint": str(source), "kind": index.get("kind"),
+              "artifact_sha256": artifacts.sha256(source / artifacts.INDEX_FILE),
+              "weights": {name: entry.get("sha256") for name, entry in index.get("weights", {}).items()}}
+    metadata = {"method": method, "control_dt": env.control_dt, "source_artifact": str(source),
+                "source_sha256": origin["artifact_sha256"], "source_weights_sha256": origin["weights"],
+                "swingrl_version": versions.package_version("swingrl")}
+    if actor is not None:
+        metadata["residual_bound"] = list(actor.cfg.residual_bound)
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (CONTROLLER_FILE, *MODEL_FILES.values()):  # an earlier bundle: until the new index, no bundle
+        (out / name).unlink(missing_ok=True)
+    models = {}
+    if world_model is not None:
+        models["world_model"] = onnx_export.export_world_model(world_model, out / WORLD_MODEL_FILE, metadata).name
+    if actor is not None:
+        models["actor"] = onnx_export.export_actor(actor, out / ACTOR_FILE, metadata).name
+
+    prior = agent.controller.config
+    controller = {
+        "format": FORMAT, "version": VERSION, "method": method, "description": METHODS[method].description,
+        "composition": {"estimator": "world-model" if world_model is not None else "hold-last",
+                        "controller": CONTROLLER, "residual": actor is not None},
+        "models": models,
+        "prior": {f.name: getattr(prior, f.name) for f in fields(prior) if f.name != "gate"},
+        "gate": asdict(prior.gate),
+        "limits": asdict(env.limits),
+        "residual_bound": None if actor is None else list(actor.cfg.residual_bound),
+        "window": None if actor is None else actor.cfg.window,
+        "layout": {"state": list(spaces.STATE_NAMES), "observation": list(spaces.OBS_NAMES),
+                   "context": list(spaces.CONTEXT_NAMES), "proprio": list(spaces.PROPRIO_NAMES)},
+        "supervisor": SupervisorConfig().to_dict(),
+        "runtime": RuntimeConfig(control_dt=env.control_dt).to_dict(),
+        "source": origin,
+        "versions": {"swingrl": versions.package_version("swingrl"), **versions.environment(),
+                     **{p: versions.package_version(p) for p in ("onnx", "onnxruntime")}},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "git_commit": artifacts.git_commit(),
+        "manifest": {name: artifacts.sha256(out / name) for name in models.values()},
+    }
+    (out / CONTROLLER_FILE).write_text(json.dumps(controller, indent=2) + "\n")  # last: then it is a bundle
+    return out
+
+
+def main(cfg: ExportConfig) -> int:
+    out = export(cfg.method, cfg.out, cfg.checkpoint)
+    bundle = load_bundle(out)  # what a rig will do first: it must accept what was written
+    files = [out / CONTROLLER_FILE, *(out / name for name in bundle.controller["manifest"])]
+    sizes = ", ".join(f"{f.name} {f.stat().st_size / 1024:.0f} KiB" for f in files)
+    print(f"wrote the {bundle.method} bundle to {out}: {sizes}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- loading
+@dataclass(frozen=True)
+class Bundle:
+    """A loaded, checked bundle. ONNX Runtime sessions are made once here and shared by the agents it makes (a
+    session is stateless; each agent keeps its own window and rollout)."""
+
+    directory: Path
+    method: str
+    controller: dict  # controller.json as read
+    supervisor: SupervisorConfig
+    runtime: RuntimeConfig
+    prior: PriorConfig
+    limits: ActuationLimits
+    sessions: dict  # model name ("actor", "world_model") -> onnxruntime.InferenceSession
+
+    @property
+    def env_config(self) -> EnvConfig:
+        """The env the controller was built for: its control period and end-effector limits."""
+        return EnvConfig(control_dt=self.runtime.control_dt, limits=self.limits)
+
+    def make_agent(self) -> Agent:
+        """A fresh controller: estimator (world model on ONNX Runtime, or hold-last) + prior + residual, put
+        together by the method table's one assembly (``swingrl.agents.methods.assemble``)."""
+        from swingrl.rig.onnx_models import OnnxResidual, OnnxWorldModel
+
+        world_model = OnnxWorldModel(self.sessions["world_model"]) if "world_model" in self.sessions else None
+        residual = OnnxResidual(self.sessions["actor"]) if "actor" in self.sessions else None
+        return assemble(self.env_config, world_model, residual, prior=self.prior)
+
+
+def load_bundle(directory: str | Path) -> Bundle:
+    """The bundle in ``directory``, checked: format and version, every key, every file against the manifest, the
+    configs it rebuilds, and the networks' metadata against controller.json. Anything else: :class:`BundleError`."""
+    path = Path(directory)
+    index = path / CONTROLLER_FILE
+    if not path.is_dir():
+        raise BundleError(f"bundle {path} is not a directory")
+    if not index.is_file():
+        raise BundleError(f"{path} holds no {CONTROLLER_FILE}: not a bundle (write one with `swingrl export`)")
+    try:
+        data = json.loads(index.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise BundleError(f"{index} is not valid JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise BundleError(f"{index} must hold a JSON object")
+    if data.get("format") != FORMAT or data.get("version") != VERSION:
+        raise BundleError(f"{index} is format {data.get('format')!r} version {data.get('version')!r}; this swingrl "
+                          f"reads {FORMAT} version {VERSION}")
+    missing = [k for k in KEYS if k not in data]
+    if missing:
+        raise BundleError(f"{index} lacks {', '.join(missing)}: an incomplete bundle")
+    _check_manifest(path, data)
+    try:
+        composition, models = dict(data["composition"]), dict(data["models"])
+        supervisor = SupervisorConfig.from_dict(data["supervisor"])
+        runtime = RuntimeConfig.from_dict(data["runtime"])
+        prior = PriorConfig(**data["prior"], gate=GateConfig(**data["gate"]))
+        limits = ActuationLimits(**data["limits"])
+    except (TypeError, ValueError) as err:
+        raise BundleError(f"{index}: {err}") from None
+    estimator, residual = composition.get("estimator"), composition.get("residual")
+    if estimator not in ESTIMATORS or composition.get("controller") != CONTROLLER or not isinstance(residual, bool):
+        raise BundleError(f"{index}: unknown composition {composition}; this swingrl composes an estimator "
+                          f"({' or '.join(ESTIMATORS)}) with the {CONTROLLER} and an optional residual")
+    wanted = {"world_model": estimator == "world-model", "actor": residual}
+    if set(models) != {name for name, needed in wanted.items() if needed} or any(
+            models[name] != MODEL_FILES[name] for name in models):
+        raise BundleError(f"{index}: models {models} do not fit the composition {composition}")
+    sessions = _sessions(path, models, runtime, data)
+    return Bundle(path, str(data["method"]), data, supervisor, runtime, prior, limits, sessions)
+
+
+def _check_manifest(path: Path, data: dict) -> None:
+    manifest = data["manifest"]
+    if not isinstance(manifest, dict) or not isinstance(data["models"], dict):
+        raise BundleError(f"{path / CONTROLLER_FILE}: manifest and models must be JSON objects")
+    unlisted = sorted(set(data["models"].values()) - set(manifest))
+    if unlisted:
+        raise BundleError(f"{path / CONTROLLER_FILE}: the manifest does not list {', '.join(unlisted)}")
+    for name, digest in manifest.items():
+        file = path / str(name)
+        if file.parent != path:
+            raise BundleError(f"{path / CONTROLLER_FILE}: manifest entry {name!r} is not a file of the bundle")
+        if not file.is_file():
+            raise BundleError(f"{file} is missing: an incomplete bundle")
+        if artifacts.sha256(file) != digest:
+            raise BundleError(f"{file} does not match its SHA-256 in the manifest: the file is damaged or was "
+                              "replaced")
+
+
+_METADATA = {"actor": ("model", "method", "control_dt", "window", "residual_bound"),
+             "world_model": ("model", "method", "control_dt", "hidden_size")}  # what the runtime reads
+
+
+def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict) -> dict:
+    """ONNX Runtime sessions of the networks, after their metadata agreed with controller.json."""
+    from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidGraph, InvalidProtobuf
+
+    from swingrl.rig.onnx_models import session, session_metadata
+
+    sessions = {}
+    for name, file in models.items():
+        try:
+            sess = session(path / file)
+            meta = session_metadata(sess)
+        except (Fail, InvalidGraph, InvalidProtobuf, json.JSONDecodeError) as err:
+            raise BundleError(f"{path / file} is not a readable ONNX model: {str(err).splitlines()[0]}") from None
+        lacking = [k for k in _METADATA[name] if k not in meta]
+        if lacking:
+            raise BundleError(f"{path / file} lacks the metadata {', '.join(lacking)}: not a bundle's network")
+        if meta["model"] != name or meta["method"] != data["method"]:
+            raise BundleError(f"{path / file} holds the {meta.get('model')!r} of {meta.get('method')!r}, not the "
+                              f"{name!r} of {data['method']!r}")
+        if abs(float(meta["control_dt"]) - runtime.control_dt) > 1e-12:
+            raise BundleError(f"{path / file} was trained for a control period of {meta['control_dt']} s, but "
+                              f"runtime.control_dt is {runtime.control_dt} s")
+        if name == "actor" and meta["residual_bound"] != data["residual_bound"]:
+            raise BundleError(f"{path / file} bounds the residual by {meta['residual_bound']} m/s, but "
+                              f"{CONTROLLER_FILE} says {data['residual_bound']}")
+        sessions[name] = sess
+    return sessions
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+def agent_factory(directory: str | Path):
+    """An ``eval.backends.AgentFactory`` playing the bundle in ``directory`` (loaded once per process, so a
+    spawned worker loads it itself); the method name asked for must be the bundle's."""
+    return functools.partial(_bundle_agent, str(Path(directory).resolve()))
+
+
+@functools.lru_cache(maxsize=4)
+def _loaded(directory: str) -> Bundle:
+    return load_bundle(directory)
+
+
+def _bundle_agent(directory: str, method: str, level) -> Agent:
+    bundle = _loaded(directory)
+    if method != bundle.method:
+        raise ValueError(f"the bundle {directory} holds {bundle.method!r}, not {method!r}")
+    return bundle.make_agent()

@@ -1,0 +1,337 @@
+"""The controller on a rig: driven by a clock and by messages instead of env steps (docs, "Running on your rig").
+
+:class:`RigController` ticks every ``RuntimeConfig.control_dt`` of rig time (the caller sleeps on a
+:class:`~swingrl.rig.config.RigClock`) and is fed messages (:mod:`swingrl.rig.messages`) that arrive at any time:
+late, duplicated, out of order, from the future, or not at all. Each tick builds the observation a
+:class:`~swingrl.sim.env.HoistEnv` would give (:class:`swingrl.spaces.Observation`) from the messages, steps the
+Agent (estimate ŝ, prior u_base and a_base, residual, gate), passes the command through the safety supervisor
+(:mod:`swingrl.rig.supervisor`) and returns it as a time-stamped :class:`~swingrl.rig.messages.Command`.
+
+Threads: :meth:`RigController.on_message` only appends (message, arrival) to an inbox under a lock, so it is cheap
+and safe from a middleware callback thread; :meth:`RigController.tick` takes the whole inbox at its start and
+handles it in arrival order on the control thread. Every rule and the agent run on that one thread, and a replay
+that feeds each tick its logged inbox (:mod:`swingrl.rig.replay`) computes the same commands.
+
+Time. The step index of rig time t is k(t) = round((t − start) / control_dt), ``start`` being the time of tick 0
+(:meth:`RigController.start`). A camera packet's capture step is c = k(capture_stamp) and its age at a tick is
+τ = k(now) − c control steps, the observation age of eq. (1) (a packet captured 0.14 s before a tick is 1 step
+old, one captured 0.16 s before it 2). The step a tick runs is k(now), so a late tick uses the time that really
+passed: the steps it skipped are stepped first, each with the command that kept executing during it (the one sent
+last) as the executed command, so the world model's rollout and the prior's integrators stay on the time grid. A
+second tick within the step of the previous one does not step the agent again (its proposal is supervised anew).
+A command's ``tick`` is the step index k(now).
+
+Observation. ``proprio`` is the end-effector offset and velocity at the tick's time, ``context`` the newest
+:class:`~swingrl.rig.messages.Context`. The packet's camera entries come from the newest accepted camera packet;
+its end-effector entries (a simulated frame holds the end-effector state at its capture step) are the
+proprioception at the capture instant, linearly interpolated between the two proprio messages around it (a
+message stamped at the instant is used as it is; before or after the history, the nearest message), filled once,
+when the packet is first used. A simulated rig that sends proprioception stamped at every step therefore gives the
+env's packets bit for bit, and ``tests/test_rig_runtime.py`` checks that the commands then equal the in-process
+agent's at every step.
+
+Start. Tick 0 is at ``start``; the command is zero (mode "wait") until a camera packet captured since the start,
+proprioception and a context have all arrived. The agent is then reset on the observation at the newest packet's
+capture step and stepped from there to the current step with the zero commands sent meanwhile, so its first
+estimate already accounts for the packet's age.
+
+Clock jumps: a tick whose time is earlier than the previous tick's, or later than it by more than
+``SupervisorConfig.max_clock_jump``, latches mode "fault" (zero command) until the next :meth:`start`. After a
+jump, every age, step index and the estimator's rollout derive from a clock that cannot be trusted, and the last
+command executed for an unknown time: stopping and waiting for the operator to restart the trial is the only
+safe choice, and a restart is cheap.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from swingrl import spaces
+from swingrl.agents.base import Agent
+from swingrl.rig.config import RuntimeConfig, SupervisorConfig
+from swingrl.rig.log import TickLog
+from swingrl.rig.messages import KIND, CameraPacket, Command, Context, EStop, Proprio
+from swingrl.rig.supervisor import (STAMP_TOLERANCE, Supervisor, camera_refusal, context_refusal, new_counters,
+                                    proprio_refusal)
+
+INPUTS = (Proprio, CameraPacket, Context, EStop)  # what on_message takes
+
+
+@dataclass
+class _Packet:
+    message: CameraPacket
+    step: int  # capture step k(capture_stamp)
+    vector: np.ndarray | None = None  # the 15-D packet, its end-effector entries filled at first use
+
+
+class RigController:
+    """The trained controller as a rig runs it: ``start``, then ``on_message`` whenever a message arrives and
+    ``tick`` every control period. ``make_agent`` is called once, here, so a trial start costs nothing (tick 0
+    is not delayed by loading networks); the agent is reset at the start of every trial.
+
+    ``clock_scale``: the rig clock's acceleration (``RigClock.scale``), to tell a tick's computation time in rig
+    seconds from the wall-clock seconds it is measured in."""
+
+    def __init__(self, make_agent: Callable[[], Agent], supervisor: SupervisorConfig = SupervisorConfig(),
+                 runtime: RuntimeConfig = RuntimeConfig(), log: TickLog | None = None, *, clock_scale: float = 1.0):
+        if not clock_scale > 0:
+            raise ValueError(f"clock_scale must be positive, got {clock_scale}")
+        self.agent = make_agent()
+        self.supervisor_config, self.runtime_config = supervisor, runtime
+        self.dt = runtime.control_dt
+        self.clock_scale = clock_scale
+        self.log = log
+        self.counters = new_counters()
+        self.supervisor = Supervisor(supervisor, self.dt, self.counters)
+        self._lock = threading.Lock()
+        self._inbox: list[tuple[object, float]] = []
+        self._proprio_stamps: list[float] = []  # the proprioception history, in stamp order
+        self._proprio: list[Proprio] = []
+        self._context: Context | None = None
+        self._history = supervisor.stop_after + supervisor.max_clock_jump + self.dt  # s of proprio kept
+        self.trial = 0
+        self._start: float | None = None
+        self._last_command: Command | None = None
+        self._last_record: dict | None = None
+        if log is not None:
+            log.write_config(supervisor, runtime, clock_scale)
+
+    # ------------------------------------------------------------------ the API the middleware calls
+    def start(self, now: float) -> None:
+        """A trial starts: tick 0 is at rig time ``now``. Counters, camera packets and the agent start afresh;
+        proprioception and context are kept (measurements of the same clock); a latched e-stop stays latched."""
+        if not math.isfinite(now):
+            raise ValueError(f"start time must be a finite rig time, got {now}")
+        self.trial += 1
+        self._start, self._last_time = float(now), float(now)
+        self._step = -1  # the last step a tick ran
+        self._agent_step: int | None = None  # the last step the agent was stepped at (None: not started)
+        self._origin = 0  # the step the agent was reset at
+        self._packets: list[_Packet] = []  # accepted, in capture order; the first is the one the agent used last
+        self._proposal: np.ndarray | None = None  # the agent's command at its last step
+        self.counters.update(new_counters())
+        self.supervisor.start()
+
+    def on_message(self, message, arrival: float) -> None:
+        """Queue a message received at rig time ``arrival``; the next tick handles it (any thread may call this)."""
+        if not isinstance(message, INPUTS):
+            raise ValueError(f"the controller takes {', '.join(KIND[c] for c in INPUTS)} messages, "
+                             f"not {type(message).__name__}")
+        with self._lock:
+            self._inbox.append((message, float(arrival)))
+
+    def tick(self, now: float) -> Command:
+        """One control tick at rig time ``now``: the command to send."""
+        began = time.perf_counter()
+        if self._start is None:
+            raise RuntimeError("call start(now) before the first tick()")
+        if not math.isfinite(now):
+            raise ValueError(f"tick time must be a finite rig time, got {now}")
+        with self._lock:
+            inbox, self._inbox = self._inbox, []
+        c, sup = self.counters, self.supervisor
+        c["ticks"] += 1
+        inputs = [self._accept(message, arrival, now) for message, arrival in inbox]
+        previous, self._last_time = self._last_time, now
+        if now < previous - STAMP_TOLERANCE or now - previous > self.supervisor_config.max_clock_jump:
+            c["clock_jumps"] += 1
+            sup.latch_fault(f"rig time went from {previous:.6f} s to {now:.6f} s at one tick")
+        step = self.step_of(now)
+        skipped, early, proposal = 0, False, None
+        if sup.fault is None:
+            early = step <= self._step
+            if early:
+                c["early_ticks"] += 1
+            else:
+                skipped, self._step = step - self._step - 1, step
+                c["skipped_steps"] += skipped
+            ready = self._agent_step is not None or (not early and self._startable(step))
+            mode = sup.mode_of(ready, self._camera_age(now), self._proprio_age(now))
+            if ready and not early:
+                proposal = self._step_agent(step, now, mode)
+            else:
+                proposal = self._proposal if ready else None
+                sup.command(proposal, mode, self._ee_position())
+        else:
+            sup.command(None, "fault", None)
+        computed = time.perf_counter() - began
+        if skipped or computed * self.clock_scale > self.dt:
+            c["overruns"] += 1
+        command = Command(now, step, tuple(float(v) for v in sup.previous), sup.mode)
+        self._last_command = command
+        self._last_record = self._record(command, inputs, proposal, skipped, early, computed)
+        if self.log is not None:
+            self.log.write_tick(self._last_record)
+        return command
+
+    def status(self) -> dict:
+        """The controller's state for an operator (JSON-serialisable)."""
+        record = self._last_record or {}
+        return {"mode": self.supervisor.mode, "trial": self.trial, "start": self._start,
+                "tick": record.get("tick"), "time": record.get("time"),
+                "started": self._start is not None and self._agent_step is not None,
+                "camera_age": record.get("camera_age"), "observation_age": record.get("observation_age"),
+                "proprio_age": record.get("proprio_age"), "estop": self.supervisor.estop,
+                "fault": self.supervisor.fault, "counters": dict(self.counters),
+                "command": None if self._last_command is None else asdict(self._last_command)}
+
+    def step_of(self, t: float) -> int:
+        """The control step index of rig time ``t`` in this trial: round((t − start) / control_dt)."""
+        return round((t - self._start) / self.dt)
+
+    # ------------------------------------------------------------------ inputs
+    def _accept(self, message, arrival: float, now: float) -> dict:
+        """Apply the input rules to one message; its fate ("used" or the counter that refused it) for the log."""
+        kind = KIND[type(message)]
+        if isinstance(message, EStop):
+            outcome = self._estop(message)
+        elif isinstance(message, CameraPacket):
+            newest = self._packets[-1].message if self._packets else None
+            outcome = camera_refusal(self.supervisor_config, message, now, self._start, newest) or "used"
+            if outcome == "used":
+                self._packets.append(_Packet(message, self.step_of(message.capture_stamp)))
+                self.counters["packets_used"] += 1
+        elif isinstance(message, Proprio):
+            outcome = proprio_refusal(message, now) or self._add_proprio(message)
+        else:
+            outcome = context_refusal(message, now, self._context) or "used"
+            if outcome == "used":
+                self._context = message
+        if outcome in self.counters:
+            self.counters[outcome] += 1
+        return {"kind": kind, "arrival": arrival, "outcome": outcome, "message": asdict(message)}
+
+    def _estop(self, message: EStop) -> str:
+        """An engagement always counts, whatever its stamp; a release needs a finite one."""
+        if message.engaged:
+            self.supervisor.on_estop(True)
+            return "engaged"
+        if not math.isfinite(message.stamp):
+            return "rejected_nonfinite"
+        self.supervisor.on_estop(False)
+        return "released"
+
+    def _add_proprio(self, message: Proprio) -> str:
+        stamps = self._proprio_stamps
+        i = bisect.bisect_left(stamps, message.stamp)
+        if i < len(stamps) and stamps[i] == message.stamp:
+            return "duplicates"
+        stamps.insert(i, message.stamp)
+        self._proprio.insert(i, message)
+        old = bisect.bisect_left(stamps, stamps[-1] - self._history) - 1  # keep one sample before the window
+        if old > 0:
+            del stamps[:old], self._proprio[:old]
+        return "used"
+
+    # ------------------------------------------------------------------ the observation
+    def _proprio_at(self, t: float) -> np.ndarray:
+        """obs["proprio"] at rig time t: the message stamped at t, else linearly interpolated between the two around
+        it, else (outside the history) the nearest."""
+        stamps, history = self._proprio_stamps, self._proprio
+        i = bisect.bisect_left(stamps, t - STAMP_TOLERANCE)
+        if i < len(stamps) and stamps[i] <= t + STAMP_TOLERANCE:
+            return _proprio_vector(history[i])
+        if i == 0 or i == len(stamps):
+            return _proprio_vector(history[min(i, len(stamps) - 1)])
+        a, b = _proprio_vector(history[i - 1]), _proprio_vector(history[i])
+        return a + (t - stamps[i - 1]) / (stamps[i] - stamps[i - 1]) * (b - a)
+
+    def _packet_index(self, step: int) -> int:
+        """The index of the newest accepted packet captured at or before ``step`` (-1: none)."""
+        return max((k for k, p in enumerate(self._packets) if p.step <= step), default=-1)
+
+    def _packet_for(self, step: int) -> _Packet | None:
+        k = self._packet_index(step)
+        return self._packets[k] if k >= 0 else None
+
+    def _startable(self, step: int) -> bool:
+        return self._packet_for(step) is not None and bool(self._proprio) and self._context is not None
+
+    def _observation(self, step: int, t: float) -> spaces.Observation:
+        """The HoistEnv observation of ``step`` (rig time ``t``), with steps counted from the agent's reset."""
+        packet = self._packet_for(step)
+        if packet.vector is None:
+            vector = np.zeros(spaces.STATE_DIM)
+            vector[spaces.CAMERA] = packet.message.camera_entries()
+            vector[spaces.PROPRIO] = self._proprio_at(packet.message.capture_stamp)
+            packet.vector = vector
+        capture = min(packet.step, step)
+        return {"proprio": self._proprio_at(t), "packet": packet.vector.copy(),
+                "observation_age": np.array([float(step - capture)]),
+                "capture_step": np.array([float(capture - self._origin)]),
+                "context": np.array(self._context.entries(), dtype=float)}
+
+    # ------------------------------------------------------------------ the agent
+    def _step_agent(self, step: int, now: float, mode: str) -> np.ndarray:
+        """Step the agent up to ``step`` (resetting it first if it has not started); its proposal at ``step``."""
+        if self._agent_step is None:
+            self._origin = min(self._packet_for(step).step, step)
+            self.agent.reset(self._observation(self._origin, self._time_of(self._origin)))
+            self._agent_step = self._origin - 1
+        for missed in range(self._agent_step + 1, step):  # no tick ran: the last command sent kept executing
+            self._act(self._observation(missed, self._time_of(missed)),
+                      lambda a, executing=self.supervisor.previous.copy(): executing)
+        proposal = np.zeros(3)
+
+        def supervise(action: np.ndarray) -> np.ndarray:
+            proposal[:] = action
+            return self.supervisor.command(action, mode, self._ee_position())
+
+        self._act(self._observation(step, now), supervise)
+        self._agent_step, self._proposal = step, proposal
+        self._packets = self._packets[self._packet_index(step):]  # the older ones are done with
+        return proposal
+
+    def _act(self, obs: spaces.Observation, supervise: Callable[[np.ndarray], np.ndarray]) -> None:
+        step = self.agent.prepare(obs)
+        residual = None if self.agent.residual is None else self.agent.residual.act(step.actor_observation)
+        self.agent.finish(residual, supervise)
+
+    def _time_of(self, step: int) -> float:
+        return self._start + step * self.dt
+
+    # ------------------------------------------------------------------ ages and the log
+    def _camera_age(self, now: float) -> float:
+        """s since the newest accepted packet was captured (since the trial start while there is none)."""
+        return now - (self._packets[-1].message.capture_stamp if self._packets else self._start)
+
+    def _proprio_age(self, now: float) -> float:
+        return now - (self._proprio_stamps[-1] if self._proprio_stamps else self._start)
+
+    def _ee_position(self):
+        return self._proprio[-1].ee_position if self._proprio else None
+
+    def _record(self, command: Command, inputs: list[dict], proposal, skipped: int, early: bool,
+                computed: float) -> dict:
+        """The tick's log record (``swingrl.rig.log``)."""
+        stepped = proposal is not None and not early  # the agent acted at this tick
+        agent = self.agent.last if stepped else None
+        packet = self._packet_for(command.tick) if stepped else None
+        return {
+            "trial": self.trial, "start": self._start, "tick": command.tick, "time": command.stamp,
+            "mode": command.mode, "inputs": inputs, "skipped_steps": skipped, "early": early,
+            "camera_age": self._camera_age(command.stamp) if self._packets else None,
+            "proprio_age": self._proprio_age(command.stamp) if self._proprio_stamps else None,
+            "observation_age": command.tick - packet.step if stepped else None,
+            "capture_stamp": packet.message.capture_stamp if stepped else None,
+            **{name: None if agent is None else [float(x) for x in getattr(agent, name)]
+               for name in ("state_estimate", "target", "base_action", "residual")},
+            "proposal": None if proposal is None else [float(x) for x in proposal],
+            "command": list(command.velocity), "counters": dict(self.counters),
+            "compute_time": computed, "lateness": command.stamp - self._time_of(command.tick),
+        }
+
+
+def _proprio_vector(message: Proprio) -> np.ndarray:
+    """The 5-D proprioception of an observation: end-effector offset from the target (x, y) and velocity."""
+    v = np.empty(spaces.PROPRIO_DIM)
+    v[spaces.PROPRIO_EE_OFFSET] = message.ee_position[:2]
+    v[spaces.PROPRIO_EE_VELOCITY] = message.ee_velocity
+    return v
