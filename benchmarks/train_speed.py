@@ -137,7 +137,7 @@ def probe(steps: int) -> Sample:
 
 
 def reference_probe_rate() -> float | None:
-    """L4 env steps/s on one core from docs/results/sim_speed.txt (the README's speed run), if it is there."""
+    """L4 env steps/s on one core from docs/results/sim_speed.txt (the speed run of docs/speed.md), if it is there."""
     try:
         text = REFERENCE_SIM_SPEED.read_text()
     except OSError:

@@ -16,7 +16,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class PhysicsOptions:
-    """Integrator settings, chosen by ``benchmarks/sim_speed.py`` (see README, "Physics settings")."""
+    """Integrator settings, chosen by ``benchmarks/sim_speed.py`` (docs/simulation.md, "Physics settings")."""
 
     timestep: float = 0.004  # s
     solver: str = "PGS"  # mjtSolver name without prefix: PGS, CG or Newton

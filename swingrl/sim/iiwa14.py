@@ -73,7 +73,7 @@ class Iiwa14:
     # Over every start and target of L0–L5 (the plate within 0.15 m of the target, 0.77–1.17 m high) the
     # shoulder-to-wrist distance stays in 0.48–0.77 m of the 0.82 m reach: A4 between −42° and −109° (range ±120°,
     # 0 = stretched), A6 (the wrist) between 29° and 74°, the wrist at least 0.47 m in front of axis 1
-    # (tests/test_arm.py checks the ladder's starts; see docs/README_arm_snippet.md).
+    # (tests/test_arm.py checks the ladder's starts; see docs/arm.md, "Base placement").
     base_pos: tuple[float, float, float] = (-0.62, 0.0, 0.82)  # m, world position of the base mounting face
     servo_bandwidth: float = 200.0  # rad/s, each joint servo's natural frequency (critically damped)
     limit_margin_deg: float = 5.0  # joint targets stay this far inside the datasheet ranges
