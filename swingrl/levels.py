@@ -1,7 +1,9 @@
-"""The difficulty ladder L0–L5 (the paper's ladder table, tab:ladder) as data.
+"""The difficulty ladder L0–L5 (the paper's ladder table, tab:ladder) as data, and L6 Storm beyond the paper.
 
 Each row is a frozen dataclass; nothing else in the code base hard-codes a clearance, a wind band or a loss
 rate. Ranges are ``(low, high)`` tuples sampled uniformly per episode by :mod:`swingrl.sim.scenario`.
+L6 "Storm" is not in the paper: L4's system and channel in 6–10 m/s of mean wind with IEC 61400-1 Kaimal
+turbulence on top (:mod:`swingrl.sim.turbulence`).
 """
 
 from __future__ import annotations
@@ -9,10 +11,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 
 NOMINAL_CABLE_LENGTH = 0.50  # m, the rig's cable
 NOMINAL_PAYLOAD_MASS = 6.15  # kg, the rig's payload
+MAX_TURBULENCE = 0.5  # the largest turbulence intensity σ_u/U a level may ask for (IEC 61400-1 tops out near 0.3)
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,9 @@ class Level:
     channel: ChannelSpec
     stiff_cable: bool = False  # L0: bending springs keep the 4-link chain straight
     family: str = ""  # the pairing key: the ladder level a variant derives from ("" = this level's own name)
+    # Beyond the paper (added after the paper's records; at their defaults they stay out of level_digest):
+    turbulence: tuple[float, float] = (0.0, 0.0)  # turbulence intensity band I = σ_u / U, drawn per episode
+    horizon: float = 0.0  # s, the episode's time limit; 0 = the env's EnvConfig.episode_steps (30 s)
 
     def __post_init__(self):
         if not self.family:
@@ -52,14 +59,32 @@ class Level:
         """A copy with some fields changed; it keeps ``name`` and ``family`` unless they are changed too."""
         return dataclasses.replace(self, **changes)
 
+    def episode_steps(self, control_dt: float, default: int) -> int:
+        """The episode's control steps: ``horizon`` in periods of ``control_dt``, or ``default`` without one."""
+        if not self.horizon:
+            return int(default)
+        steps = round(self.horizon / control_dt)
+        if abs(steps * control_dt - self.horizon) > 1e-9:
+            raise ValueError(f"level {self.name}: horizon {self.horizon:g} s is not a whole number of "
+                             f"{control_dt:g} s control periods")
+        return steps
+
+
+# Fields added after the paper's records were made, with their "off" value: left out of a digest at that value.
+_DIGEST_OPTIONAL = {f.name: f.default for f in dataclasses.fields(Level) if f.name in ("turbulence", "horizon")}
+
 
 def level_digest(level: Level, end_effector: str = "gantry") -> str:
     """12 hex digits of SHA-256 over every field of the level: records of two different levels never mix.
 
     An episode played with another end-effector than the default slide gantry (``EnvConfig.end_effector``, e.g.
     the iiwa14 arm) has the end-effector's name in its digest too, so records of the arm and of the gantry never
-    mix either; the gantry's digests are those of the level alone."""
+    mix either; the gantry's digests are those of the level alone. The fields beyond the paper (turbulence,
+    horizon) count only where they are set, so the digests of L0–L5 and their variants are those of their records."""
     obj = dataclasses.asdict(level)
+    for name, off in _DIGEST_OPTIONAL.items():  # a level without them hashes as it did before they existed
+        if obj[name] == off:
+            del obj[name]
     if end_effector != "gantry":
         obj["end_effector"] = end_effector
     fields = json.dumps(obj, sort_keys=True, separators=(",", ":"))
@@ -111,7 +136,12 @@ LEVELS: dict[str, Level] = {
         wind_speed=(6.5, 7.5), gusts=True, channel=ChannelSpec(noise=0.02, delays=(1,), loss_rate=(0.03, 0.03)),
         **_NOMINAL_RIG,
     ),
+    # Beyond the paper: L4's system and channel in a storm, 6-10 m/s of mean wind (the paper's Table III(c) stops
+    # at 8 m/s) with IEC 61400-1 Kaimal turbulence of intensity 0.10-0.25 on top of the drift.
+    "L6": Level(name="L6", title="Storm (beyond the paper)", wind_speed=(6.0, 10.0), gusts=True,
+                turbulence=(0.10, 0.25), channel=_REAL, **_DIVERSE),
 }
+PAPER_LEVELS = ("L0", "L1", "L2", "L3", "L4", "L5")  # the paper's ladder; the rest of LEVELS is beyond it
 
 
 VARIANT_FIELDS = {  # field -> what it sets; the syntax of a level spec is LEVEL[:FIELD=VALUE[,FIELD=VALUE…]]
@@ -119,15 +149,31 @@ VARIANT_FIELDS = {  # field -> what it sets; the syntax of a level spec is LEVEL
     "loss": "the stationary loss rate of the bursty channel, in [0, 1), e.g. loss=0.3",
     "wind": "the mean-wind band in m/s as LOW-HIGH, e.g. wind=6-8",
     "injected_loss": "L5 only: bursty loss injected on top of the rig's natural ~0.03, e.g. injected_loss=0.3",
+    "turbulence": "beyond the paper: the band of the Kaimal turbulence intensity σ_u/U as LOW-HIGH (or one value; "
+                  "0 turns it off), e.g. turbulence=0.1-0.25",
+    "horizon": "beyond the paper: the episode's time limit in seconds (default 30 s), e.g. horizon=60 (the rig "
+               "operator's limit)",
 }
-LEVEL_SPEC_SYNTAX = f"a level is one of {', '.join(LEVELS)}, or a variant LEVEL:FIELD=VALUE[,FIELD=VALUE…]"
+LEVEL_SPEC_SYNTAX = (f"a level is one of {', '.join(PAPER_LEVELS)} (the paper's ladder), "
+                     + ", ".join(f"{k} {LEVELS[k].title}" for k in LEVELS if k not in PAPER_LEVELS)
+                     + ", or a variant LEVEL:FIELD=VALUE[,FIELD=VALUE…]")
 LEVEL_SPEC_HELP = (f"{LEVEL_SPEC_SYNTAX} with fields " + "; ".join(f"{k} ({v})" for k, v in VARIANT_FIELDS.items())
                    + ". A variant keeps the physical draws of its level's episodes (paired), and its records "
                      "are kept apart from the level's by its full name.")
 
 
+def level_title(name: str) -> str:
+    """A level's name with its title for table headings ("L4 Strong gusts"). A variant of a level beyond the paper
+    carries its family's title ("L6:horizon=60 Storm (beyond the paper)"), so no table shows it unmarked; other
+    names are returned as they are."""
+    if name in LEVELS:
+        return f"{name} {LEVELS[name].title}"
+    family = name.partition(":")[0]
+    return f"{name} {LEVELS[family].title}" if family in LEVELS and family not in PAPER_LEVELS else name
+
+
 def get_level(spec: str | Level) -> Level:
-    """A level by name ("L0" … "L5", case-insensitive) or variant spec ("L4:loss=0.3,delay=2"); a Level passes.
+    """A level by name ("L0" … "L6", case-insensitive) or variant spec ("L4:loss=0.3,delay=2"); a Level passes.
 
     Bad names, fields or values are a ValueError that says what is valid."""
     if isinstance(spec, Level):
@@ -159,19 +205,21 @@ def _parse_value(spec: str, field: str, value: str):
     try:
         if field == "delay":
             return int(value)
-        if field == "wind":
+        if field in ("wind", "turbulence"):
             low, dash, high = value.partition("-")
-            if not dash:
+            if not dash and field == "wind":
                 raise ValueError
-            return float(low), float(high)
+            return float(low), float(high if dash else low)
         return float(value)
     except ValueError:
         raise ValueError(f"level spec {spec!r}: bad value {value!r} for {field}: {VARIANT_FIELDS[field]}") from None
 
 
 def variant(level: Level, *, delay: int | None = None, loss: float | None = None,
-            wind: tuple[float, float] | None = None, injected_loss: float | None = None) -> Level:
-    """The level with some channel or wind fields pinned (ablations, paper Tables III(b)(c) and IV).
+            wind: tuple[float, float] | None = None, injected_loss: float | None = None,
+            turbulence: tuple[float, float] | None = None, horizon: float | None = None) -> Level:
+    """The level with some channel, wind or episode fields pinned (ablations, paper Tables III(b)(c) and IV;
+    ``turbulence`` and ``horizon`` are beyond the paper).
 
     The variant keeps its level's ``family``, which keys the physical draws of every episode, so episode i of a
     variant has the cable, mass, damping, start and mean-wind draw of episode i of its level (paired); its
@@ -203,6 +251,20 @@ def variant(level: Level, *, delay: int | None = None, loss: float | None = None
             raise ValueError(f"wind band must satisfy 0 <= LOW <= HIGH (m/s), got {low:g}-{high:g}")
         changes.update(wind_speed=(low, high), gusts=level.gusts or high > 0)
         settings["wind"] = f"{low:g}-{high:g}"
+    if turbulence is not None:
+        low, high = (float(i) for i in turbulence)
+        if not 0.0 <= low <= high <= MAX_TURBULENCE:
+            raise ValueError(f"turbulence band must satisfy 0 <= LOW <= HIGH <= {MAX_TURBULENCE:g}, "
+                             f"got {low:g}-{high:g}")
+        if high > 0 and changes.get("wind_speed", level.wind_speed)[1] <= 0:
+            raise ValueError(f"turbulence needs a mean wind (σ_u = I·U) and {level.family} has none; add wind=")
+        changes["turbulence"] = (low, high)
+        settings["turbulence"] = "0" if high == 0 else f"{low:g}" if low == high else f"{low:g}-{high:g}"
+    if horizon is not None:
+        if not 0.0 < horizon < math.inf:
+            raise ValueError(f"horizon must be a time limit in seconds > 0, got {horizon:g}")
+        changes["horizon"] = float(horizon)
+        settings["horizon"] = f"{horizon:g}"
     if "loss" in settings and "injected_loss" in settings:
         raise ValueError("give either loss= or injected_loss=, not both")
     name = level.family + ("" if not settings else ":" + ",".join(f"{k}={settings[k]}" for k in VARIANT_FIELDS

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 
@@ -12,6 +13,8 @@ import tyro
 from swingrl.agents.methods import METHODS
 from swingrl.eval import paper_numbers as paper
 from swingrl.eval import reproduce as rep
+from swingrl.eval.backends import EpisodePlayer
+from swingrl.eval.evaluate import EvalConfig, evaluate
 from swingrl.eval.metrics import RECORDS_FILE, load_records
 from swingrl.levels import get_level
 
@@ -151,7 +154,7 @@ def test_render_only_reports_unrun_cells_and_unrendered_figures(tmp_path):
 def test_episode_counts_and_selection():
     full, quick = rep.ReproduceConfig(), rep.ReproduceConfig(quick=True)
     counts = {e.name: rep.episodes_per_cell(full, e) for e in rep.EXPERIMENTS}
-    assert counts == {"table2": 256, "table3a": 256, "table3b": 256, "table3c": 128, "table4": 256}
+    assert counts == {"table2": 256, "table3a": 256, "table3b": 256, "table3c": 128, "table4": 256, "storm": 256}
     assert {rep.episodes_per_cell(quick, e) for e in rep.EXPERIMENTS} == {16}
     cfg = tyro.cli(rep.ReproduceConfig, args=["--quick", "--experiments", "table2", "fig4", "--backend", "ray"])
     assert cfg.quick and cfg.experiments == ("table2", "fig4") and cfg.backend == "ray"
@@ -176,3 +179,31 @@ def test_paper_numbers_use_our_names_and_agree_across_tables():
         assert (a.sr_strict, a.sr_broad, a.swing_angle_deg) == (b.sr_strict, b.sr_broad, b.swing_angle_deg)
     assert {lv for _, lv in paper.TABLE_IIIC} | rep.BEYOND_PAPER == set(rep.EXPERIMENTS[3].levels)
     assert sum(c.successes[0] for c in paper.TABLE_IV.values()) == 18 + 16 + 17 + 14 + 15 + 12
+
+
+class _InProcess:
+    """Episodes played in this process (two short episodes do not pay for a worker's imports)."""
+
+    @contextlib.contextmanager
+    def episodes(self, tasks, factory, out):
+        player = EpisodePlayer()
+        yield (player.run(factory, task) for task in tasks)
+
+
+def test_the_storm_section_is_rendered_from_its_records_and_marked_beyond_the_paper(tmp_path):
+    storm = dataclasses.replace(rep.EXPERIMENTS[-1], methods=("pid", "prior"), levels=("L6",), reference="prior")
+    cfg = _config(tmp_path / "results", tmp_path, episodes=1)
+    evaluate(EvalConfig(methods=storm.methods, levels=storm.levels, episodes=1, out=cfg.out / "storm"),
+             backend=_InProcess())
+    report = rep.render_report(cfg, (storm,), draw_figures=False)
+    section = report[report.index("## Beyond the paper: L6 Storm"):report.index("## Seeds")]
+    assert "**Not in the paper**" in section and "6–10 m/s" in section and "0.1–0.25" in section
+    records = load_records(cfg.out / "storm" / RECORDS_FILE)
+    for method in ("pid", "prior"):
+        (record,) = [r for r in records.values() if r.method == method and r.level == "L6"]
+        title = f"| L6 Storm (beyond the paper) | {method} |"
+        row = next(line for line in section.splitlines() if line.startswith(title))
+        assert row.split(" | ")[2].startswith(f"{100.0 * record.success_strict:.1f} [")  # SR_s as its record gives it
+        counts = next(line for line in section.splitlines() if line.startswith(f"| {method} | L6 |"))
+        assert sum(int(c) for c in counts.strip("| ").split(" | ")[2:]) == 1  # every episode's ending is counted
+    assert "| L6 | pid |" in section  # the paired comparison with the reference

@@ -21,7 +21,7 @@ import numpy as np
 import tyro
 
 from swingrl.eval.metrics import TRACES_FILE, Comparison, EpisodeTrace, Summary, load_traces
-from swingrl.levels import LEVELS
+from swingrl.levels import level_title
 
 
 def summary_rows(summaries: Iterable[Summary]) -> list[dict]:
@@ -89,7 +89,7 @@ def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> 
     methods = list(dict.fromkeys(s.method for s in summaries))
     levels = list(dict.fromkeys(s.level for s in summaries))
     cell = {(s.method, s.level): s for s in summaries}
-    titles = [f"{lv} {LEVELS[lv].title}" if lv in LEVELS else lv for lv in levels]
+    titles = [level_title(lv) for lv in levels]
     rows = [
         ("SR_s / SR_b (%)", lambda s: f"{_percent(s.sr_strict)} / {_percent(s.sr_broad)}"),
         ("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"),
@@ -189,7 +189,7 @@ def energy_figure(traces: Iterable[EpisodeTrace], methods: tuple[str, ...] = (),
             ends_e = [1e3 * tr.swing_energy[-1] for tr in episodes]
             ax.scatter(ends_t, ends_e, color=colours[method], marker="o", s=10, alpha=0.35, linewidths=0)
         ax.set_yscale("log")
-        ax.set_title(f"{level} {LEVELS[level].title}" if level in LEVELS else level, fontsize=9)
+        ax.set_title(level_title(level), fontsize=9)
         ax.set_xlabel("time (s)")
         ax.grid(True, which="major", alpha=0.3)
     axes[0].set_ylabel("swing energy E (mJ)")

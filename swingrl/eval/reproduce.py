@@ -15,6 +15,8 @@ the records on disk without simulating anything.
 * Table IV counterpart on the rig proxy L5: natural loss ≈ 0.03 and injected loss 0.3, 0.5.
 * Seeds: L4 of every extra training seed found under ``--seeds-dir`` (``swingrl sweep --publish``), mean ± std.
 * Fig. 3 from Table II's traces; Fig. 4 counterpart: a frame strip of one L5 episode per method (needs OSMesa).
+* Beyond the paper: L6 Storm (L4 in 6–10 m/s of turbulent wind, docs/storm.md), 30 s and 60 s episodes, every
+  method against prior-wm, with how the episodes ended.
 
 A learned method whose checkpoint is missing is reported as not available, with the command that trains it;
 the rest of the report is complete. ``--quick`` plays 16 episodes per cell (the same first 16 episodes: a later
@@ -46,8 +48,10 @@ from swingrl.eval.backends import Backend, BackendName, make_backend
 from swingrl.eval.evaluate import EvalConfig, adopt_records, evaluate, locked, run_resumable
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, Comparison, EpisodeRecord, Summary, compare,
                                   load_records, load_traces, summarize)
-from swingrl.eval.report import _interval, _millijoule, _percent, _readable, _seat_time, energy_figure
-from swingrl.levels import LEVELS, get_level
+from swingrl.eval.report import (_OUTCOME_CAPTION, _interval, _millijoule, _percent, _readable, _seat_time,
+                                 energy_figure, outcome_table)
+from swingrl.levels import LEVELS, get_level, level_title
+from swingrl.sim.config import EnvConfig
 from swingrl.episodes import BENCHMARK_SEED
 
 QUICK_EPISODES = 16
@@ -88,6 +92,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
                tuple(f"L4:wind={lo}-{hi}" for lo, hi in _BANDS), 128),
     Experiment("table4", "Table IV counterpart: the rig proxy L5", ("swingrl", "swingrl-no-wm"),
                ("L5", "L5:injected_loss=0.3", "L5:injected_loss=0.5"), 256, reference="swingrl"),
+    # Beyond the paper: not one of its experiments, and no paper numbers beside it.
+    Experiment("storm", "Beyond the paper: L6 Storm",
+               ("pid", "mpc", "prior", "prior-wm", "residual-rl", "swingrl"), ("L6", "L6:horizon=60"), 256,
+               reference="prior-wm"),
 )
 EXTRA_STEPS = ("seeds", "fig4")  # selectable with --experiments besides the evaluations above
 SEED_METHODS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> artifact folder stem
@@ -355,10 +363,6 @@ def _comparison_text(c: Comparison | None) -> str:
             f"p = {c.mcnemar_p:.3g}")
 
 
-def _level_title(level: str) -> str:
-    return f"{level} {LEVELS[level].title}" if level in LEVELS else level
-
-
 def _table2(res: _Results, experiment: Experiment, n: int) -> list[str]:
     levels = experiment.levels
     lines = [f"## {experiment.title}", "",
@@ -366,7 +370,7 @@ def _table2(res: _Results, experiment: Experiment, n: int) -> list[str]:
              "ours, then the paper's (`·` separates them; – where the paper has no such row). SR with 95 % Wilson "
              "intervals; θ_s and E averaged over every control step, failures included; t_seat: median [IQR] over "
              "strict successes (not in the paper).", "",
-             "| Method | Metric | " + " | ".join(_level_title(lv) for lv in levels) + " |",
+             "| Method | Metric | " + " | ".join(level_title(lv) for lv in levels) + " |",
              "|---|---|" + "---|" * len(levels)]
     for method in experiment.methods:
         cells = [res.cell(experiment.name, method, lv, n) for lv in levels]
@@ -440,7 +444,7 @@ _VARIANT_NAMES = {"swingrl": "ours", "swingrl-no-residual": "w/o residual", "swi
 
 
 def _table3a(res, e, n):
-    rows = [(_level_title(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    rows = [(level_title(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
     return _ablation(res, e, n, rows, paper.TABLE_IIIA, "w/o residual = SwingRL with its residual off: the prior on "
                      "SwingRL's own world model (swingrl-no-residual); "
                      "w/o curriculum = SwingRL trained with `--no-curriculum`.")
@@ -490,7 +494,40 @@ def _table4(res: _Results, e: Experiment, n: int) -> list[str]:
     return lines + [""]
 
 
-_RENDERERS = {"table2": _table2, "table3a": _table3a, "table3b": _table3b, "table3c": _table3c, "table4": _table4}
+def _storm(res: _Results, e: Experiment, n: int) -> list[str]:
+    """Beyond the paper: each method on L6 (30 s) and L6:horizon=60, and how its episodes ended."""
+    storm = LEVELS["L6"]
+    longer = [get_level(lv) for lv in e.levels if get_level(lv).horizon]
+    default = EnvConfig().episode_steps * EnvConfig().control_dt  # s
+    lines = [f"## {e.title}", "",
+             "**Not in the paper**, and no paper numbers exist for it: L6 is L4's system and camera channel in "
+             f"{storm.wind_speed[0]:g}–{storm.wind_speed[1]:g} m/s of mean wind with IEC 61400-1 Kaimal turbulence "
+             f"of intensity {storm.turbulence[0]:g}–{storm.turbulence[1]:g} on top of the paper's gust drift (the "
+             "model and its tests: `docs/storm.md`). "
+             + "".join(f"`{lv.name}` plays the same episodes for {lv.horizon:g} s instead of {default:g} s. "
+                       for lv in longer)
+             + f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every control "
+               "step, failures included; t_seat: median [IQR] over strict successes.", "",
+             "| Level | Method | SR_s [95 % CI] | SR_b [95 % CI] | θ_s (°) | E (mJ) | t_seat (s) |",
+             "|---|---|---|---|---|---|---|"]
+    summaries = []
+    for level in e.levels:
+        for method in e.methods:
+            c = res.cell(e.name, method, level, n)
+            if isinstance(c, Summary):
+                summaries.append(c)
+                lines.append(f"| {level_title(level)} | {method} | {_with_ci(c, True)} | {_with_ci(c, False)} | "
+                             f"{_readable(math.degrees(c.swing_angle), 2)} | {_millijoule(c.swing_energy)} | "
+                             f"{_seat_time(c)} |")
+            else:
+                lines.append(f"| {level_title(level)} | {method} | {c} | – | – | – | – |")
+    if summaries:
+        lines += ["", _OUTCOME_CAPTION, "", outcome_table(summaries).rstrip("\n")]
+    return lines + ["", *_comparisons(res, e, n)]
+
+
+_RENDERERS = {"table2": _table2, "table3a": _table3a, "table3b": _table3b, "table3c": _table3c, "table4": _table4,
+              "storm": _storm}
 
 
 def _shipped_seed(method: str, checkpoints: dict[str, Path]) -> str:

@@ -4,6 +4,8 @@ An episode is a pure function of its key: the generator is seeded from ``(seed, 
 and split into independent streams for physics, wind, start pose and channel, each of which makes a fixed
 number of uniform draws that are then scaled to the level's ranges. Two levels that differ only in, say, the
 wind band therefore share their cable lengths, masses, start poses and loss draws: ablations stay paired.
+A fifth stream, appended after the paper's four (whose draws it leaves as they were), draws the turbulence of
+levels that have it (L6, beyond the paper); levels without turbulence never touch it.
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ from swingrl.levels import Level, get_level
 from swingrl.sim.channel import ChannelParams, ChannelRealisation, realise
 from swingrl.sim.config import EnvConfig
 from swingrl.sim.geometry import PhysicalParams
+from swingrl.sim.turbulence import Turbulence, sample_turbulence
 from swingrl.sim.wind import WindParams, sample_wind, wind_series
 
-STREAMS = ("physics", "wind", "start", "channel")  # the independent generators of an episode, in spawn order
+# The independent generators of an episode, in spawn order; a new one is appended, so the others keep their draws.
+STREAMS = ("physics", "wind", "start", "channel", "turbulence")
 _DEFAULT = EnvConfig()
 
 
@@ -48,8 +52,9 @@ class Scenario:
     wind: WindParams
     channel: ChannelParams
     start: StartPose
-    wind_xy: np.ndarray  # (horizon + 1, 2) wind at each control step, m/s
+    wind_xy: np.ndarray  # (horizon + 1, 2) wind at each control step, m/s (turbulence included)
     channel_draws: ChannelRealisation
+    turbulence: Turbulence | None = None  # the level's Kaimal turbulence, if it has any (beyond the paper)
 
 
 def _uniform(u: float, band: tuple[float, float]) -> float:
@@ -71,7 +76,11 @@ def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon
     if int(episode) < 0:
         raise ValueError(f"episode index must be >= 0, got {episode}")
     streams = _streams(seed, level, episode)
-    phys_rng, wind_rng, start_rng, channel_rng = (streams[name] for name in STREAMS)
+    phys_rng, wind_rng, start_rng, channel_rng, turbulence_rng = (streams[name] for name in STREAMS)
+    if level.horizon and level.episode_steps(control_dt, horizon) != horizon:
+        raise ValueError(f"level {level.name} lasts {level.horizon:g} s, {level.episode_steps(control_dt, horizon)} "
+                         f"control steps, but the env runs {horizon}: build the env with "
+                         "config=EnvConfig().for_level(level)")
 
     u = phys_rng.random(4)
     physical = PhysicalParams(
@@ -106,9 +115,16 @@ def sample(level: Level | str, episode: int, seed: int = BENCHMARK_SEED, horizon
         mean_burst_length=ch.mean_burst_length,
     )
     draws = realise(channel_rng, channel, horizon)
-    wind_xy = wind_series(wind, control_dt * np.arange(horizon + 1))
+    turbulence = (sample_turbulence(turbulence_rng, level.turbulence, wind.mean_speed, horizon, control_dt)
+                  if level.turbulence[1] > 0 else None)
     return Scenario(level=level, episode=int(episode), seed=int(seed), physical=physical, wind=wind,
-                    channel=channel, start=start, wind_xy=wind_xy, channel_draws=draws)
+                    channel=channel, start=start, wind_xy=_wind_xy(wind, turbulence, horizon, control_dt),
+                    channel_draws=draws, turbulence=turbulence)
+
+
+def _wind_xy(wind: WindParams, turbulence: Turbulence | None, horizon: int, control_dt: float) -> np.ndarray:
+    """The wind held in each control period: mean and drift at its start, plus the period's turbulence."""
+    return wind_series(wind, control_dt * np.arange(horizon + 1), None if turbulence is None else turbulence.uv)
 
 
 def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind: WindParams | None = None,
@@ -116,7 +132,8 @@ def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind
              control_dt: float = _DEFAULT.control_dt) -> Scenario:
     """A copy of ``scenario`` with some parts replaced; the wind series and channel draws follow the new parts.
 
-    For tests and controlled studies (a pendulum released from a set angle, a steady wind, a fixed delay).
+    For tests and controlled studies (a pendulum released from a set angle, a steady wind, a fixed delay). The
+    episode's turbulence, if any, stays as drawn (m/s) on top of the new wind.
     """
     horizon = scenario.wind_xy.shape[0] - 1
     wind = wind or scenario.wind
@@ -125,5 +142,5 @@ def override(scenario: Scenario, *, physical: PhysicalParams | None = None, wind
     channel_rng.random(2)  # the same stream position as in sample()
     return dataclasses.replace(
         scenario, physical=physical or scenario.physical, wind=wind, channel=channel, start=start or scenario.start,
-        wind_xy=wind_series(wind, control_dt * np.arange(horizon + 1)),
+        wind_xy=_wind_xy(wind, scenario.turbulence, horizon, control_dt),
         channel_draws=realise(channel_rng, channel, horizon))

@@ -5,6 +5,8 @@ The mean speed and direction are drawn per episode. A gust drifts the speed by u
 sinusoids with random periods of 4–20 s and random phases, so it is smooth, bounded by its amplitude and a
 pure function of the episode's random draws. The series is sampled once per control step and written to
 ``MjModel.opt.wind``; MuJoCo's fluid model then applies quadratic drag relative to it in every substep.
+Levels with turbulence (L6, beyond the paper) add a Kaimal-spectrum fluctuation on top
+(:mod:`swingrl.sim.turbulence`).
 """
 
 from __future__ import annotations
@@ -60,10 +62,17 @@ def _drift(t: np.ndarray, freqs, phases) -> np.ndarray:
     return 0.5 * (np.sin(2 * np.pi * freqs[0] * t + phases[0]) + np.sin(2 * np.pi * freqs[1] * t + phases[1]))
 
 
-def wind_series(wind: WindParams, times: np.ndarray) -> np.ndarray:
-    """Horizontal wind velocity (len(times), 2) in m/s at the given times (s)."""
+def wind_series(wind: WindParams, times: np.ndarray, turbulence: np.ndarray | None = None) -> np.ndarray:
+    """Horizontal wind velocity (len(times), 2) in m/s at the given times (s).
+
+    ``turbulence`` (len(times), 2), if given, is an along- and across-wind fluctuation (m/s,
+    :mod:`swingrl.sim.turbulence`) added in the frame of the drifting wind direction."""
     t = np.asarray(times, dtype=float)
     speed = wind.mean_speed + wind.speed_amplitude * _drift(t, wind.speed_frequencies, wind.speed_phases)
     speed = np.maximum(speed, 0.0)
     direction = wind.direction + wind.direction_amplitude * _drift(t, wind.direction_frequencies, wind.direction_phases)
-    return np.stack([speed * np.cos(direction), speed * np.sin(direction)], axis=-1)
+    if turbulence is None:
+        return np.stack([speed * np.cos(direction), speed * np.sin(direction)], axis=-1)
+    along, across = speed + turbulence[:, 0], turbulence[:, 1]
+    cos, sin = np.cos(direction), np.sin(direction)
+    return np.stack([along * cos - across * sin, along * sin + across * cos], axis=-1)
