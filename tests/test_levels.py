@@ -13,6 +13,7 @@ from swingrl.levels import (LEVEL_SPEC_HELP, LEVELS, PAPER_LEVELS, get_level, le
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.config import EnvConfig
 from swingrl.sim.env import HoistEnv
+from swingrl.sim.vector import HoistVectorEnv
 
 
 def test_real_channel_levels_lose_half_their_frames_with_a_per_episode_delay():
@@ -121,16 +122,17 @@ def test_bad_turbulence_and_horizon_specs_say_what_is_wrong(spec, message):
         get_level(spec)
 
 
-def test_a_horizon_must_be_whole_control_periods_and_an_env_must_be_built_for_it():
+def test_a_horizon_must_be_whole_control_periods_and_both_envs_run_the_levels_horizon():
     with pytest.raises(ValueError, match="not a whole number of 0.1 s control periods"):
         get_level("L6:horizon=60.05").episode_steps(0.1, 300)
     level = get_level("L6:horizon=60")
     assert LEVELS["L6"].episode_steps(0.1, 300) == 300 and EnvConfig().for_level(LEVELS["L6"]) == EnvConfig()
+    for env in (HoistEnv(level), HoistEnv(level, config=EnvConfig())):  # never silently cut to the env's 30 s
+        env.reset(options={"episode": 0})
+        assert env.config.episode_steps == 600 and env.core.horizon == 600 and env.scenario.wind_xy.shape == (601, 2)
+    assert HoistVectorEnv(level, num_envs=2).core.horizon == 600 and HoistEnv("L6").core.horizon == 300
     with pytest.raises(ValueError, match=r"600 control steps, but the env runs 300.*for_level"):
-        HoistEnv(level).reset(options={"episode": 0})  # never silently cut to the env's 30 s
-    env = HoistEnv(level, config=EnvConfig().for_level(level))
-    env.reset(options={"episode": 0})
-    assert env.config.episode_steps == 600 and env.core.horizon == 600 and env.scenario.wind_xy.shape == (601, 2)
+        scenario_lib.sample(level, 0, horizon=300)  # a scenario cut to another horizon than its level's
 
 
 def test_l6_and_its_turbulence_free_variant_share_physics_start_wind_and_channel_draws():

@@ -57,7 +57,7 @@ class HoistEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.level = get_level(level)
-        self.config = config or EnvConfig()
+        self.config = (config or EnvConfig()).for_level(self.level)  # a level may set its own horizon
         self.render_mode = render_mode
         self.render_size = render_size
         self.observation_space = observation_space()

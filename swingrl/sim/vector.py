@@ -29,7 +29,7 @@ class HoistVectorEnv(VectorEnv):
         an RL trainer passes ``RL_TRAINING``)."""
         self.level = get_level(level)
         self.episode_range = episode_range
-        self.config = config or EnvConfig()
+        self.config = (config or EnvConfig()).for_level(self.level)  # a level may set its own horizon
         self.num_envs = int(num_envs)
         self.single_observation_space = observation_space()
         self.single_action_space = action_space(self.config)
@@ -46,6 +46,9 @@ class HoistVectorEnv(VectorEnv):
         if level.cable_links != self.level.cable_links:
             raise ValueError(f"cannot switch from {self.level.cable_links}-link to {level.cable_links}-link cables "
                              "inside one vector env")
+        if level.episode_steps(self.config.control_dt, self.config.episode_steps) != self.config.episode_steps:
+            raise ValueError(f"level {level.name} has another episode length than this vector env's "
+                             f"{self.config.episode_steps} steps")
         self.level = level
 
     def _scenario(self, episode: int, level: Level | None = None) -> scenario_lib.Scenario:
