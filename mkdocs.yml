@@ -56,8 +56,9 @@ nav:
   - Training: training.md
   - Reproduce the paper: reproduce.md
   - Results: results.md
+  - "Beyond the paper: L6 Storm": storm.md
   - Speed: speed.md
   - The iiwa14 arm: arm.md
-  # - Running on your rig: rig.md
+  - Running on your rig: rig.md
   - Architecture: architecture.md
   - API: api.md

@@ -24,6 +24,7 @@ SMALL = {
     "eval_speed.py": (["--methods", "prior", "--level", "L0", "--episodes", "1", "--workers", "1"], "prior"),
     "train_speed.py": (["--quick", "--repeats", "1", "--num-steps", "16", "--latency-steps", "30",
                         "--probe-steps", "20"], "Projection"),
+    "rig_latency.py": (["--quick"], "latency"),
 }
 
 

@@ -16,9 +16,11 @@ from swingrl.sim import render
 
 # command -> the arguments it needs besides --out
 REQUIRED = {"eval": ["--methods", "pid", "--levels", "L0"], "train-wm": [], "train": [], "eval-wm": [],
-            "plot": ["energy", "--results", "."], "render": [], "reproduce": [], "sweep": []}
+            "plot": ["energy", "--results", "."], "render": [], "reproduce": [], "sweep": [],
+            "export": [], "rig serve": [], "rig sim": [], "rig trials": [], "rig replay": ["run.mcap"]}
 DIR_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "dir"]
 FILE_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "file"]
+OUT_COMMANDS = DIR_COMMANDS + FILE_COMMANDS  # the others have no --out
 
 
 @pytest.fixture
@@ -37,7 +39,7 @@ def _one_error_line(capsys, name: str) -> str:
 
 def test_every_command_is_covered():
     assert set(REQUIRED) == set(cli._COMMANDS) and set(DIR_COMMANDS) == {
-        "eval", "train-wm", "train", "eval-wm", "reproduce", "sweep"}
+        "eval", "train-wm", "train", "eval-wm", "reproduce", "sweep", "export", "rig trials"}
 
 
 @pytest.mark.parametrize("name", DIR_COMMANDS)
@@ -54,14 +56,14 @@ def test_out_that_is_an_existing_directory(tmp_path, capsys, no_work, name):
     assert "is an existing directory, not a file" in _one_error_line(capsys, name)
 
 
-@pytest.mark.parametrize("name", list(cli._COMMANDS))
+@pytest.mark.parametrize("name", OUT_COMMANDS)
 def test_out_under_a_file(tmp_path, capsys, no_work, name):
     (tmp_path / "file").write_text("x")
     assert cli.main([name, *REQUIRED[name], "--out", str(tmp_path / "file" / "sub" / "out")]) == 2
     assert f"lies under {tmp_path / 'file'}, which is a file" in _one_error_line(capsys, name)
 
 
-@pytest.mark.parametrize("name", list(cli._COMMANDS))
+@pytest.mark.parametrize("name", OUT_COMMANDS)
 def test_out_in_a_read_only_folder(tmp_path, capsys, no_work, monkeypatch, name):
     folder = tmp_path / "ro"
     folder.mkdir()

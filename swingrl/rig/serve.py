@@ -1,0 +1,237 @@
+"""`swingrl rig serve`: the exported controller as its own process, on the wire.
+
+The server loads a bundle (:func:`swingrl.rig.bundle.load_bundle`), subscribes to the rig's inputs
+(``swingrl/<rig>/proprio|camera|context|estop|trial``, :mod:`swingrl.rig.transport`) and publishes one
+``Command`` per tick on ``swingrl/<rig>/command``. An input is decoded on the transport's thread and handed to
+``RigController.on_message(message, arrival)`` there (it only queues; ``arrival`` is the rig time the payload
+reached this process); trial messages and signals go to the main thread, which sleeps until each tick time,
+ticks the controller and publishes the command.
+
+Ticks are at rig times S + k·dt (dt: the bundle's ``RuntimeConfig.control_dt``, 10 Hz): S is the first multiple
+of dt after the server starts, and a rig's ``Trial(start)`` moves it to the trial's tick 0 and restarts the
+controller (a fresh agent). A tick that wakes so late that the next tick time has passed is not made up with a
+burst: the missed times are skipped (counted), and the controller is ticked once with the real time, which it
+handles. ``Trial(end)`` idles the server until the next start; ``Trial(stop)``, ``--ticks N``, SIGTERM or SIGINT
+shut it down cleanly (the log and the session closed, a summary printed as one JSON line). A payload that does
+not decode is counted and reported in one line on stderr, and the server goes on.
+
+Every tick's timing is kept on the rig clock and reported in wall seconds (÷ the time scale): *latency* is from the
+newest input's arrival in this process to the command having been handed to the transport, *work* from the
+tick's wake-up to the same point, *wake* from the tick time to the wake-up. A tick misses its deadline when its
+command leaves after the next tick time, or when it is skipped (``benchmarks/rig_latency.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swingrl.rig import messages
+from swingrl.rig.config import RigClock
+from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as
+
+IDLE_WAIT = 0.5  # s wall: how long an idle server blocks before looking again
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    bundle: Path = Path("bundles/swingrl")
+    """The exported controller (`swingrl export --out DIR`)."""
+    rig: str = DEFAULT_RIG
+    """Rig name: messages travel under swingrl/<rig>/…"""
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    """Zenoh endpoints to listen on (the rig connects to one)."""
+    connect: tuple[str, ...] = ()
+    """Zenoh endpoints to connect to (when the rig listens instead)."""
+    epoch: float | None = None
+    """The rig clock's epoch, a time.monotonic() reading both processes are given (default: now)."""
+    time_scale: float = 1.0
+    """Rig seconds per wall second (the rig must be given the same)."""
+    log: Path | None = None
+    """Write every tick to this MCAP log (swingrl.rig.log; `swingrl rig replay` reads it)."""
+    ticks: int | None = None
+    """Stop after this many ticks (default: run until a stop message, SIGTERM or SIGINT)."""
+    out: Path | None = None
+    """Also write the summary, with every tick's timing, to this JSON file."""
+    priority: int = 0
+    """Real-time priority (SCHED_FIFO, 1-99) of every thread of the server (the tick loop, the transport's), as a
+    rig runs its controller; 0: the normal scheduler. Needs CAP_SYS_NICE (root)."""
+
+
+class Server:
+    """The tick loop around one ``RigController`` (module docstring)."""
+
+    def __init__(self, controller, clock: RigClock, control_dt: float):
+        self.controller, self.clock, self.dt = controller, clock, control_dt
+        self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0}
+        self.trials: list[dict] = []  # per trial: the controller's counters and status at its end
+        self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "published": []}
+        self.next_tick: float | None = None  # None: idle, between trials
+        self._control: queue.SimpleQueue = queue.SimpleQueue()  # trial messages and stop requests
+        self._lock = threading.Lock()
+        self._newest_arrival = math.nan  # rig time; NaN until the first input
+        self._stop_reason: str | None = None
+
+    # -------------------------------------------------------------- the transport's threads
+    def on_payload(self, kind: str, payload: bytes, arrival: float) -> None:
+        try:
+            message = decode_as(kind, payload)
+            if isinstance(message, messages.Trial) and not messages.finite(message):
+                raise messages.MessageError(f"trial {message.event} at a non-finite time {message.stamp}")
+        except messages.MessageError as err:
+            with self._lock:
+                self.counters["malformed"] += 1
+                count = self.counters["malformed"]
+            print(f"swingrl rig serve: malformed {kind} payload ignored ({count} so far): {err}", file=sys.stderr,
+                  flush=True)
+            return
+        if isinstance(message, messages.Trial):
+            self._control.put(message)
+            return
+        with self._lock:
+            if math.isnan(self._newest_arrival) or arrival > self._newest_arrival:
+                self._newest_arrival = arrival
+        self.controller.on_message(message, arrival)
+
+    def request_stop(self, reason: str) -> None:
+        """Stop at the next turn of the loop (safe in a signal handler: SimpleQueue.put is reentrant)."""
+        self._control.put(reason)
+
+    # -------------------------------------------------------------- the main thread
+    def run(self, link: Link, ticks: int | None = None) -> str:
+        """Tick until a stop (message, signal) or ``ticks`` ticks; returns why it stopped."""
+        self.next_tick = math.floor(self.clock.now() / self.dt + 1.0) * self.dt
+        self.controller.start(self.next_tick)
+        while self._stop_reason is None:
+            wait = IDLE_WAIT if self.next_tick is None else (self.next_tick - self.clock.now()) / self.clock.scale
+            if wait > 0:
+                try:
+                    self._handle(self._control.get(timeout=wait))
+                except queue.Empty:
+                    pass
+                continue
+            self._tick(link, self.next_tick)
+            if ticks is not None and self.counters["ticks"] >= ticks:
+                self._stop_reason = f"{ticks} ticks"
+        if self.next_tick is not None and self.controller.status()["started"]:
+            self._close_trial()
+        return self._stop_reason
+
+    def _handle(self, item) -> None:
+        if isinstance(item, str):
+            self._stop_reason = item
+        elif item.event == "start":
+            if self.next_tick is not None and self.controller.status()["started"]:
+                self._close_trial()  # a new trial without an end: the last one still counts
+            self.controller.start(item.stamp)
+            self.next_tick = item.stamp
+        elif item.event == "end":
+            if self.next_tick is not None:  # a repeated end changes nothing
+                self._close_trial()
+            self.next_tick = None
+        else:
+            self._stop_reason = "stop message"
+
+    def _close_trial(self) -> None:
+        self.trials.append({"counters": dict(self.controller.counters), "status": _jsonable(self.controller.status())})
+
+    def _tick(self, link: Link, scheduled: float) -> None:
+        with self._lock:
+            newest = self._newest_arrival
+        woke = self.clock.now()
+        command = self.controller.tick(woke)
+        link.send(command)
+        published = self.clock.now()
+        for name, value in zip(self.timing, (scheduled, woke, newest, published)):
+            self.timing[name].append(value)
+        self.counters["ticks"] += 1
+        following = scheduled + self.dt
+        if published > following:
+            self.counters["late"] += 1
+        missed = max(math.floor((self.clock.now() - following) / self.dt) + 1, 0)  # tick times already past
+        self.counters["skipped"] += missed
+        self.next_tick = following + missed * self.dt
+
+    # -------------------------------------------------------------- report
+    def summary(self) -> dict:
+        t = {k: np.asarray(v, dtype=float) for k, v in self.timing.items()}
+        scale = self.clock.scale
+        fed = np.isfinite(t["newest_arrival"])
+        return {
+            **self.counters, "missed_deadlines": self.counters["late"] + self.counters["skipped"],
+            "latency_ms": _stats((t["published"] - t["newest_arrival"])[fed] / scale),
+            "work_ms": _stats((t["published"] - t["woke"]) / scale),
+            "wake_ms": _stats((t["woke"] - t["scheduled"]) / scale),
+            "time_scale": scale, "control_dt": self.dt, "trials": self.trials,
+        }
+
+
+def set_priority(priority: int) -> None:
+    """Every thread of this process at SCHED_FIFO ``priority`` (threads started later inherit it), or back on
+    the normal scheduler for 0. Without CAP_SYS_NICE: a ValueError."""
+    policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
+    try:
+        for thread in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(thread), policy, os.sched_param(priority))
+    except PermissionError:
+        raise ValueError("--priority needs CAP_SYS_NICE (run as root, or give 0)") from None
+
+
+def _stats(seconds: np.ndarray) -> dict:
+    if not len(seconds):
+        return {"count": 0}
+    ms = 1e3 * seconds
+    return {"count": len(ms), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max())}
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value, default=str))
+
+
+def main(cfg: ServeConfig) -> int:
+    from swingrl.rig.bundle import load_bundle
+    from swingrl.rig.log import TickLog
+    from swingrl.rig.runtime import RigController
+
+    if cfg.ticks is not None and cfg.ticks < 1:
+        raise ValueError(f"--ticks must be >= 1, got {cfg.ticks}")
+    top = os.sched_get_priority_max(os.SCHED_FIFO)
+    if not 0 <= cfg.priority <= top:
+        raise ValueError(f"--priority must lie in 0 … {top} (0: the normal scheduler), got {cfg.priority}")
+    for path in (cfg.log, cfg.out):
+        if path is not None and not path.parent.is_dir():
+            raise ValueError(f"{path}: no folder {path.parent}")
+    bundle = load_bundle(cfg.bundle)
+    clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
+    log = TickLog(cfg.log, agent={"bundle": str(cfg.bundle.resolve())}) if cfg.log is not None else None
+    try:
+        controller = RigController(bundle.make_agent, supervisor=bundle.supervisor, runtime=bundle.runtime, log=log,
+                                   clock_scale=clock.scale)
+        server = Server(controller, clock, bundle.runtime.control_dt)
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, lambda num, _frame: server.request_stop(signal.Signals(num).name))
+        with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("command",), receives=RIG_INPUTS,
+                  on_payload=server.on_payload, clock=clock.now) as link:
+            if cfg.priority:
+                set_priority(cfg.priority)  # the session's threads too, and the ones it starts later
+            reason = server.run(link, cfg.ticks)
+    finally:
+        if log is not None:
+            log.close()
+    summary = {"stopped": reason, "method": bundle.method, **server.summary()}
+    print(json.dumps(summary), flush=True)
+    if cfg.out is not None:
+        timing = {k: [None if math.isnan(v) else v for v in values] for k, values in server.timing.items()}
+        cfg.out.write_text(json.dumps({**summary, "timing": timing}) + "\n")
+    return 0

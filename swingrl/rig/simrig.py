@@ -1,0 +1,406 @@
+"""`swingrl rig sim`: the MuJoCo simulation playing the rig, in its own process, across the wire.
+
+The simulated rig plays one episode of a level (default L5, the rig's proxy, with optional injected loss) on the
+shared rig clock (``RigClock``: real time, or accelerated ×k when both sides are told the same epoch and k). It is
+robot and cameras: at every control boundary it publishes ``Proprio`` and ``Context`` of the true state, and the
+camera packet the level's channel delivers at that step, and it executes the newest ``Command`` it has received.
+
+Where the delay comes from, so that the loop through the wire has the in-process loop's total delay:
+
+* In process, observation t is taken at step t and the agent's command a_t comes back at once;
+  ``HoistEnv.step(a_t)`` queues it and executes a_{t-1} during step t → t+1 (``ActuationLimits.latency_steps`` = 1,
+  the rig's actuation latency). Command a_t moves the robot from step t+1 on: one period after observation t.
+* Through the wire, step t is at rig time T_t = S + t·dt, S being the controller's tick 0 (announced in
+  ``Trial(start)``); the controller ticks at T_t. The env's latency makes the state at T_t known once the
+  command executing before it, a_{t-2}, is latched, so the rig can measure ahead: ``lead`` before T_t it latches
+  the newest command it holds (a_{t-1}, sent at the previous tick), calls ``HoistEnv.step`` with it (which
+  queues it and advances the physics t-1 → t with a_{t-2}) and publishes observation t stamped T_t. The tick at
+  T_t sees it and sends a_t; the next latch takes it, and the env executes it during step t+1 → t+2: one period
+  after observation t, as in process, with the same command at every step and every stamp on the step grid
+  (proprio age 0, a packet captured at step c seen at age t − c, its end-effector entries from the proprio stamped
+  T_c: the runtime rebuilds the env's observation bit for bit).
+* The wire adds nothing as long as both sides keep time: the physics step and publish within ``lead``, the tick
+  and its command's trip back within dt − ``lead``. A command that misses its latch makes a *late* step: the rig
+  executes the older command it holds, one period more delay, as a real robot would (counted in the result's
+  ``commands``, with the step in the trace).
+
+A camera packet is published at the step the channel delivers it (the env realises the episode's delay, noise and
+bursty loss: the packet shown at step t was captured at step c_t), with ``capture_stamp`` = T_{c_t}, and only
+when it is a new packet. The end-effector height (not in the 15-D task state, which is relative) comes from the
+end-effector's kinematics.
+
+Judgement: the trial runs to 60 s (``OPERATOR_SECONDS``, the paper's operator waited that long); the episode is
+the benchmark's for its first 30 s (:func:`trial_scenario`). ``strict`` is the benchmark's rule
+(``info["success_strict"]`` within the benchmark's horizon, a timeout after it); ``seated_60s`` is the operator's
+(seated, broad success, within 60 s). The result is one JSON line on stdout (and ``--out``).
+
+:func:`run_trial` runs one trial with both processes (``swingrl rig serve`` and ``swingrl rig sim``) on a fresh
+loopback port and a shared epoch, for scripts and tests; :func:`play_in_process` plays the same trial without the
+wire, to compare.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import tyro
+
+from swingrl import spaces
+from swingrl.episodes import BENCHMARK_SEED
+from swingrl.levels import LEVEL_SPEC_HELP, Level, get_level, variant
+from swingrl.rig import messages
+from swingrl.rig.config import RigClock
+from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, Link, decode_as
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.channel import ChannelRealisation
+from swingrl.sim.config import EnvConfig
+from swingrl.sim.core import validate_episode, validate_seed
+from swingrl.sim.env import HoistEnv
+
+OPERATOR_SECONDS = 60.0  # s: the paper's rig trials, judged seated by an operator within 60 s (Table IV)
+START_PERIODS = 3  # tick 0 of a trial is announced this many control periods ahead
+END_QUIET_PERIODS = 3  # control periods without a command that confirm the controller took the trial's end
+
+
+@dataclass(frozen=True)
+class SimRigConfig:
+    level: Annotated[str, tyro.conf.arg(help=f"The level played: {LEVEL_SPEC_HELP}")] = "L5"
+    injected_loss: float = 0.0
+    """Bursty loss injected on top of L5's natural ~0.03 (paper Table IV: 0.3, 0.5); L5 only."""
+    episode: int = 0
+    """Episode index (a pure function of level, episode, seed)."""
+    seed: int = BENCHMARK_SEED
+    """Benchmark seed."""
+    rig: str = DEFAULT_RIG
+    """Rig name: messages travel under swingrl/<rig>/…"""
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    """Zenoh endpoints to connect to (the controller's --listen)."""
+    listen: tuple[str, ...] = ()
+    """Zenoh endpoints to listen on (when the controller connects instead)."""
+    epoch: float | None = None
+    """The rig clock's epoch, a time.monotonic() reading both processes are given (default: now)."""
+    time_scale: float = 1.0
+    """Rig seconds per wall second (the controller must be given the same)."""
+    lead: float = 0.5
+    """How far ahead of each step the rig latches the command and publishes the step, in control periods, in
+    (0, 1): the simulator's time budget (the command's trip back has the rest of the period)."""
+    stop: bool = False
+    """After the trial, tell the controller server to exit."""
+    wait: float = 30.0
+    """Wall seconds to wait for the controller to be subscribed before the trial."""
+    out: Path | None = None
+    """Also write the result, with the per-step trace of executed commands, to this JSON file."""
+
+
+def rig_level(level: str | Level, injected_loss: float = 0.0) -> Level:
+    """The level played, with ``injected_loss`` (L5 only) on top of its natural loss."""
+    level = get_level(level)
+    if level.horizon:
+        raise ValueError(f"level {level.name}: a rig trial runs to {OPERATOR_SECONDS:g} s and is judged at the "
+                         "benchmark's horizon too; give the level without horizon=")
+    return variant(level, injected_loss=injected_loss) if injected_loss else level
+
+
+def trial_steps(control_dt: float) -> int:
+    return round(OPERATOR_SECONDS / control_dt)
+
+
+def trial_scenario(level: Level, episode: int, seed: int = BENCHMARK_SEED, config: EnvConfig = EnvConfig()):
+    """The episode of (level, episode, seed) run on to 60 s: for its first ``config.episode_steps`` steps the
+    benchmark's episode exactly (physics, wind, losses, capture steps and camera noise), then more of the same.
+
+    A longer horizon draws the same physics, start and loss chain (fixed-size or sequential draws), but the camera
+    noise is one block drawn after the losses (and turbulence one series over the horizon), so the first rows of
+    those are taken from the benchmark's draw."""
+    steps = trial_steps(config.control_dt)
+    bench = scenario_lib.sample(level, episode, seed, horizon=config.episode_steps, control_dt=config.control_dt)
+    long = scenario_lib.sample(level, episode, seed, horizon=steps, control_dt=config.control_dt)
+    n, draws = config.episode_steps + 1, long.channel_draws
+    if not np.array_equal(draws.lost[:n], bench.channel_draws.lost):  # scenario.sample's draws changed order
+        raise RuntimeError(f"{level.name} episode {episode}: a longer horizon changed the loss draws")
+    noise, wind = draws.noise.copy(), long.wind_xy.copy()
+    noise[:n], wind[:n] = bench.channel_draws.noise, bench.wind_xy
+    return dataclasses.replace(long, wind_xy=wind, channel_draws=ChannelRealisation(draws.lost, noise, draws.capture))
+
+
+def trial_env(level: Level, config: EnvConfig = EnvConfig()) -> HoistEnv:
+    """The env of a 60 s trial: ``config`` with the operator's horizon."""
+    return HoistEnv(level, config=dataclasses.replace(config, episode_steps=trial_steps(config.control_dt)))
+
+
+def judge(final_info: dict, steps: int, config: EnvConfig = EnvConfig()) -> dict:
+    """The trial's outcome by the benchmark's rule and by the operator's, from the last step's ``info``."""
+    in_benchmark = steps <= config.episode_steps
+    return {
+        "strict": bool(final_info["success_strict"]) if in_benchmark else False,
+        "benchmark_failure": final_info["failure"] if in_benchmark else "timeout",
+        "seated_60s": bool(final_info["success_broad"]),
+        "failure": final_info["failure"],
+        "steps": int(steps),
+        "seconds": round(steps * config.control_dt, 6),
+    }
+
+
+def play_in_process(agent, level: str | Level, episode: int, seed: int = BENCHMARK_SEED,
+                    injected_loss: float = 0.0) -> dict:
+    """The same trial with ``agent`` stepped in this process (no wire, no clock): judged, with its commands."""
+    from swingrl.rollout import play
+
+    level = rig_level(level, injected_loss)
+    env = trial_env(level)
+    log = play(env, agent, scenario=trial_scenario(level, episode, seed))
+    return {**judge(log.infos[-1], log.length), "executed": [list(map(float, a)) for a in log.actions]}
+
+
+class _CommandInbox:
+    """The newest command received (by stamp), filled on the transport's thread."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.newest: messages.Command | None = None
+        self.received = self.malformed = 0
+
+    def on_payload(self, kind: str, payload: bytes, arrival: float) -> None:
+        try:
+            command = decode_as(kind, payload)
+        except messages.MessageError as err:
+            with self._lock:
+                self.malformed += 1
+            print(f"swingrl rig sim: malformed command ({err})", file=sys.stderr)
+            return
+        with self._lock:
+            self.received += 1
+            if self.newest is None or command.stamp > self.newest.stamp:
+                self.newest = command
+
+    def latest(self) -> messages.Command | None:
+        with self._lock:
+            return self.newest
+
+
+def step_messages(env: HoistEnv, obs: dict, info: dict, stamp_of, t: int, last_capture: int) -> tuple[list, int]:
+    """What the rig sends at step t: context, the delivered camera packet if it is a new one (not captured at
+    ``last_capture``), and proprio; and the packet's capture step. ``stamp_of(step)`` is the rig time of a step."""
+    state = info["state"]
+    qpos, qvel, _ = env.core.joint_state(0)
+    height = env.core.end_effector.kinematics(qpos.tolist(), qvel.tolist())[0][2]
+    xi = [float(v) for v in obs["context"]]
+    sent = [messages.Context(stamp_of(t), xi[0], xi[1], (xi[2], xi[3]))]
+    capture = int(obs["capture_step"][0])
+    if capture != last_capture:
+        sent.append(messages.CameraPacket.from_state(stamp_of(capture), obs["packet"]))
+    x, y = (float(v) for v in state[spaces.EE_OFFSET])
+    sent.append(messages.Proprio(stamp_of(t), (x, y, float(height)),
+                                 tuple(float(v) for v in state[spaces.EE_VELOCITY])))
+    return sent, capture
+
+
+def trial_messages(agent, level: str | Level, episode: int, seed: int = BENCHMARK_SEED,
+                   injected_loss: float = 0.0) -> list[list]:
+    """The messages the rig sends at each step of a trial that ``agent`` plays in process, stamped with tick 0 at
+    rig time 0: what a wire that keeps time carries (benchmarks replay it to a controller)."""
+    level = rig_level(level, injected_loss)
+    env = trial_env(level)
+    obs, info = env.reset(options={"scenario": trial_scenario(level, episode, seed)})
+    agent.reset(obs)
+    stream, capture, done, t = [], -1, False, 0
+    while True:
+        sent, capture = step_messages(env, obs, info, lambda step: step * env.config.control_dt, t, capture)
+        stream.append(sent)
+        if done:
+            return stream
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        done, t = terminated or truncated, t + 1
+
+
+def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, episode: int, seed: int,
+               lead: float, config: EnvConfig = EnvConfig()) -> tuple[dict, list[dict]]:
+    """One trial on the rig clock (module docstring): the judged result and the per-step trace of commands."""
+    dt = config.control_dt
+    env = trial_env(level, config)
+    obs, info = env.reset(options={"scenario": trial_scenario(level, episode, seed, config)})
+    start = math.ceil(clock.now() / dt + START_PERIODS) * dt  # the controller's tick 0, on the 10 Hz grid
+    published = {"proprio": 0, "context": 0, "camera": 0}
+
+    def stamp_of(step: int) -> float:
+        return start + step * dt
+
+    def publish(t: int, last_capture: int) -> int:
+        sent, capture = step_messages(env, obs, info, stamp_of, t, last_capture)
+        for message in sent:
+            link.send(message)
+            published[messages.KIND[type(message)]] += 1
+        return capture
+
+    link.send(messages.Trial(start, "start"))
+    clock.sleep_until(stamp_of(0) - lead * dt)
+    capture = publish(0, -1)
+    trace, modes, t, done = [], {}, 0, False
+    while not done:
+        t += 1
+        clock.sleep_until(stamp_of(t) - lead * dt)
+        command = inbox.latest()
+        if command is not None and command.stamp >= start - 0.5 * dt:  # sent in this trial
+            tick, velocity = command.tick, command.velocity
+            modes[command.mode] = modes.get(command.mode, 0) + 1
+        else:
+            tick, velocity = None, (0.0, 0.0, 0.0)
+        trace.append({"step": t - 1, "tick": tick, "velocity": list(velocity)})
+        obs, _, terminated, truncated, info = env.step(np.asarray(velocity))
+        done = terminated or truncated
+        capture = publish(t, capture)
+    clock.sleep_until(stamp_of(t) + 0.5 * dt)  # the tick that reads the last step has run
+    _end(link, inbox, clock, dt)
+    on_time = sum(entry["tick"] == entry["step"] for entry in trace)
+    missing = sum(entry["tick"] is None for entry in trace)
+    return {
+        "level": level.name, "episode": int(episode), "seed": int(seed), **judge(info, t, config),
+        "commands": {"on_time": on_time, "late": len(trace) - on_time - missing, "missing": missing,
+                     "received": inbox.received, "malformed": inbox.malformed, "modes": modes},
+        "published": published, "start": start, "time_scale": clock.scale, "lead": lead,
+    }, trace
+
+
+def _end(link: Link, inbox: _CommandInbox, clock: RigClock, dt: float, timeout: float = 30.0) -> None:
+    """Send ``Trial(end)`` until the controller has gone quiet (it stops ticking on an end), resending while
+    commands still come: a message put just before this process exits could be lost, and the server would then
+    tick on until the next trial."""
+    deadline = time.monotonic() + timeout
+    while True:
+        heard = inbox.received
+        link.send(messages.Trial(clock.now(), "end"))
+        clock.sleep_until(clock.now() + END_QUIET_PERIODS * dt)
+        if inbox.received == heard:
+            return
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the controller still ticks {timeout:g} s after the trial's end")
+
+
+def main(cfg: SimRigConfig) -> int:
+    level = rig_level(cfg.level, cfg.injected_loss)
+    validate_episode(cfg.episode, "--episode")
+    validate_seed(cfg.seed, "--seed")
+    if not 0.0 < cfg.lead < 1.0:
+        raise ValueError(f"--lead must lie in (0, 1) control periods, got {cfg.lead}")
+    clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
+    inbox = _CommandInbox()
+    with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("proprio", "camera", "context", "trial"),
+              receives=("command",), on_payload=inbox.on_payload, clock=clock.now) as link:
+        try:
+            for kind in ("trial", "proprio"):
+                link.wait_for_receiver(kind, cfg.wait)
+        except TimeoutError as err:  # a user error: nothing to play against
+            raise ValueError(f"{err}: is `swingrl rig serve` running on {', '.join(cfg.connect + cfg.listen)}?")
+        result, trace = play_trial(link, inbox, clock, level, cfg.episode, cfg.seed, cfg.lead)
+        if cfg.stop:
+            link.send_until_unsubscribed(messages.Trial(clock.now(), "stop"), cfg.wait)
+    result["injected_loss"] = cfg.injected_loss
+    print(json.dumps(result), flush=True)
+    if cfg.out is not None:
+        cfg.out.write_text(json.dumps({**result, "trace": trace}, indent=1) + "\n")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- both processes
+def free_endpoint() -> str:
+    """A loopback TCP endpoint on a port that was free a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _rig_command(name: str, *args) -> list[str]:
+    return [sys.executable, "-m", "swingrl.cli", "rig", name, *(str(a) for a in args)]
+
+
+class ServerProcess:
+    """`swingrl rig serve` in its own process, listening on ``endpoint``. Its stderr goes to a file (a pipe nobody
+    reads while it runs could fill and stall it); :meth:`finish` returns its summary, the last stdout line."""
+
+    def __init__(self, bundle: str | Path, endpoint: str, epoch: float, time_scale: float, log_path=None,
+                 out=None, ticks: int | None = None, rig: str = DEFAULT_RIG, priority: int = 0):
+        args = ["--bundle", bundle, "--listen", endpoint, "--epoch", repr(epoch), "--time-scale", time_scale,
+                "--rig", rig, "--priority", priority]
+        for flag, value in (("--log", log_path), ("--out", out), ("--ticks", ticks)):
+            if value is not None:
+                args += [flag, value]
+        self._stderr = tempfile.TemporaryFile(mode="w+")
+        self.process = subprocess.Popen(_rig_command("serve", *args), stdout=subprocess.PIPE, stderr=self._stderr,
+                                        text=True)
+
+    def finish(self, timeout: float = 60.0) -> dict:
+        """Wait for the server to stop (told by a message, or by its tick count); its summary. A failure raises;
+        a server still running after ``timeout`` s is terminated first."""
+        try:
+            stdout, _ = self.process.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise RuntimeError(f"swingrl rig serve did not stop within {timeout:g} s: {self.errors()}") from None
+        if self.process.returncode != 0:
+            raise RuntimeError(f"swingrl rig serve failed ({self.process.returncode}): {self.errors()}")
+        return json.loads(stdout.strip().splitlines()[-1])
+
+    def kill(self) -> None:
+        """Stop it now if it still runs (SIGTERM: it still closes its log and session)."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            self.process.communicate(timeout=30)
+
+    def errors(self) -> str:
+        """The end of what it wrote to stderr."""
+        self._stderr.seek(0)
+        return self._stderr.read().strip()[-2000:]
+
+
+def run_sim(endpoint: str, epoch: float, time_scale: float, level: str, episode: int, injected_loss: float = 0.0,
+            stop: bool = False, out=None, rig: str = DEFAULT_RIG, timeout: float = 300.0) -> dict:
+    """`swingrl rig sim` in its own process, connecting to ``endpoint``: its judged result (a failure raises)."""
+    args = ["--level", level, "--injected-loss", injected_loss, "--episode", episode, "--connect", endpoint,
+            "--epoch", repr(epoch), "--time-scale", time_scale, "--rig", rig, "--stop" if stop else "--no-stop"]
+    if out is not None:
+        args += ["--out", out]
+    done = subprocess.run(_rig_command("sim", *args), capture_output=True, text=True, timeout=timeout)
+    if done.returncode != 0:
+        raise RuntimeError(f"swingrl rig sim failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def bundle_of(method_or_bundle: str | Path, workdir: Path) -> Path:
+    """A bundle directory as it is, or a learned method exported into ``workdir``."""
+    from swingrl.rig.bundle import CONTROLLER_FILE, export
+
+    path = Path(method_or_bundle)
+    if (path / CONTROLLER_FILE).is_file():
+        return path
+    return export(str(method_or_bundle), workdir / "bundle")
+
+
+def run_trial(method_or_bundle: str | Path, level: str = "L5", episode: int = 0, injected_loss: float = 0.0,
+              time_scale: float = 1.0, log_path: str | Path | None = None) -> dict:
+    """One trial through the wire: the controller (a bundle, or a learned method exported for it) in one process,
+    the simulated rig in another, on a fresh loopback port and a shared epoch. The rig's judged result, with the
+    controller's counters for the trial and the server's timing summary."""
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = bundle_of(method_or_bundle, Path(tmp))
+        endpoint, epoch = free_endpoint(), time.monotonic()
+        server = ServerProcess(bundle, endpoint, epoch, time_scale, log_path)
+        try:
+            result = run_sim(endpoint, epoch, time_scale, level, episode, injected_loss, stop=True)
+        except BaseException:
+            server.kill()
+            raise
+        summary = server.finish()
+    server_keys = ("ticks", "missed_deadlines", "malformed", "latency_ms", "work_ms")
+    return {**result, "controller": summary["trials"][-1]["counters"], "server": {k: summary[k] for k in server_keys}}

@@ -1,0 +1,284 @@
+"""The controller and the simulated rig as separate processes over loopback Zenoh (swingrl.rig.transport, serve,
+simrig), and the pieces they are made of: keys and endpoints, the trial message, the serve loop's timing rules,
+the 60 s trial episode and its judgement, the `swingrl rig` commands.
+
+The end-to-end test plays two trials through one server on a ×5 clock and checks what the design guarantees:
+every step whose timing both sides kept executes the command of the tick before it, computed from the env's own
+observation, so the commands equal, bit for bit, those of the same bundle agent stepping the same episode in
+process (up to the first step a loaded machine disturbed; with none, the outcome is the same too); the controller's
+counters add up with what the rig sent; a malformed payload is counted, not fatal; the log replays.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from swingrl.cli import main as cli
+from swingrl.episodes import TUNING
+from swingrl.rig import messages
+from swingrl.rig.config import RigClock
+from swingrl.rig.serve import Server
+from swingrl.rig.simrig import (ServerProcess, free_endpoint, judge, play_in_process, rig_level, run_sim,
+                                trial_scenario, trial_steps)
+from swingrl.rig.transport import Link, decode_as, key, session_config
+from swingrl.sim import scenario as scenario_lib
+from swingrl.sim.config import EnvConfig
+
+SCALE = 5.0  # the end-to-end clock: ×5, a 20 ms wall period
+
+
+# ---------------------------------------------------------------------------------------------- wire pieces
+def test_keys_are_one_chunk_per_rig_and_kind():
+    assert key("sim", "proprio") == "swingrl/sim/proprio"
+    for bad in ("", "a/b", "rig*", "$x"):
+        with pytest.raises(ValueError, match="rig name"):
+            key(bad, "proprio")
+    with pytest.raises(ValueError, match="unknown message kind"):
+        key("sim", "telemetry")
+
+
+def test_a_session_needs_an_endpoint_and_refuses_a_bad_one():
+    with pytest.raises(ValueError, match="--listen or --connect"):
+        session_config()
+    with pytest.raises(ValueError, match="cannot open the Zenoh session"):
+        Link(listen=["tcp/127.0.0.1:99999"])
+
+
+def test_a_payload_of_another_kind_on_a_key_is_malformed():
+    payload = messages.encode(messages.Trial(1.0, "start"))
+    assert decode_as("trial", payload) == messages.Trial(1.0, "start")
+    with pytest.raises(messages.MessageError, match="a trial message on the camera key"):
+        decode_as("camera", payload)
+    with pytest.raises(messages.MessageError, match="trial.event"):
+        messages.decode(payload.replace(b'"start"', b'"pause"'))
+
+
+def test_two_links_talk_over_loopback_and_only_there():
+    endpoint, got = free_endpoint(), queue.SimpleQueue()
+    with Link("wiretest", listen=[endpoint], receives=["proprio"], on_payload=lambda *a: got.put(a)), \
+            Link("wiretest", connect=[endpoint], sends=["proprio"]) as rig:
+        rig.wait_for_receiver("proprio", timeout=10)
+        sent = messages.Proprio(1.5, (0.1, -0.2, 0.8), (0.0, 0.01, -0.02))
+        rig.send(sent)
+        kind, payload, arrival = got.get(timeout=5)
+    assert kind == "proprio" and messages.decode(payload) == sent and math.isfinite(arrival)
+
+
+# ---------------------------------------------------------------------------------------------- the serve loop
+class _Counting:
+    """A stand-in controller: records each tick's time; one tick can be made to take ``slow`` wall seconds."""
+
+    counters = {"ticks": 0}
+
+    def __init__(self, slow_tick: int | None = None, slow: float = 0.0):
+        self.starts, self.ticks, self.slow_tick, self.slow, self.inputs = [], [], slow_tick, slow, []
+
+    def start(self, now):
+        self.starts.append(now)
+
+    def on_message(self, message, arrival):
+        self.inputs.append((message, arrival))
+
+    def tick(self, now):
+        self.ticks.append(now)
+        if len(self.ticks) == self.slow_tick:
+            time.sleep(self.slow)
+        return messages.Command(now, len(self.ticks), (0.0, 0.0, 0.0), "run")
+
+    def status(self):
+        return {"started": True}
+
+
+class _Sent:
+    def __init__(self):
+        self.commands = []
+
+    def send(self, message):
+        self.commands.append(message)
+
+
+def test_serve_ticks_on_the_grid_and_skips_what_a_slow_tick_missed_without_a_burst():
+    dt, scale = 0.1, 5.0  # 20 ms wall periods
+    controller = _Counting(slow_tick=3, slow=2.5 * dt / scale)  # the third tick ends half-way through step 4
+    server = Server(controller, RigClock(time.monotonic(), scale), dt)
+    server.run(_Sent(), ticks=8)
+    times = np.array(controller.ticks)
+    steps = np.round((times - controller.starts[0]) / dt)
+    assert list(steps) == [0, 1, 2, 5, 6, 7, 8, 9]  # 3 and 4 skipped, not made up; then on the grid again
+    assert server.counters["skipped"] == 2 and server.counters["late"] == 1
+    assert server.summary()["missed_deadlines"] == 3
+    assert np.all(times - controller.starts[0] - steps * dt >= 0)  # never early
+
+
+def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(capsys):
+    controller = _Counting()
+    server = Server(controller, RigClock(time.monotonic(), 20.0), 0.1)
+    server.on_payload("camera", b"{not json", 1.0)
+    server.on_payload("proprio", messages.encode(messages.EStop(1.0, True)), 1.0)
+    server.on_payload("trial", messages.encode(messages.Trial(math.nan, "start")), 1.0)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert server.counters["malformed"] == 3 and len(err) == 3 and "malformed camera payload" in err[0]
+    server.on_payload("proprio", messages.encode(messages.Proprio(2.0, (0, 0, 1), (0, 0, 0))), 2.5)
+    assert [a for _, a in controller.inputs] == [2.5]
+    start = server.clock.now() + 0.5
+    server.on_payload("trial", messages.encode(messages.Trial(start, "start")), 3.0)
+    server.on_payload("trial", messages.encode(messages.Trial(start + 0.2, "stop")), 3.1)
+    assert server.run(_Sent()) == "stop message"
+    assert controller.starts[-1] == start
+
+
+# ---------------------------------------------------------------------------------------------- the trial episode
+def test_the_60_s_trial_is_the_benchmark_episode_for_the_benchmark_horizon():
+    level, episode, config = rig_level("L5", injected_loss=0.3), TUNING.start + 3, EnvConfig()
+    bench = scenario_lib.sample(level, episode)
+    trial = trial_scenario(level, episode)
+    n = config.episode_steps + 1
+    assert trial.wind_xy.shape[0] == trial_steps(config.control_dt) + 1 == 601
+    assert bench.physical == trial.physical and bench.start == trial.start
+    for got, want in ((trial.wind_xy, bench.wind_xy), (trial.channel_draws.noise, bench.channel_draws.noise),
+                      (trial.channel_draws.capture, bench.channel_draws.capture)):
+        assert np.array_equal(got[:n], want)
+    assert np.abs(trial.channel_draws.noise[n:]).max() > 0  # the trial goes on sensing after 30 s
+
+
+def test_judge_is_strict_within_the_benchmark_horizon_and_seated_within_60_s():
+    seated = {"success_strict": True, "success_broad": True, "failure": None}
+    assert judge(seated, 120) | {"seconds": 0} == {"strict": True, "benchmark_failure": None, "seated_60s": True,
+                                                    "failure": None, "steps": 120, "seconds": 0}
+    late = judge(seated, 420)
+    assert not late["strict"] and late["benchmark_failure"] == "timeout" and late["seated_60s"]
+    assert not judge({"success_strict": False, "success_broad": False, "failure": "tilt"}, 80)["seated_60s"]
+
+
+# ---------------------------------------------------------------------------------------------- the commands
+def test_rig_group_lists_its_commands_and_refuses_bad_ones(capsys):
+    assert cli(["rig"]) == 0
+    listed = capsys.readouterr().out
+    assert "rig serve" in listed and "rig sim" in listed and "rig replay" in listed
+    assert cli(["--help"]) == 0 and "rig serve" in capsys.readouterr().out
+    assert cli(["rig", "bogus"]) == 2 and "unknown command 'rig bogus'" in capsys.readouterr().err
+    assert cli(["rig", "sim", "--level", "L4", "--injected-loss", "0.3"]) == 2
+    assert "L5 only" in capsys.readouterr().err
+    assert cli(["rig", "sim", "--lead", "1.5"]) == 2 and "--lead" in capsys.readouterr().err
+    assert cli(["rig", "sim", "--episode", "-1"]) == 2 and "--episode must be" in capsys.readouterr().err
+    assert cli(["rig", "sim", "--connect", "bogus"]) == 2
+    assert "Endpoints must be of the form" in capsys.readouterr().err
+    assert cli(["rig", "serve", "--priority", "100"]) == 2 and "--priority must lie in" in capsys.readouterr().err
+    assert cli(["rig", "serve", "--bundle", "/nonexistent/bundle"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_rig_sim_without_a_controller_says_so_in_one_line(capsys):
+    assert cli(["rig", "sim", "--connect", free_endpoint(), "--wait", "0.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is `swingrl rig serve` running" in err[0]
+
+
+# ---------------------------------------------------------------------------------------------- two processes
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    from swingrl.rig.bundle import export
+
+    return export("swingrl", tmp_path_factory.mktemp("bundle") / "swingrl")
+
+
+def test_serve_shuts_down_cleanly_on_sigterm_with_its_log_closed(bundle, tmp_path):
+    from swingrl.rig.log import read_log
+
+    endpoint, log = free_endpoint(), tmp_path / "idle.mcap"
+    server = ServerProcess(bundle, endpoint, time.monotonic(), SCALE, log_path=log)
+    try:
+        with Link(connect=[endpoint], sends=["proprio"]) as rig:
+            rig.wait_for_receiver("proprio", timeout=60)
+        time.sleep(0.2)
+        os.kill(server.process.pid, signal.SIGTERM)
+        summary = server.finish(timeout=30)
+    finally:
+        server.kill()
+    assert summary["stopped"] == "SIGTERM" and summary["ticks"] > 0
+    assert len(read_log(log).ticks) == summary["ticks"]  # every tick logged, the file finished
+
+
+def first_disturbed_step(trace: list[dict], ticks: list[dict], dt: float) -> int | None:
+    """The first step the wire disturbed, or None: its command missed the rig's latch, or its tick did not run
+    once, on time, on that step's own measurements (then the observation was not the env's)."""
+    logged = {record["tick"]: record for record in ticks}
+    for entry in trace:
+        record = logged.get(entry["step"])
+        kept_time = (record is not None and record["skipped_steps"] == 0 and not record["early"]
+                     and record["proprio_age"] is not None and record["proprio_age"] < 0.5 * dt)
+        if entry["tick"] != entry["step"] or not kept_time:
+            return entry["step"]
+    return None
+
+
+@pytest.mark.slow
+def test_two_trials_through_the_wire_match_the_in_process_agent(bundle, tmp_path):
+    """Guaranteed by the design: every step whose timing both processes kept runs the in-process loop exactly, so
+    up to the first disturbed step (none on a machine that keeps a 20 ms period) the commands are the in-process
+    agent's bit for bit, and with no disturbed step the outcome is the same."""
+    from swingrl.rig.bundle import load_bundle
+    from swingrl.rig.log import read_log
+    from swingrl.rig.replay import replay
+
+    trials = [("L5", TUNING.start + 2, 0.0), ("L5", TUNING.start + 3, 0.3)]
+    endpoint, epoch, log = free_endpoint(), time.monotonic(), tmp_path / "run.mcap"
+    server = ServerProcess(bundle, endpoint, epoch, SCALE, log_path=log)
+    try:
+        with Link(connect=[endpoint], sends=["camera"]) as intruder:  # a third peer sends garbage first
+            intruder.wait_for_receiver("camera", timeout=60)
+            intruder.send_payload("camera", b"\xff not a message")
+            intruder.send_payload("camera", messages.encode(messages.Trial(0.0, "end")))  # on the wrong key
+            time.sleep(0.2)
+        results = []
+        for i, (level, episode, loss) in enumerate(trials):
+            out = tmp_path / f"trial{i}.json"
+            results.append(run_sim(endpoint, epoch, SCALE, level, episode, loss, stop=i == len(trials) - 1, out=out))
+            results[-1]["trace"] = json.loads(out.read_text())["trace"]
+        summary = server.finish(timeout=60)
+    finally:
+        server.kill()
+
+    assert summary["stopped"] == "stop message" and summary["malformed"] == 2
+    assert len(summary["trials"]) == len(trials)
+    run = read_log(log)
+    assert len(run.ticks) == summary["ticks"] and not replay(run, load_bundle(bundle).make_agent)
+    make_agent, dt = load_bundle(bundle).make_agent, run.runtime.control_dt
+    for (level, episode, loss), result, trial in zip(trials, results, summary["trials"]):
+        steps, commands, c, trace = result["steps"], result["commands"], trial["counters"], result["trace"]
+        assert isinstance(result["strict"], bool) and isinstance(result["seated_60s"], bool) and steps > 0
+        # the rig's accounting: one latched command per step, never one from a later tick, and its counts
+        assert [e["step"] for e in trace] == list(range(steps))
+        assert all(e["tick"] is None or e["tick"] <= e["step"] for e in trace)
+        assert commands["on_time"] == sum(e["tick"] == e["step"] for e in trace)
+        assert commands["on_time"] + commands["late"] + commands["missing"] == steps
+        # the controller's counters add up with what the rig sent: a tick per step (each step it missed counted),
+        # every packet used (a late server may close the trial before the last step's tick)
+        ran = c["ticks"] + c["skipped_steps"] - c["early_ticks"]
+        assert ran in (steps, steps + 1) and c["packets_used"] <= result["published"]["camera"]
+        for refused in ("dropped_old", "dropped_future", "duplicates", "rejected_nonfinite", "rejected_implausible",
+                        "clock_jumps", "nonfinite_commands"):
+            assert c[refused] == 0, (refused, c)
+        # the in-process loop, exactly, as far as both sides kept time
+        local = play_in_process(make_agent(), level, episode, injected_loss=loss)
+        ticks = [record for record in run.ticks if record["start"] == result["start"]]
+        disturbed = first_disturbed_step(trace, ticks, dt)
+        kept = steps if disturbed is None else disturbed
+        assert [e["velocity"] for e in trace[:kept]] == local["executed"][:kept]
+        if disturbed is None:
+            assert commands["on_time"] == steps and c["skipped_steps"] == c["early_ticks"] == 0
+            assert c["ticks"] == steps + 1 and c["packets_used"] == result["published"]["camera"]
+            for name in ("strict", "seated_60s", "failure", "steps", "benchmark_failure"):
+                assert result[name] == local[name], name
+        else:
+            warnings.warn(f"{level} episode {episode}: the machine did not keep the ×{SCALE:g} clock from step "
+                          f"{disturbed} of {steps} on ({commands}); compared up to there")
