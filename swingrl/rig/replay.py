@@ -146,8 +146,19 @@ def plot_trial(run: LoggedRun, out: Path, trial: int | None = None) -> None:
     plt.close(fig)
 
 
+def _check_plot_path(out: Path) -> None:
+    """A --plot path that cannot be written is one line before any replay."""
+    if out.is_dir():
+        raise ValueError(f"--plot {out} is an existing directory, not a file")
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ValueError(f"--plot {out} lies under {above}, which is a file")
+
+
 def main(cfg: ReplayConfig) -> int:
     """0 when every command is reproduced, 1 when some tick differs (listed)."""
+    if cfg.plot is not None:
+        _check_plot_path(Path(cfg.plot))
     run = read_log(cfg.log)
     differences = replay(run, agent_factory(cfg, run))
     if differences:
