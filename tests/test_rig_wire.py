@@ -282,3 +282,18 @@ def test_two_trials_through_the_wire_match_the_in_process_agent(bundle, tmp_path
         else:
             warnings.warn(f"{level} episode {episode}: the machine did not keep the ×{SCALE:g} clock from step "
                           f"{disturbed} of {steps} on ({commands}); compared up to there")
+
+
+def test_a_trial_start_on_another_clock_is_reported_in_one_line(capsys):
+    """Two sides given different epochs (the default: each its own start) would latch a clock-jump fault at the
+    first tick; the server says why when the start arrives."""
+    from swingrl.agents.methods import make_agent
+    from swingrl.rig.runtime import RigController
+
+    clock = RigClock.starting_now()
+    server = Server(RigController(lambda: make_agent("prior", "L5")), clock, 0.1)
+    server._handle(messages.Trial(clock.now() + 0.3, "start"))  # announced a few periods ahead: fine
+    assert capsys.readouterr().err == ""
+    server._handle(messages.Trial(clock.now() + 600.0, "start"))  # another epoch
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "same --epoch and --time-scale" in err[0]

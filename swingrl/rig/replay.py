@@ -31,7 +31,7 @@ class ReplayConfig:
     level: str | None = None  # the method's level (default: the one the log names)
     checkpoint: Path | None = None
     plot: Path | None = None  # draw one trial to this PNG
-    trial: int | None = None  # which trial to plot (default: the first logged)
+    trial: int | None = None  # which trial to plot (default: the last logged one in which the controller ran)
 
     @property
     def out(self) -> Path | None:
@@ -108,7 +108,9 @@ def plot_trial(run: LoggedRun, out: Path, trial: int | None = None) -> None:
     trials = sorted({r["trial"] for r in run.ticks})
     if not trials:
         raise ValueError("the log holds no ticks to plot")
-    trial = trials[0] if trial is None else trial
+    if trial is None:  # a server's log opens with the idle wait before the rig's first trial start
+        ran = [t for t in trials if any(r["trial"] == t and r["mode"] == "run" for r in run.ticks)]
+        trial = (ran or trials)[-1]
     if trial not in trials:
         raise ValueError(f"the log holds trials {', '.join(map(str, trials))}, not {trial}")
     ticks = [r for r in run.ticks if r["trial"] == trial]

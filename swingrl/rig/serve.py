@@ -41,6 +41,7 @@ from swingrl.rig.config import RigClock
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as
 
 IDLE_WAIT = 0.5  # s wall: how long an idle server blocks before looking again
+CLOCK_MISMATCH = 5.0  # s rig time: a trial start this far from our clock means the two sides keep other clocks
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,10 @@ class Server:
         if isinstance(item, str):
             self._stop_reason = item
         elif item.event == "start":
+            now = self.clock.now()
+            if abs(item.stamp - now) > CLOCK_MISMATCH:
+                print(f"swingrl rig serve: warning: a trial starts at rig time {item.stamp:.3f} s but this clock "
+                      f"reads {now:.3f} s: give both sides the same --epoch and --time-scale", file=sys.stderr)
             if self.next_tick is not None and self.controller.status()["started"]:
                 self._close_trial()  # a new trial without an end: the last one still counts
             self.controller.start(item.stamp)
@@ -225,6 +230,9 @@ def main(cfg: ServeConfig) -> int:
                   on_payload=server.on_payload, clock=clock.now) as link:
             if cfg.priority:
                 set_priority(cfg.priority)  # the session's threads too, and the ones it starts later
+            print(f"swingrl rig serve: {bundle.method} on {', '.join(cfg.listen + cfg.connect)} (rig {cfg.rig}), "
+                  f"rig clock epoch {clock.epoch!r} ×{clock.scale:g}: give the rig the same --epoch and --time-scale",
+                  file=sys.stderr, flush=True)
             reason = server.run(link, cfg.ticks)
     finally:
         if log is not None:
