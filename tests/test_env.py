@@ -431,3 +431,11 @@ def test_a_vector_env_restored_from_its_state_and_commands_continues_bit_for_bit
             np.testing.assert_array_equal(a[0][key], b[0][key])
         np.testing.assert_array_equal(a[1], b[1])
     np.testing.assert_array_equal(original.episodes, restored.episodes)
+
+
+def test_the_command_scale_of_o_t_is_the_default_speed_limits():
+    """spaces.ACTION_SCALE is written out (floor 0 imports nothing from sim); it must stay the env's default
+    limits, which the shipped policies' inputs were normalised with."""
+    from swingrl.sim.config import ActuationLimits
+
+    np.testing.assert_array_equal(spaces.ACTION_SCALE, ActuationLimits().max_speed)
