@@ -208,15 +208,17 @@ def test_serve_shuts_down_cleanly_on_sigterm_with_its_log_closed(bundle, tmp_pat
     assert len(read_log(log).ticks) == summary["ticks"]  # every tick logged, the file finished
 
 
-def first_disturbed_step(trace: list[dict], ticks: list[dict], dt: float) -> int | None:
+def first_disturbed_step(trace: list[dict], ticks: list[dict], dt: float, ages: list[int] | None = None) -> int | None:
     """The first step the wire disturbed, or None: its command missed the rig's latch, or its tick did not run
-    once, on time, on that step's own measurements (then the observation was not the env's)."""
+    once, on time, on that step's own measurements (then the observation was not the env's): its proprioception
+    late, or (given the in-process ``ages``) a camera packet late, so that the tick saw another observation age."""
     logged = {record["tick"]: record for record in ticks}
     for entry in trace:
         record = logged.get(entry["step"])
         kept_time = (record is not None and record["skipped_steps"] == 0 and not record["early"]
                      and record["proprio_age"] is not None and record["proprio_age"] < 0.5 * dt)
-        if entry["tick"] != entry["step"] or not kept_time:
+        same_packet = ages is None or (record is not None and record["observation_age"] == ages[entry["step"]])
+        if entry["tick"] != entry["step"] or not kept_time or not same_packet:
             return entry["step"]
     return None
 
@@ -271,7 +273,7 @@ def test_two_trials_through_the_wire_match_the_in_process_agent(bundle, tmp_path
         # the in-process loop, exactly, as far as both sides kept time
         local = play_in_process(make_agent(), level, episode, injected_loss=loss)
         ticks = [record for record in run.ticks if record["start"] == result["start"]]
-        disturbed = first_disturbed_step(trace, ticks, dt)
+        disturbed = first_disturbed_step(trace, ticks, dt, local["observation_age"])
         kept = steps if disturbed is None else disturbed
         assert [e["velocity"] for e in trace[:kept]] == local["executed"][:kept]
         if disturbed is None:

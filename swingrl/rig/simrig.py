@@ -155,13 +155,15 @@ def judge(final_info: dict, steps: int, config: EnvConfig = EnvConfig()) -> dict
 
 def play_in_process(agent, level: str | Level, episode: int, seed: int = BENCHMARK_SEED,
                     injected_loss: float = 0.0) -> dict:
-    """The same trial with ``agent`` stepped in this process (no wire, no clock): judged, with its commands."""
+    """The same trial with ``agent`` stepped in this process (no wire, no clock): judged, with its commands and the
+    observation age the agent saw at each step."""
     from swingrl.rollout import play
 
     level = rig_level(level, injected_loss)
     env = trial_env(level)
     log = play(env, agent, scenario=trial_scenario(level, episode, seed))
-    return {**judge(log.infos[-1], log.length), "executed": [list(map(float, a)) for a in log.actions]}
+    return {**judge(log.infos[-1], log.length), "executed": [list(map(float, a)) for a in log.actions],
+            "observation_age": [int(o["observation_age"][0]) for o in log.observations[:-1]]}
 
 
 class _CommandInbox:

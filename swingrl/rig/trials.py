@@ -106,7 +106,7 @@ def run(cfg: TrialsConfig, progress=print) -> Path:
                     key = (method, float(loss), episode)
                     if key not in local:
                         result = play_in_process(load_bundle(bundle).make_agent(), "L5", episode, BENCHMARK_SEED, loss)
-                        result.pop("executed")
+                        result.pop("executed"), result.pop("observation_age")
                         local[key] = {"method": method, "injected_loss": float(loss), "episode": episode, **result}
                         _append(cfg.out / IN_PROCESS_FILE, local[key])
                     if key not in wire:
