@@ -9,6 +9,7 @@ from swingrl.agents.estimators import HoldLast
 from swingrl.rig.config import SupervisorConfig
 from swingrl.rig.messages import CameraPacket, Context, Proprio
 from swingrl.rig.runtime import RigController
+from swingrl.rig.simrig import step_messages
 
 START, DT = 10.0, 0.1  # rig time of tick 0, control period
 
@@ -104,20 +105,11 @@ class SimulatedRig:
         self.obs, self.info = self.env.reset(seed=seed, options={"episode": episode})
         self.t, self.capture, self.done = 0, None, False
 
-    def ee_height(self) -> float:
-        state = self.env.core.joint_state(0)
-        position, _ = self.env.core.end_effector.kinematics(state.qpos.tolist(), state.qvel.tolist())
-        return float(position[2])
-
     def messages(self) -> list:
-        now, obs = at(self.t), self.obs
-        p, xi = [float(v) for v in obs["proprio"]], [float(v) for v in obs["context"]]
-        out = [Proprio(now, (p[0], p[1], self.ee_height()), tuple(p[2:])), Context(now, xi[0], xi[1], tuple(xi[2:]))]
-        capture = int(obs["capture_step"][0])
-        if capture != self.capture:
-            out.append(CameraPacket.from_state(at(capture), obs["packet"]))
-            self.capture = capture
-        return out
+        """What the simulated rig process sends at this step (``swingrl.rig.simrig.step_messages``)."""
+        sent, self.capture = step_messages(self.env, self.obs, self.info, at, self.t,
+                                           -1 if self.capture is None else self.capture)
+        return sent
 
     def step(self, command) -> None:
         self.obs, _, terminated, truncated, self.info = self.env.step(np.asarray(command, dtype=float))
