@@ -299,3 +299,18 @@ def test_a_trial_start_on_another_clock_is_reported_in_one_line(capsys):
     server._handle(messages.Trial(clock.now() + 600.0, "start"))  # another epoch
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "same --epoch and --time-scale" in err[0]
+
+
+def test_rig_trials_resumes_from_its_records_after_a_kill_mid_line(tmp_path):
+    """Trials already recorded are not played again, and a line cut by a kill is dropped, as `swingrl eval` does."""
+    from swingrl.rig.trials import IN_PROCESS_FILE, TRIALS_FILE, TrialsConfig, run
+
+    key = {"method": "swingrl", "injected_loss": 0.0, "episode": 0}
+    wire = {**key, "strict": False, "seated_60s": True, "late_inputs": 3,
+            "commands": {"on_time": 40, "late": 2, "missing": 0}}
+    (tmp_path / TRIALS_FILE).write_text(json.dumps(wire) + "\n" + '{"method": "swingrl", "inj')
+    (tmp_path / IN_PROCESS_FILE).write_text(json.dumps({**key, "strict": True, "seated_60s": True}) + "\n")
+    report = run(TrialsConfig(out=tmp_path, trials=1, injected_loss=(0.0,), methods=("swingrl",)), progress=None)
+    assert (tmp_path / TRIALS_FILE).read_text() == json.dumps(wire) + "\n"  # nothing played, the cut line gone
+    row = next(line for line in report.read_text().splitlines() if line.startswith("| 0 | swingrl"))
+    assert "0/1" in row and "1/1" in row and "1: 0 (2 late commands, 3 late inputs)" in row

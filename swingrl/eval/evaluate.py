@@ -103,7 +103,7 @@ def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> 
 
 
 # ---------------------------------------------------------------------------------------------- JSON Lines
-def _open_for_append(path: Path) -> TextIO:
+def open_for_append(path: Path) -> TextIO:
     """Open for appending after cutting a partial last line, so the next record starts on a line of its own."""
     if path.exists():
         data = path.read_bytes()
@@ -113,7 +113,7 @@ def _open_for_append(path: Path) -> TextIO:
     return open(path, "a", encoding="utf-8")
 
 
-def _append(file: TextIO, obj: dict) -> None:
+def append_line(file: TextIO, obj: dict) -> None:
     file.write(json.dumps(obj) + "\n")
     file.flush()  # a kill -9 loses at most the line being written
 
@@ -196,7 +196,7 @@ def adopt_records(cfg: EvalConfig, sources: Iterable[Path]) -> int:
                 adopted.append(line)
                 have.add(record.key)
     if adopted:
-        with locked(out), _open_for_append(out / RECORDS_FILE) as file:
+        with locked(out), open_for_append(out / RECORDS_FILE) as file:
             file.write("".join(adopted))
     return len(adopted)
 
@@ -278,17 +278,17 @@ def _evaluate_locked(cfg: EvalConfig, methods: tuple[str, ...], sets: list[Episo
 def _run(tasks: list[EpisodeTask], total: int, records: dict[RecordKey, EpisodeRecord], out: Path,
          factory: AgentFactory, backend: Backend, console: Console) -> None:
     """Play ``tasks`` on ``backend``, appending each record (and trace) to disk the moment it arrives."""
-    traces_file = _open_for_append(out / TRACES_FILE) if any(t.trace for t in tasks) else nullcontext()
+    traces_file = open_for_append(out / TRACES_FILE) if any(t.trace for t in tasks) else nullcontext()
     progress = progress_bars(console)
-    with _open_for_append(out / RECORDS_FILE) as records_file, traces_file, progress, \
+    with open_for_append(out / RECORDS_FILE) as records_file, traces_file, progress, \
             backend.episodes(tasks, factory, out) as results:
         bar = progress.add_task(f"eval → {out}", total=total, completed=total - len(tasks))
         for record, trace in results:
             # Trace before record: a kill in between leaves a trace whose episode reruns, never a lost trace.
             if trace is not None:
-                _append(traces_file, trace.to_json())
+                append_line(traces_file, trace.to_json())
             if record.key not in records:
-                _append(records_file, record.to_json())
+                append_line(records_file, record.to_json())
                 records[record.key] = record
             progress.advance(bar)
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swingrl.episodes import BENCHMARK_SEED
-from swingrl.eval.evaluate import locked
+from swingrl.eval.evaluate import append_line, locked, open_for_append
 from swingrl.eval.metrics import wilson_interval
 from swingrl.eval.paper_numbers import TABLE_IV
 from swingrl.rig.bundle import export, load_bundle
@@ -67,19 +67,9 @@ def _key(record: dict) -> tuple[str, float, int]:
 
 
 def _read(path: Path) -> dict[tuple, dict]:
-    if not path.exists():
-        return {}
-    records = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if line.strip():
-            record = json.loads(line)
-            records[_key(record)] = record
-    return records
-
-
-def _append(path: Path, record: dict) -> None:
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record) + "\n")
+    """The records of a JSON-lines file that ``open_for_append`` opened (so a partial last line is cut)."""
+    with open(path, encoding="utf-8") as f:
+        return {_key(record): record for record in map(json.loads, filter(str.strip, f))}
 
 
 def _log_path(cfg: TrialsConfig, method: str, loss: float, episode: int) -> Path:
@@ -97,7 +87,8 @@ def _bundle(cfg: TrialsConfig, method: str) -> Path:
 
 def run(cfg: TrialsConfig, progress=print) -> Path:
     cfg.out.mkdir(parents=True, exist_ok=True)
-    with locked(cfg.out, "swingrl rig trials"):
+    with locked(cfg.out, "swingrl rig trials"), open_for_append(cfg.out / TRIALS_FILE) as wire_file, \
+            open_for_append(cfg.out / IN_PROCESS_FILE) as local_file:  # a kill mid-line: that line is cut
         wire, local = _read(cfg.out / TRIALS_FILE), _read(cfg.out / IN_PROCESS_FILE)
         for method in cfg.methods:
             bundle = _bundle(cfg, method)
@@ -108,7 +99,7 @@ def run(cfg: TrialsConfig, progress=print) -> Path:
                         result = play_in_process(load_bundle(bundle).make_agent(), "L5", episode, BENCHMARK_SEED, loss)
                         result.pop("executed"), result.pop("observation_age")
                         local[key] = {"method": method, "injected_loss": float(loss), "episode": episode, **result}
-                        _append(cfg.out / IN_PROCESS_FILE, local[key])
+                        append_line(local_file, local[key])
                     if key not in wire:
                         log = _log_path(cfg, *key) if cfg.logs else None
                         if log is not None:
@@ -119,7 +110,7 @@ def run(cfg: TrialsConfig, progress=print) -> Path:
                         wire[key] = {**result, "method": method, "injected_loss": float(loss), "episode": episode,
                                      "wall_seconds": round(time.monotonic() - started, 3),
                                      "late_inputs": late_inputs(log) if log is not None else None}
-                        _append(cfg.out / TRIALS_FILE, wire[key])
+                        append_line(wire_file, wire[key])
                         progress(f"{method} loss {loss:g} episode {episode}: strict {wire[key]['strict']}, "
                                  f"seated within 60 s {wire[key]['seated_60s']} "
                                  f"(in process {local[key]['strict']}, {local[key]['seated_60s']})")
