@@ -60,7 +60,8 @@ class Residual(Protocol):
     def reset(self) -> None: ...
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        """a_res (3,) from the 25-D actor observation o_t (spaces.actor_observation)."""
+        """a_res (3,) from the 25-D actor observation o_t (spaces.actor_observation); a policy that may decide
+        the descent (``swingrl-descent``) appends its descent command c ∈ [0, 1]: (4,)."""
 
     def state_dict(self) -> dict: ...
 
@@ -75,7 +76,7 @@ class AgentStep:
     target: np.ndarray  # u_base (3,), the prior's pre-gate target
     base_action: np.ndarray  # a_base = G(u_base) (3,)
     actor_observation: np.ndarray  # o_t = [ŝ_t, a_base, a_res_{t-1}, ξ] (25,), SI units
-    residual: np.ndarray | None = None  # a_res (3,), set by finish()
+    residual: np.ndarray | None = None  # a_res (3,) (+ the descent command c: (4,)), set by finish()
     action: np.ndarray | None = None  # a = G(u_base + a_res) (3,), set by finish() (as supervised, if it was)
 
     def state_dict(self) -> dict:
@@ -135,12 +136,18 @@ class Agent:
             residual, action = np.zeros(3), step.base_action
         else:
             residual = np.asarray(residual, dtype=float)
-            action = self.controller.gate(step.target + residual, step.state_estimate)
+            if residual.shape not in ((3,), (4,)):
+                raise ValueError(f"a residual is a velocity (3,) or one with a descent command (4,), got shape "
+                                 f"{residual.shape}")
+            # a 4th entry is swingrl-descent's descent command c: G reads it after the velocity target
+            target = step.target + residual if len(residual) == 3 else np.append(step.target + residual[:3],
+                                                                                  residual[3])
+            action = self.controller.gate(target, step.state_estimate)
         if supervise is not None:
             action = np.asarray(supervise(action), dtype=float)
         self.controller.commit(action, step.state_estimate)
         self.estimator.record_command(action)
-        self._prev_residual = residual
+        self._prev_residual = residual[:3]  # o_t's a_res_{t-1} is the velocity residual
         step.residual, step.action = residual, action
         self._pending, self.last = None, step
         return action

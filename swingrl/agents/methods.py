@@ -133,8 +133,8 @@ def _prior_wm(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
 def reported_as(training: dict) -> tuple[str, ...]:
     """The method names under which a policy trained with this training config may be reported: a record's method
     name must say how its policy was trained (a --no-curriculum policy is never a "swingrl" row)."""
-    if training.get("method") == "residual-rl":
-        return ("residual-rl",)
+    if training.get("method") in ("residual-rl", "swingrl-descent"):
+        return (training["method"],)
     return (("swingrl", "swingrl-no-wm", "swingrl-no-residual") if training.get("curriculum", True)
             else ("swingrl-no-curriculum",))
 
@@ -178,6 +178,14 @@ def _swingrl_no_residual(level: Level, checkpoint: Path | None, env: EnvConfig) 
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "residual_rl")
 def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return _residual_agent(checkpoint, env, with_world_model=False, method="residual-rl")
+
+
+@register("swingrl-descent",
+          "beyond the paper: SwingRL trained on through stage 3 (to L6 Storm) whose policy also commands the descent "
+          "inside a safety envelope on the world model's forecast (`swingrl train --method swingrl-descent`)",
+          needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl_descent")
+def _swingrl_descent(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
+    return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl-descent")
 
 
 @register("swingrl-no-curriculum",

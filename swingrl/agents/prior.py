@@ -43,10 +43,39 @@ class GateConfig:
     speed_full: float = 0.005  # m/s, payload horizontal speed with full descent speed …
     speed_tolerance: float = 0.015  # m/s, … falling linearly to no descent here
 
+    envelope: "DescentEnvelope" = field(default_factory=lambda: DescentEnvelope())
+    """Where a learned descent command may open the gate (``swingrl-descent`` only; G ignores it otherwise)."""
+
     @property
     def max_descent(self) -> float:
         """Bound on the descent target: a vertical residual below v0 can at most double the descent speed."""
         return 2.0 * self.descent_speed
+
+
+@dataclass(frozen=True)
+class DescentEnvelope:
+    """The safety envelope of a learned descent command c ∈ [0, 1] (beyond the paper: ``swingrl-descent``).
+
+    Between ``approach_height`` and the pin tops, c may raise G's descent factor to c only while the payload's
+    forecast offset from the target, ‖p̂ + v̂ τ‖ for τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity, the
+    world model's estimate in ``swingrl-descent``), stays within ``clearance − margin``: the time a descent at
+    v0 takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its two ends bound it.
+    Below the pin tops the pins are inside the socket mouths and c applies as it is: holding there, pressed
+    against a socket wall by the wind, only ends in resting on a pin. Above the approach height G descends at
+    full speed anyway. The command never reverses the descent and never exceeds G's own speed bound.
+    """
+
+    clearance: float = 0.0075  # m, the sockets' clearance on the rig (L1–L6)
+    margin: float = 0.003  # m, kept free for the estimate's error (camera noise σ ≈ 2.4 mm per axis)
+    forecast_time: float = 0.4  # s, ≈ (hover height + inserted depth) / v0 … rounded down to whole periods
+
+    def opens(self, height: float, error_x: float, error_y: float, speed_x: float, speed_y: float) -> bool:
+        """Whether a descent command may act at this height above the pin tops, payload error and velocity."""
+        if height < 0.0:
+            return True
+        limit = self.clearance - self.margin
+        t = self.forecast_time
+        return norm(error_x, error_y) <= limit and norm(error_x + speed_x * t, error_y + speed_y * t) <= limit
 
 
 def clip(x: float, low: float, high: float) -> float:
@@ -84,18 +113,24 @@ def payload_velocity(state: np.ndarray) -> np.ndarray:
     return state[spaces.SWING_RATE] + state[spaces.EE_VELOCITY][:2]
 
 
-def descent_factor(cfg: GateConfig, state: np.ndarray) -> float:
-    """Fraction of the descent target G lets through, from height and alignment."""
+def descent_factor(cfg: GateConfig, state: np.ndarray, descent_command: float | None = None) -> float:
+    """Fraction of the descent target G lets through, from height and alignment; a learned ``descent_command``
+    c ∈ [0, 1] raises it to c where ``cfg.envelope`` opens (``swingrl-descent``)."""
     s = _floats(state)
     height = s[_HEIGHT] - cfg.pin_top_height  # underside above the pin tops
     if height < -cfg.inserted_depth:
         return 1.0
     clear_above = clip((height - cfg.hover_height) / (cfg.approach_height - cfg.hover_height), 0.0, 1.0)
     error = norm(-s[_PAYLOAD_X], -s[_PAYLOAD_Y])  # ‖payload_error‖
-    speed = norm(s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY])  # ‖payload_velocity‖
+    vx, vy = s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY]
+    speed = norm(vx, vy)  # ‖payload_velocity‖
     aligned = (_ramp_down(error, cfg.align_full, cfg.align_tolerance)
                * _ramp_down(speed, cfg.speed_full, cfg.speed_tolerance))
-    return max(clear_above, aligned)
+    factor = max(clear_above, aligned)
+    if descent_command is not None and factor < 1.0 and height < cfg.approach_height:
+        if cfg.envelope.opens(height, s[_PAYLOAD_X], s[_PAYLOAD_Y], vx, vy):
+            factor = max(factor, clip(descent_command, 0.0, 1.0))
+    return factor
 
 
 @dataclass(frozen=True)
@@ -116,12 +151,15 @@ class Gate:
 
         The vertical target is clipped to [-max_descent, 0] before the descent factor, so no residual can
         reverse the descent or bypass the gate; the bounded change keeps the command within what the actuator
-        follows.
+        follows. A 4-entry target carries a learned descent command c after the velocity (``swingrl-descent``),
+        which acts only inside ``rule.envelope`` (:func:`descent_factor`).
         """
         cfg, speed = self.rule, self.max_speed_xy
-        x, y, z = np.asarray(target, dtype=float).tolist()
+        x, y, z, *command = np.asarray(target, dtype=float).tolist()
+        if len(command) > 1:
+            raise ValueError(f"G takes a velocity target (3,) or one with a descent command (4,), got {len(command) + 3}")
         x, y = clip(x, -speed, speed), clip(y, -speed, speed)
-        z = descent_factor(cfg, state) * clip(z, -cfg.max_descent, 0.0)
+        z = descent_factor(cfg, state, command[0] if command else None) * clip(z, -cfg.max_descent, 0.0)
         (px, py, pz), (sx, sy, sz) = np.asarray(prev_action, dtype=float).tolist(), self.max_step
         return np.array([px + clip(x - px, -sx, sx), py + clip(y - py, -sy, sy), pz + clip(z - pz, -sz, sz)])
 

@@ -22,7 +22,7 @@ from torch import nn
 
 from swingrl import spaces
 
-ACTION_DIM = 3
+ACTION_DIM = 3  # the velocity residual a_res; swingrl-descent's actor adds its descent command (PolicyConfig)
 ACTOR_DIM = spaces.OBS_DIM
 _OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
 OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)  # the same scales for NumPy's float32 division
@@ -50,8 +50,17 @@ class PolicyConfig:
     init_log_std: float = -1.0  # log σ of the pre-tanh Gaussian at the start
     min_log_std: float = -5.0
     max_log_std: float = 1.0
+    descent_command: bool = False
+    """swingrl-descent: a 4th output c = ½ (1 + tanh u) ∈ (0, 1), the descent command G obeys inside its
+    envelope (``agents.prior.DescentEnvelope``)."""
+
+    @property
+    def action_dim(self) -> int:
+        return ACTION_DIM + int(self.descent_command)
 
     def __post_init__(self):
+        if not isinstance(self.descent_command, bool):
+            raise ValueError(f"descent_command must be true or false, got {self.descent_command!r}")
         if self.window < 1 or self.hidden_size < 1 or any(h < 1 for h in self.critic_hidden):
             raise ValueError(f"window, hidden_size and critic_hidden must be positive: {self}")
         if len(self.residual_bound) != ACTION_DIM or not all(b > 0 for b in self.residual_bound):
@@ -83,7 +92,10 @@ def validate_residual_bound(cfg: PolicyConfig, descent_speed: float) -> None:
 
 # --- the network ------------------------------------------------------------------------------------------
 class ResidualActor(nn.Module):
-    """LSTM over the window of normalised o_t → linear → pre-tanh mean (B, 3); state-independent log σ (3,).
+    """LSTM over the window of normalised o_t → linear → pre-tanh mean (B, A); state-independent log σ (A,).
+
+    A = 3 (the velocity residual), or 4 with the descent command; the action is ``center + bound · tanh(u)``, with
+    bound (residual_bound, ½) and center (0, 0, 0, ½) for the 4th.
 
     Initialisation: the LSTM uniformly in ±1/√hidden (PyTorch's rule), the output layer orthogonal with gain
     0.01 and zero bias, so a_res ≈ 0 at the start and learning starts from the prior. ``generator`` makes the
@@ -94,9 +106,11 @@ class ResidualActor(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.lstm = nn.LSTM(ACTOR_DIM, cfg.hidden_size, batch_first=True)
-        self.mean_head = nn.Linear(cfg.hidden_size, ACTION_DIM)
-        self.log_std = nn.Parameter(torch.full((ACTION_DIM,), float(cfg.init_log_std)))
-        self.register_buffer("bound", torch.tensor(cfg.residual_bound, dtype=torch.float32))
+        self.mean_head = nn.Linear(cfg.hidden_size, cfg.action_dim)
+        self.log_std = nn.Parameter(torch.full((cfg.action_dim,), float(cfg.init_log_std)))
+        bound, center = action_affine(cfg)
+        self.register_buffer("bound", torch.tensor(bound, dtype=torch.float32))
+        self.register_buffer("center", torch.tensor(center, dtype=torch.float32), persistent=False)
         k = 1.0 / math.sqrt(cfg.hidden_size)
         with torch.no_grad():
             for p in self.lstm.parameters():
@@ -105,7 +119,7 @@ class ResidualActor(nn.Module):
             self.mean_head.bias.zero_()
 
     def forward(self, window: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, W, 25) normalised → (pre-tanh mean (B, 3), clamped log σ broadcast to (B, 3))."""
+        """(B, W, 25) normalised → (pre-tanh mean (B, A), clamped log σ broadcast to (B, A))."""
         if window.dim() != 3 or window.shape[-1] != ACTOR_DIM:
             raise ValueError(f"actor input must be (B, W, {ACTOR_DIM}), got {tuple(window.shape)}")
         features, _ = self.lstm(window)
@@ -115,14 +129,49 @@ class ResidualActor(nn.Module):
 
     @torch.no_grad()
     def deterministic(self, window: torch.Tensor) -> torch.Tensor:
-        """The deployed residual a_res = bound · tanh(mean) (B, 3), m/s."""
+        """The deployed residual a_res = bound · tanh(mean) (B, 3), m/s (and the descent command: (B, 4))."""
         mean, _ = self(window)
-        return squash(mean, self.bound)
+        return self.squash(mean)
+
+    def squash(self, raw: torch.Tensor) -> torch.Tensor:
+        """a = center + bound · tanh(u), per entry."""
+        return squash(raw, self.bound) + self.center
+
+
+def action_affine(cfg: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(bound, center) of a = center + bound · tanh(u): the residual's speeds, then the descent command's (½, ½)."""
+    bound, center = tuple(cfg.residual_bound), (0.0,) * ACTION_DIM
+    if cfg.descent_command:
+        bound, center = bound + (0.5,), center + (0.5,)
+    return bound, center
 
 
 def squash(raw: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
-    """a = bound · tanh(u), per axis."""
+    """bound · tanh(u), per axis."""
     return bound * torch.tanh(raw)
+
+
+DESCENT_COMMAND_INIT = 1.5  # pre-tanh bias of a widened actor's descent command: c = ½ (1 + tanh 1.5) ≈ 0.95
+DESCENT_COMMAND_LOG_STD = -1.0  # its pre-tanh log σ at the start: c explores ≈ 0.87–0.98 (±1σ)
+
+
+def with_descent_command(actor: ResidualActor, generator: torch.Generator | None = None) -> ResidualActor:
+    """swingrl-descent's starting actor: ``actor``'s LSTM, velocity head and log σ, and a new descent-command
+    output of zero weights, bias ``DESCENT_COMMAND_INIT`` and log σ ``DESCENT_COMMAND_LOG_STD`` (c ≈ 1: at the
+    start it requests nearly every descent the envelope allows, and learning decides when to hold back). The
+    velocity residual is ``actor``'s, bit for bit."""
+    if actor.cfg.descent_command:
+        raise ValueError("this actor already has a descent command")
+    wide = ResidualActor(PolicyConfig.from_dict({**actor.cfg.to_dict(), "descent_command": True}), generator)
+    with torch.no_grad():
+        wide.lstm.load_state_dict(actor.lstm.state_dict())
+        wide.mean_head.weight.zero_()
+        wide.mean_head.weight[:ACTION_DIM] = actor.mean_head.weight
+        wide.mean_head.bias[:ACTION_DIM] = actor.mean_head.bias
+        wide.mean_head.bias[ACTION_DIM] = DESCENT_COMMAND_INIT
+        wide.log_std[:ACTION_DIM] = actor.log_std
+        wide.log_std[ACTION_DIM] = DESCENT_COMMAND_LOG_STD
+    return wide
 
 
 
@@ -157,6 +206,7 @@ class NumpyActor:
         self.b = (w["lstm.bias_ih_l0"] + w["lstm.bias_hh_l0"]) * scale
         self.w_out, self.b_out = w["mean_head.weight"].T.copy(), w["mean_head.bias"]
         self.bound = w["bound"]
+        self.center = np.asarray(action_affine(PolicyConfig.from_dict(exported["policy_config"]))[1])
         self.hidden = hidden
 
     def deterministic(self, window: np.ndarray) -> np.ndarray:
@@ -172,7 +222,7 @@ class NumpyActor:
             y1 = 1.0 + y  # 2σ of the gates i, f, o (one op for all three)
             c = 0.5 * (y1[:, n:2 * n] * c + y1[:, :n] * y[:, 2 * n:3 * n])
             h = 0.5 * y1[:, 3 * n:] * np.tanh(c)
-        a_res = self.bound * np.tanh(h @ self.w_out + self.b_out)
+        a_res = self.bound * np.tanh(h @ self.w_out + self.b_out) + self.center
         return a_res[0] if single else a_res
 
 

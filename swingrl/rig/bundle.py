@@ -33,7 +33,7 @@ from swingrl import artifacts, spaces, versions
 from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import METHODS, assemble, make_agent, method_names
-from swingrl.agents.prior import AntiSwingPrior, GateConfig, PriorConfig
+from swingrl.agents.prior import AntiSwingPrior, DescentEnvelope, GateConfig, PriorConfig
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.sim.config import ActuationLimits, EnvConfig
 
@@ -207,7 +207,9 @@ def load_bundle(directory: str | Path) -> Bundle:
         composition, models = dict(data["composition"]), dict(data["models"])
         supervisor = SupervisorConfig.from_dict(data["supervisor"])
         runtime = RuntimeConfig.from_dict(data["runtime"])
-        prior = PriorConfig(**data["prior"], gate=GateConfig(**data["gate"]))
+        gate = dict(data["gate"])
+        gate["envelope"] = DescentEnvelope(**gate.get("envelope", {}))
+        prior = PriorConfig(**data["prior"], gate=GateConfig(**gate))
         limits = ActuationLimits(**data["limits"])
     except (TypeError, ValueError) as err:
         raise BundleError(f"{index}: {err}") from None

@@ -50,6 +50,9 @@ class Stage:
     noise: float  # camera noise (fraction of each entry's scale)
     world_model: bool  # the actor (and prior) see the world model's estimate, trained online
     asymmetric_critic: bool  # the critic also sees the privileged state, the frame age and a zero-age flag
+    turbulence_start: Band = (0.0, 0.0)  # Kaimal turbulence intensity band (beyond the paper: stage 3 only)
+    turbulence_end: Band = (0.0, 0.0)
+    promotion_threshold: float | None = None  # the gate's strict success rate for this stage (None: the gate's)
 
 
 _DIVERSE = LEVELS["L1"]  # 10-link cables, 7.5 mm clearance, L1's start speed and tilt ranges
@@ -87,7 +90,23 @@ STAGE1_NO_CURRICULUM = Stage(
     max_delay_start=0, max_delay_end=0, loss_start=0.0, loss_end=0.0, noise=0.0,
     world_model=False, asymmetric_critic=False,
 )
-SCHEDULES = {"curriculum": (STAGE1, STAGE2), "no-curriculum": (STAGE1_NO_CURRICULUM, STAGE2)}
+# Beyond the paper (swingrl-descent): from L4 to L6 "Storm" — the mean wind band moves up to 6–10 m/s while the
+# Kaimal turbulence grows from none to L6's intensity band. It starts from the end of stage 2 (the swingrl
+# artifact), so its first position is stage 2's end point. L6 seats well under 80 % strictly for every method,
+# so its ramp advances at a 40 % rolling strict success: at 80 % it would stall near the start and never reach L6.
+STAGE3 = Stage(
+    name="stage3-storm", steps=600_000,
+    wind_start=LEVELS["L4"].wind_speed, wind_end=LEVELS["L6"].wind_speed,
+    cable_length_start=_DIVERSE.cable_length, cable_length_end=_DIVERSE.cable_length,
+    payload_mass_start=_DIVERSE.payload_mass, payload_mass_end=_DIVERSE.payload_mass,
+    start_offset_start=_DIVERSE.start_offset[1], start_offset_end=_DIVERSE.start_offset[1],
+    max_delay_start=max(LEVELS["L4"].channel.delays), max_delay_end=max(LEVELS["L6"].channel.delays),
+    loss_start=LEVELS["L4"].channel.loss_rate[1], loss_end=LEVELS["L6"].channel.loss_rate[1],
+    noise=LEVELS["L6"].channel.noise, world_model=True, asymmetric_critic=True,
+    turbulence_start=(0.0, 0.0), turbulence_end=LEVELS["L6"].turbulence, promotion_threshold=0.4,
+)
+SCHEDULES = {"curriculum": (STAGE1, STAGE2), "no-curriculum": (STAGE1_NO_CURRICULUM, STAGE2),
+             "descent": (STAGE1, STAGE2, STAGE3)}
 
 
 def stage_level(stage: Stage, position: float) -> Level:
@@ -114,6 +133,7 @@ def stage_level(stage: Stage, position: float) -> Level:
         damping_spread=_DIVERSE.damping_spread * diversity, link_mass_spread=_DIVERSE.link_mass_spread * diversity,
         channel=ChannelSpec(noise=stage.noise, delays=tuple(range(max_delay + 1)), loss_rate=(loss, loss)),
         family=f"train-{stage.name}",  # training episodes never share draws with a benchmark level
+        turbulence=_lerp_band(stage.turbulence_start, stage.turbulence_end, p),
     )
 
 
@@ -167,7 +187,8 @@ class Curriculum:
         while len(self._outcomes) > self.promotion.window:
             self._outcomes.popleft()
         rate = self.rolling_success()
-        if rate is None or rate < self.promotion.threshold or self.position_index >= self.promotion.increments:
+        threshold = self.promotion.threshold if self.stage.promotion_threshold is None else self.stage.promotion_threshold
+        if rate is None or rate < threshold or self.position_index >= self.promotion.increments:
             return False
         self.position_index += 1
         self._outcomes.clear()

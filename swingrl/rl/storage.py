@@ -57,7 +57,7 @@ class Batch(NamedTuple):
 
     actor_obs: torch.Tensor  # (B, W, 25) normalised windows
     critic_obs: torch.Tensor  # (B, CRITIC_DIM)
-    raw_actions: torch.Tensor  # (B, 3) pre-tanh samples
+    raw_actions: torch.Tensor  # (B, A) pre-tanh samples (A = PolicyConfig.action_dim)
     log_probs: torch.Tensor  # (B,) behaviour log-probabilities (with the tanh Jacobian)
     values: torch.Tensor  # (B,) behaviour values
     advantages: torch.Tensor  # (B,)
@@ -68,14 +68,14 @@ class RolloutBuffer:
     """Fixed-size on-policy storage for T steps of N environments; fill with :meth:`insert`, then PPO reads it."""
 
     def __init__(self, num_steps: int, num_envs: int, window: int, actor_dim: int = ACTOR_DIM,
-                 critic_dim: int = CRITIC_DIM, device: torch.device | str = "cpu"):
+                 critic_dim: int = CRITIC_DIM, device: torch.device | str = "cpu", action_dim: int = ACTION_DIM):
         if num_steps < 1 or num_envs < 1 or window < 1:
             raise ValueError("num_steps, num_envs and window must be positive")
         self.num_steps, self.num_envs, self.window = num_steps, num_envs, window
         t, n, f = num_steps, num_envs, dict(dtype=torch.float32, device=device)
         self.actor_obs = torch.zeros(t, n, window, actor_dim, **f)
         self.critic_obs = torch.zeros(t, n, critic_dim, **f)
-        self.raw_actions = torch.zeros(t, n, ACTION_DIM, **f)
+        self.raw_actions = torch.zeros(t, n, action_dim, **f)
         self.log_probs = torch.zeros(t, n, **f)
         self.values = torch.zeros(t, n, **f)
         self.rewards = torch.zeros(t, n, **f)

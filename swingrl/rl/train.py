@@ -25,6 +25,8 @@ import sys
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+import dataclasses
+import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -36,7 +38,8 @@ from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import assemble
 from swingrl.agents.prior import GateConfig as DescentGate
-from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, ResidualActor, squash, validate_residual_bound
+from swingrl.agents.residual import (POLICY_ARTIFACT, PolicyConfig, ResidualActor, load_policy, validate_residual_bound,
+                                     with_descent_command)
 from swingrl.agents.world_model import WorldModel, WorldModelConfig, load_artifact
 from swingrl.episodes import RL_TRAINING
 from swingrl.eval.evaluate import RunLocked, locked
@@ -84,8 +87,10 @@ class OnlineWorldModelConfig:
 class TrainConfig:
     """Train a residual policy on top of the anti-swing prior (SwingRL, or the Residual-RL baseline)."""
 
-    method: Literal["swingrl", "residual-rl"] = "swingrl"
-    """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget)."""
+    method: Literal["swingrl", "residual-rl", "swingrl-descent"] = "swingrl"
+    """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget);
+    swingrl-descent (beyond the paper): stage 3 "storm" on top of a swingrl policy (--init-policy), whose actor
+    also learns a descent command that G obeys inside its safety envelope (``agents.prior.DescentEnvelope``)."""
     out: Path = Path("runs/swingrl")
     """Run directory: checkpoint/ (resume state), policy/ (the artifact), tensorboard/."""
     seed: int = 0
@@ -123,12 +128,38 @@ class TrainConfig:
     """A checkpoint written at the start of stage 2 by another run (``runs/swingrl_s0/checkpoint_at_stage2``): start
     from its networks, optimiser and curriculum, with fresh episodes. Stage 1 uses neither the world model nor the
     asymmetric critic, so SwingRL and Residual-RL share it; ``--method`` may differ from that run's."""
-    max_iterations: int | None = None  # stop after this many PPO updates, >= 1 (tests, benchmarks)
+    init_policy: Path = artifacts.SHIPPED_CHECKPOINTS / "swingrl"
+    """swingrl-descent: the swingrl policy artifact (stages 1–2 of the same schedule) its stage 3 starts from: its
+    actor (widened by the descent command), critic and world model; the optimisers start afresh."""
+    max_iterations: int | None = None
+    """Stop after this many PPO updates of the run, >= 1 (tests, benchmarks); swingrl-descent counts from its start."""
     progress: bool = True
 
 
 class TrainingError(RuntimeError):
     """Bad training input or state: a clear message, no traceback."""
+
+
+def _stage3_start(cfg: TrainConfig) -> dict:
+    """swingrl-descent's start: the swingrl artifact ``cfg.init_policy`` that finished stages 1–2 of the schedule,
+    its actor widened by the descent command (``with_descent_command``), its critic and its world model."""
+    try:
+        actor, world_model, art = load_policy(cfg.init_policy)
+    except ValueError as err:
+        raise TrainingError(f"--init-policy: {err}") from None
+    training, meta = art.config.get("training", {}), art.metadata
+    if (training.get("method") != "swingrl" or not training.get("curriculum", True) or world_model is None
+            or not meta.get("finished") or meta.get("final_stage") != SCHEDULES["descent"][-2].name):
+        raise TrainingError(f"--init-policy {cfg.init_policy} is not a swingrl policy that finished the curriculum's "
+                            "stages 1–2 (swingrl train --method swingrl); stage 3 starts from one")
+    if cfg.env.control_dt != world_model.config.control_dt:
+        raise TrainingError(f"--init-policy {cfg.init_policy} was trained for a {world_model.config.control_dt} s "
+                            f"control period, not --env.control-dt {cfg.env.control_dt}")
+    index = Path(cfg.init_policy) / artifacts.INDEX_FILE  # its weights' SHA-256 are in it: one digest names them all
+    provenance = {"policy": str(cfg.init_policy), "index_sha256": hashlib.sha256(index.read_bytes()).hexdigest(), **{k: meta.get(k) for k in ("command", "git_commit", "seed", "steps", "iterations",
+                                                         "wall_time_s", "final_stage", "gate_history")}}
+    return {"actor": with_descent_command(actor), "critic": art.weights["critic"], "world_model": world_model,
+            "provenance": provenance}
 
 
 class Trainer:
@@ -152,9 +183,13 @@ class Trainer:
         if not 1 <= cfg.ppo.num_minibatches <= cfg.num_envs * cfg.num_steps:
             raise TrainingError(f"--ppo.num-minibatches must be in [1, {cfg.num_envs * cfg.num_steps}] (the batch), "
                                 f"got {cfg.ppo.num_minibatches}")
+        start = None
+        if cfg.method == "swingrl-descent":
+            start = _stage3_start(cfg)
+            cfg = dataclasses.replace(cfg, policy=start["actor"].cfg)
         self.cfg = cfg
         torch.set_num_threads(cfg.torch_threads)
-        stages = SCHEDULES["curriculum" if cfg.curriculum else "no-curriculum"]
+        stages = SCHEDULES["descent" if start else "curriculum" if cfg.curriculum else "no-curriculum"]
         if cfg.stage_steps is not None:
             if len(cfg.stage_steps) != len(stages) or min(cfg.stage_steps) < 1:
                 raise TrainingError(f"--stage-steps needs {len(stages)} positive step counts, got {cfg.stage_steps}")
@@ -163,17 +198,26 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.actor = ResidualActor(cfg.policy, generator=self.generator)
         self.critic = Critic(cfg.policy, generator=self.generator)
+        self.started_from = None  # swingrl-descent: what the metadata records about the policy it started from
+        if start is not None:
+            self.actor, self.started_from = start["actor"], start["provenance"]
+            self.critic.load_state_dict(start["critic"])
+            self.curriculum.stage_index = len(stages) - 1
+            self.curriculum.history = list(start["provenance"]["gate_history"])
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
         self.world_model, self.wm_trainer = None, None
-        if cfg.method == "swingrl":
-            self.world_model = self._initial_world_model()
+        if cfg.method in ("swingrl", "swingrl-descent"):
+            self.world_model = start["world_model"] if start else self._initial_world_model()
             self.wm_trainer = WorldModelTrainer(self.world_model, cfg.world_model.update,
                                                 survival=np.ones(cfg.world_model.update.rollout_steps + 1))
         self.data_rng = rng_stream(cfg.seed, "rl_trainer")  # episode-set seeds, world-model batches
-        self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window)
+        self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window, action_dim=cfg.policy.action_dim)
         self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads,
                                   episode_range=RL_TRAINING)
         self.total_steps, self.iteration, self.train_seconds = 0, 0, 0.0
+        if start is not None:  # the schedule's count goes on from stages 1–2
+            self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
+        self.first_iteration = self.iteration  # --max-iterations counts the PPO updates from here
         self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
         self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
@@ -226,7 +270,7 @@ class Trainer:
             mean, log_std = self.actor(window)
             raw = sample(mean, log_std, self.generator)
             return (window, critic_obs, raw, log_prob(raw, mean, log_std, self.actor.bound),
-                    self.critic(critic_obs), squash(raw, self.actor.bound).double().numpy())
+                    self.critic(critic_obs), self.actor.squash(raw).double().numpy())
 
     def collect(self) -> None:
         """Fill the rollout buffer with ``num_steps`` steps of every simulation."""
@@ -575,7 +619,7 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
         with progress:
             bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
             while not trainer.curriculum.finished:
-                if cfg.max_iterations is not None and trainer.iteration >= cfg.max_iterations:
+                if cfg.max_iterations is not None and trainer.iteration - trainer.first_iteration >= cfg.max_iterations:
                     break
                 stage_before = trainer.curriculum.stage_index
                 stats = trainer.iterate()
@@ -613,7 +657,7 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
         "final_stage": trainer.curriculum.stage.name, "final_ramp_position": trainer.curriculum.position,
         "finished": trainer.curriculum.finished, "gate_history": trainer.curriculum.history,
         "rolling": trainer.rolling(), "timings_s": {k: round(v, 1) for k, v in trainer.timings.items()},
-        "init_from": forked_from,
+        "init_from": forked_from, "init_policy": trainer.started_from,
     }
     policy = trainer.save_policy(out / POLICY_DIR, metadata)
     if (out / VALIDATION_FILE).is_file():  # the artifact carries its run's validation log: `cp -r` publishes both
