@@ -23,7 +23,9 @@ The default run takes about 5 minutes on the 2-core development machine; ``--qui
 4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
    estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
    observation at every step (the deployed agent's command is executed), in rotating order. Target ≤ 1 ms.
-5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 60 min on 2 cores.
+5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 60 min on 2 cores. Beyond
+   the paper, stage 3 (``swingrl-descent``, from the shipped swingrl artifact, at L6) is measured like stage 2,
+   and the whole schedule of swingrl-descent (stages 1–3) is projected. Target ≤ 90 min on 2 cores.
 
 Between the samples a one-core L4 probe (``sim_speed.py``'s env rate) says how fast the machine is right now
 against the quiet-machine figure in docs/results/sim_speed.txt; the last projection row divides by that factor
@@ -72,6 +74,7 @@ REFERENCE_SIM_SPEED = Path(__file__).resolve().parents[1] / "docs" / "results" /
 PHASES = ("simulation", "agents", "policy", "ppo_update", "world_model_update")
 RAW_KEYS = ("proprio", "packet", "observation_age", "capture_step", "context")  # 5 + 15 + 1 + 1 + 4 = 26
 TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.6, 60.0, 1000.0
+TARGET_DESCENT_MINUTES = 90.0  # swingrl-descent's whole schedule, stages 1–3
 
 
 # ------------------------------------------------------------------------------------------ the contenders
@@ -373,9 +376,10 @@ class Results:
     cfg: TrainConfig
     one: dict[str, list[Sample]]  # stage 1: ours, prior, SB3 learners, probe
     two: dict[str, list[Sample]]  # stage 2: ours, prior, probe
+    three: dict[str, list[Sample]]  # stage 3 (swingrl-descent): ours, prior, probe
     sb3: list[str]
     latency: dict[str, np.ndarray]
-    levels: tuple[str, str, str, str]  # stage 1 first/last, stage 2 first/last
+    levels: tuple[str, ...]  # stage 1 first/last, stage 2 first/last, stage 3 first/last
     warm: int
     wm_running: bool
     elapsed: float
@@ -423,13 +427,29 @@ def measure(args: argparse.Namespace) -> Results:
                          "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
                          "probe": lambda: probe(args.probe_steps)}, args.repeats)
         last_2 = level().name
+        # stage 3: swingrl-descent from the shipped swingrl artifact, at the same ramp position (1: L6 itself)
+        third = Trainer(TrainConfig(method="swingrl-descent", out=Path(tmp) / "stage3", num_envs=args.num_envs,
+                                    num_steps=args.num_steps, threads=args.threads, world_model=wm, progress=False))
+        at_ramp_position(third, args.ramp_position)
+        warm_3 = 0
+        while len(third.replay) < wm.batch_episodes and warm_3 < 12:
+            run_trainer(third, 1)
+            warm_3 += 1
+        wm_running = wm_running and len(third.replay) >= wm.batch_episodes
+        prior.run(third.env.level, args.num_steps)
+        first_3 = third.env.level.name
+        three = alternate({"ours": lambda: run_trainer(third, args.iterations),
+                           "prior": lambda: prior.run(third.env.level, args.iterations * args.num_steps),
+                           "probe": lambda: probe(args.probe_steps)}, args.repeats)
+        last_3 = third.env.level.name
     lat = latency(args.latency_steps)
-    return Results(cfg, one, two, list(sb3), lat, (first_1, last_1, first_2, last_2), warm, wm_running,
-                   time.perf_counter() - started)
+    return Results(cfg, one, two, three, list(sb3), lat, (first_1, last_1, first_2, last_2, first_3, last_3),
+                   max(warm, warm_3), wm_running, time.perf_counter() - started)
 
 
 def report(args: argparse.Namespace, res: Results) -> None:
-    cfg, one, two, lat, warm, sb3 = res.cfg, res.one, res.two, res.latency, res.warm, res.sb3
+    cfg, one, two, three, lat, warm, sb3 = res.cfg, res.one, res.two, res.three, res.latency, res.warm, res.sb3
+    stages = (("stage 1", one), ("stage 2", two), ("stage 3 (swingrl-descent)", three))
     batch = args.num_envs * args.num_steps
     sample_steps = batch * args.iterations
 
@@ -441,19 +461,19 @@ def report(args: argparse.Namespace, res: Results) -> None:
           f"{sample_steps} env steps, (median); ratios: of the best rates, (median of the per-repeat ratios), and "
           "in process CPU time per env step (all threads; less sensitive to other tenants' bursts, not a wall rate).")
     ref = reference_probe_rate()
-    speed_now = max(x.rate for x in one["probe"] + two["probe"])
+    speed_now = max(x.rate for x in one["probe"] + two["probe"] + three["probe"])
     factor = speed_now / ref if ref else None
     print(f"Machine speed now: one-core L4 env {speed_now:.0f} steps/s (best of the sim_speed.py probes run between "
           "the samples)" + (f"; docs/results/sim_speed.txt has {ref:.0f} on a quiet machine, so this run had "
                             f"{factor:.2f} of it." if ref else "."))
-    first_1, last_1, first_2, last_2 = res.levels
-    print(f"Training levels: stage 1 {first_1} … {last_1}; stage 2 {first_2} … {last_2}, measured after {warm} "
-          "warm-up iterations" + ("." if res.wm_running else
+    first_1, last_1, first_2, last_2, first_3, last_3 = res.levels
+    print(f"Training levels: stage 1 {first_1} … {last_1}; stage 2 {first_2} … {last_2}; stage 3 {first_3} … {last_3}, "
+          f"measured after up to {warm} warm-up iterations" + ("." if res.wm_running else
                                   " — the replay never held a world-model batch: NO world-model update timed."))
 
     print("\n1–2. Trainer.iterate() vs the same vector env stepped by the prior alone (env steps/s)\n")
     rows = []
-    for name, st in (("stage 1", one), ("stage 2", two)):
+    for name, st in stages:
         best = max(x.rate for x in st["ours"]) / max(x.rate for x in st["prior"])
         rows.append([name, best_median(st["ours"]), best_median(st["prior"]), ratios(st["ours"], st["prior"]),
                      f"{np.median([x.cpu_us for x in st['ours']]):.0f} / "
@@ -465,7 +485,7 @@ def report(args: argparse.Namespace, res: Results) -> None:
     print("\nWhere an iteration's time goes (% of Trainer.iterate() wall time, all samples; agents = prior + "
           "estimator + trainer bookkeeping, policy = actor/critic forward and sampling in the rollout)\n")
     rows = []
-    for name, st in (("stage 1", one), ("stage 2", two)):
+    for name, st in stages:
         sp = split(st["ours"])
         rows.append([name, *[f"{sp[k]:.1f}" for k in (*PHASES, "other")],
                      f"{np.mean([x.epochs for x in st['ours']]):.1f}"])
@@ -495,25 +515,28 @@ def report(args: argparse.Namespace, res: Results) -> None:
                      ("met" if p50 <= TARGET_LATENCY_US else "missed") if name.startswith("SwingRL") else ""])
     table(["agent", "median µs", "p95 µs", f"median ≤ {TARGET_LATENCY_US:.0f} µs"], rows)
 
-    s1, s2 = (s.steps for s in SCHEDULES["curriculum"])
-    print(f"\n5. Projection: minutes for the full schedule ({s1:,} + {s2:,} env steps)\n")
+    s1, s2, s3 = (s.steps for s in SCHEDULES["descent"])
+    print(f"\n5. Projection: minutes for the paper's schedule ({s1:,} + {s2:,} env steps) and for swingrl-descent's "
+          f"(the same + stage 3's {s3:,})\n")
+
+    def minutes(r1: float, r2: float, r3: float) -> list[str]:
+        return [f"{r1:.0f}", f"{r2:.0f}", f"{r3:.0f}",
+                f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}",
+                f"+ {s3 / r3 / 60:.0f} = {(s1 / r1 + s2 / r2 + s3 / r3) / 60:.0f}"]
+
     rows = []
     for label, pick in (("best wall rates", np.max), ("median wall rates", np.median)):
-        r1, r2 = pick([x.rate for x in one["ours"]]), pick([x.rate for x in two["ours"]])
-        rows.append([label, f"{r1:.0f}", f"{r2:.0f}", f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = "
-                     f"{(s1 / r1 + s2 / r2) / 60:.0f}"])
+        rows.append([label, *minutes(*(pick([x.rate for x in st["ours"]]) for _, st in stages))])
     if factor:
-        r1, r2 = (max(x.rate for x in st["ours"]) / factor for st in (one, two))
         rows.append([f"best rates ÷ {factor:.2f} (estimate: the quiet machine, if every phase scales like the probe)",
-                     f"{r1:.0f}", f"{r2:.0f}",
-                     f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}"])
+                     *minutes(*(max(x.rate for x in st["ours"]) / factor for _, st in stages))])
     cores = os.cpu_count() or 1
     for label, key in (("training", "ours"), ("the simulator with the prior alone", "prior")):
-        r1, r2 = (cores * 1e6 / np.median([x.cpu_us for x in st[key]]) for st in (one, two))
         rows.append([f"floor: {label} with all {cores} cores busy throughout (median CPU µs per step / {cores})",
-                     f"{r1:.0f}", f"{r2:.0f}",
-                     f"{s1 / r1 / 60:.0f} + {s2 / r2 / 60:.0f} = {(s1 / r1 + s2 / r2) / 60:.0f}"])
-    table(["at", "stage 1 steps/s", "stage 2 steps/s", f"minutes (target ≤ {TARGET_MINUTES:.0f})"], rows)
+                     *minutes(*(cores * 1e6 / np.median([x.cpu_us for x in st[key]]) for _, st in stages))])
+    table(["at", "stage 1 steps/s", "stage 2 steps/s", "stage 3 steps/s",
+           f"swingrl minutes (target ≤ {TARGET_MINUTES:.0f})",
+           f"swingrl-descent minutes (target ≤ {TARGET_DESCENT_MINUTES:.0f})"], rows)
     print("\nThe floors are what no scheduling can beat on this machine: the work itself, in CPU time, spread over "
           "every core with none idle. The gap between a wall rate and its floor is time when a core waited "
           "(the single-threaded policy and agents beside the MuJoCo thread pool).")

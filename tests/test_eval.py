@@ -154,6 +154,19 @@ def test_finished_run_plays_nothing(reference, tmp_path):
     assert evaluate(_config(tmp_path), factory=broken_factory) == summaries  # any episode played would raise
 
 
+def test_adopt_copies_the_records_of_the_cells_and_plays_only_the_rest(reference, tmp_path):
+    out, summaries = reference
+    # every cell of the reference is adopted: nothing is played (an episode played would raise)
+    assert evaluate(_config(tmp_path / "all", adopt=(out,)), factory=broken_factory) == summaries
+    # one more episode per cell: only those are played, and the adopted lines are the reference's, byte for byte
+    more = evaluate(_config(tmp_path / "more", adopt=(out,), episodes=4), factory=scripted_factory)
+    lines = (out / RECORDS_FILE).read_text().splitlines()
+    assert (tmp_path / "more" / RECORDS_FILE).read_text().splitlines()[:len(lines)] == lines
+    assert [s.episodes for s in more] == [4] * len(summaries)
+    with pytest.raises(ValueError, match="--adopt: no results directory"):
+        evaluate(_config(tmp_path / "none", adopt=(tmp_path / "missing",)), factory=scripted_factory)
+
+
 def test_traces_are_added_without_rewriting_records(reference, tmp_path):
     """A run resumed with --traces replays episodes for their traces only; the records stay as they were."""
     out, summaries = reference

@@ -26,7 +26,8 @@ from swingrl.sim.env import HoistEnv
 
 METHODS_EXPORTED = {  # method -> (estimator, residual), as DESIGN.md's method table composes them
     "swingrl": ("world-model", True), "prior-wm": ("world-model", False),
-    "swingrl-no-wm": ("hold-last", True), "residual-rl": ("hold-last", True)}
+    "swingrl-no-wm": ("hold-last", True), "residual-rl": ("hold-last", True),
+    "swingrl-descent": ("world-model", True)}  # beyond the paper: its actor adds the descent command
 EPISODE = TUNING.start  # a tuning episode: never a benchmark one for a check that is not a result
 
 
@@ -90,6 +91,16 @@ def test_onnx_metadata_names_inputs_period_bounds_and_source(exported):
     # the names are placed by the slices
     assert spaces.OBS_NAMES[spaces.OBS_CONTEXT] == spaces.CONTEXT_NAMES and len(set(spaces.OBS_NAMES)) == 25
     assert spaces.STATE_NAMES[spaces.HEIGHT_ERROR.start] == "height_error"
+
+
+def test_the_descent_commands_bundle_names_its_fourth_output_and_the_envelope(exported):
+    actor = read_metadata(exported / "swingrl-descent" / "actor.onnx")
+    output = actor["outputs"]["residual"]
+    assert output["shape"] == ["batch", 4] and output["entries"][-1] == "descent_command"
+    assert read_metadata(exported / "swingrl" / "actor.onnx")["outputs"]["residual"]["shape"] == ["batch", 3]
+    b = load_bundle(exported / "swingrl-descent")
+    assert b.controller["gate"]["envelope"] == {"clearance": 0.0075, "margin": 0.003, "forecast_time": 0.4}
+    assert b.prior.gate.envelope.margin == 0.003
 
 
 # ---------------------------------------------------------------------------------------------- the same numbers

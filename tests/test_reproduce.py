@@ -191,7 +191,7 @@ class _InProcess:
 
 
 def test_the_storm_section_is_rendered_from_its_records_and_marked_beyond_the_paper(tmp_path):
-    storm = dataclasses.replace(rep.EXPERIMENTS[-1], methods=("pid", "prior"), levels=("L6",), reference="prior")
+    storm = dataclasses.replace(_experiment("storm"), methods=("pid", "prior"), levels=("L6",), reference="prior")
     cfg = _config(tmp_path / "results", tmp_path, episodes=1)
     evaluate(EvalConfig(methods=storm.methods, levels=storm.levels, episodes=1, out=cfg.out / "storm"),
              backend=_InProcess())
@@ -207,3 +207,25 @@ def test_the_storm_section_is_rendered_from_its_records_and_marked_beyond_the_pa
         counts = next(line for line in section.splitlines() if line.startswith(f"| {method} | L6 |"))
         assert sum(int(c) for c in counts.strip("| ").split(" | ")[2:]) == 1  # every episode's ending is counted
     assert "| L6 | pid |" in section  # the paired comparison with the reference
+
+
+def _experiment(name: str) -> rep.Experiment:
+    return next(e for e in rep.EXPERIMENTS if e.name == name)
+
+
+def test_the_descent_section_counts_pin_contact_endings_in_pairs(tmp_path):
+    descent = dataclasses.replace(_experiment("descent"), methods=("pid", "prior"), levels=("L6",), reference="prior")
+    cfg = _config(tmp_path / "results", tmp_path, episodes=3)
+    evaluate(EvalConfig(methods=descent.methods, levels=descent.levels, episodes=3, out=cfg.out / "descent"),
+             backend=_InProcess())
+    report = rep.render_report(cfg, (descent,), draw_figures=False)
+    section = report[report.index("## Beyond the paper: swingrl-descent"):report.index("## Seeds")]
+    assert "**Not in the paper.**" in section and "| L6 Storm (beyond the paper) | pid |" in section
+    records = load_records(cfg.out / "descent" / RECORDS_FILE)
+    resting = {m: sum(r.failure == "resting_on_pin" for r in records.values() if r.method == m) for m in ("pid", "prior")}
+    table = section[section.index("| Level | other | broad_only |"):]
+    row = next(line for line in table.splitlines() if line.startswith("| L6 | pid |"))
+    assert row.split(" | ")[3].startswith(f"{resting['prior']} / {resting['pid']} (")
+    prior, pid = ([r for r in records.values() if r.method == m] for m in ("prior", "pid"))
+    assert rep._paired_counts(prior, pid, lambda r: True) == "3 / 3 (0 / 0, p = 1)"
+    assert rep._paired_counts(prior, pid, lambda r: r.method == "prior") == "3 / 0 (3 / 0, p = 0.25)"

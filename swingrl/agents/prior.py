@@ -58,8 +58,9 @@ class DescentEnvelope:
 
     Between ``approach_height`` and the pin tops, c may raise G's descent factor to c only while the payload's
     forecast offset from the target, ‖p̂ + v̂ τ‖ for τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity, the
-    world model's estimate in ``swingrl-descent``), stays within ``clearance − margin``: the time a descent at
-    v0 takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its two ends bound it.
+    world model's estimate in ``swingrl-descent``), stays within ``clearance − margin``; ``forecast_time`` is about
+    the time a descent at v0 takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its
+    two ends bound it.
     Below the pin tops the pins are inside the socket mouths and c applies as it is: holding there, pressed
     against a socket wall by the wind, only ends in resting on a pin. Above the approach height G descends at
     full speed anyway. The command never reverses the descent and never exceeds G's own speed bound.
@@ -67,7 +68,7 @@ class DescentEnvelope:
 
     clearance: float = 0.0075  # m, the sockets' clearance on the rig (L1–L6)
     margin: float = 0.003  # m, kept free for the estimate's error (camera noise σ ≈ 2.4 mm per axis)
-    forecast_time: float = 0.4  # s, ≈ (hover height + inserted depth) / v0 … rounded down to whole periods
+    forecast_time: float = 0.4  # s, ≈ hover_height / v0 (0.375 s): from the hover height to the pins' entry
 
     def opens(self, height: float, error_x: float, error_y: float, speed_x: float, speed_y: float) -> bool:
         """Whether a descent command may act at this height above the pin tops, payload error and velocity."""
@@ -157,7 +158,8 @@ class Gate:
         cfg, speed = self.rule, self.max_speed_xy
         x, y, z, *command = np.asarray(target, dtype=float).tolist()
         if len(command) > 1:
-            raise ValueError(f"G takes a velocity target (3,) or one with a descent command (4,), got {len(command) + 3}")
+            raise ValueError(f"G takes a velocity target (3,) or one with a descent command (4,), got "
+                             f"{len(command) + 3} entries")
         x, y = clip(x, -speed, speed), clip(y, -speed, speed)
         z = descent_factor(cfg, state, command[0] if command else None) * clip(z, -cfg.max_descent, 0.0)
         (px, py, pz), (sx, sy, sz) = np.asarray(prev_action, dtype=float).tolist(), self.max_step

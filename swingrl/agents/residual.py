@@ -159,7 +159,7 @@ def with_descent_command(actor: ResidualActor, generator: torch.Generator | None
     """swingrl-descent's starting actor: ``actor``'s LSTM, velocity head and log σ, and a new descent-command
     output of zero weights, bias ``DESCENT_COMMAND_INIT`` and log σ ``DESCENT_COMMAND_LOG_STD`` (c ≈ 1: at the
     start it requests nearly every descent the envelope allows, and learning decides when to hold back). The
-    velocity residual is ``actor``'s, bit for bit."""
+    velocity residual is ``actor``'s (to float rounding: a 4-row head sums in another order)."""
     if actor.cfg.descent_command:
         raise ValueError("this actor already has a descent command")
     wide = ResidualActor(PolicyConfig.from_dict({**actor.cfg.to_dict(), "descent_command": True}), generator)

@@ -84,6 +84,9 @@ class EvalConfig:
     address: str | None = None
     """--backend ray: the cluster to join (e.g. auto, ray://head:10001); default: start a local Ray instance with
     --workers CPUs."""
+    adopt: tuple[Path, ...] = ()
+    """Results directories made with the same checkpoints whose records of these cells are copied instead of replayed
+    (an episode is a pure function of its key; only records of the same key and level digest are taken)."""
     robot: EndEffectorName = "gantry"
     """What carries the payload: the ideal slide gantry or the KUKA LBR iiwa 14 arm (differential IK). Records
     carry it in their level digest, so one results directory never mixes the two."""
@@ -240,7 +243,13 @@ def evaluate(cfg: EvalConfig, factory: AgentFactory | None = None, console: Cons
             factory(method, episode_set.level)
 
     out = Path(cfg.out)
+    missing = [str(d) for d in cfg.adopt if not Path(d).is_dir()]
+    if missing:
+        raise ValueError(f"--adopt: no results directory {', '.join(missing)}")
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.adopt:
+        adopted = adopt_records(cfg, cfg.adopt)
+        (console or Console(stderr=True)).print(f"adopted {adopted} records from {', '.join(map(str, cfg.adopt))}")
     with locked(out):
         warn_on_other_versions(out)
         return _evaluate_locked(cfg, methods, sets, out, factory, backend, console)

@@ -19,7 +19,8 @@ __all__ = ["MissingLibraryError", "RenderConfig", "episode_frames", "main"]
 @dataclass(frozen=True)
 class RenderConfig:
     level: str = "L0"
-    """Ladder level L0 … L5, or a variant such as L4:loss=0.3,delay=2 (see `swingrl eval --help`)."""
+    """Ladder level L0 … L6 (L6 Storm is beyond the paper), or a variant such as L4:loss=0.3,delay=2 (see
+    `swingrl eval --help`)."""
     episode: int = 0
     """Episode index (a pure function of level, episode, seed)."""
     seed: int = 0

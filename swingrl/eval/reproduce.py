@@ -96,6 +96,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("storm", "Beyond the paper: L6 Storm",
                ("pid", "mpc", "prior", "prior-wm", "residual-rl", "swingrl"), ("L6", "L6:horizon=60"), 256,
                reference="prior-wm"),
+    Experiment("descent", "Beyond the paper: swingrl-descent, a SwingRL that decides when to descend",
+               ("prior-wm", "swingrl", "swingrl-descent"), ("L0", "L1", "L2", "L3", "L4", "L5", "L6"), 256,
+               reference="swingrl-descent"),
 )
 EXTRA_STEPS = ("seeds", "fig4")  # selectable with --experiments besides the evaluations above
 SEED_METHODS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> artifact folder stem
@@ -108,6 +111,8 @@ _TRAIN_HINTS = {  # how to make a missing checkpoint (what the report says inste
     "swingrl-no-residual": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's world model with the prior)",
     "residual-rl": "RETRAIN_POLICIES=1 scripts/reproduce.sh",
     "prior-wm": "RETRAIN_WM=1 scripts/reproduce.sh",
+    "swingrl-descent": "swingrl train --method swingrl-descent --out runs/swingrl_descent_s0 --validation-level L6 && "
+                       "cp -r runs/swingrl_descent_s0/policy checkpoints/swingrl_descent",
 }
 
 
@@ -526,8 +531,75 @@ def _storm(res: _Results, e: Experiment, n: int) -> list[str]:
     return lines + ["", *_comparisons(res, e, n)]
 
 
+def _descent(res: _Results, e: Experiment, n: int) -> list[str]:
+    """Beyond the paper: swingrl-descent beside swingrl and prior-wm on every level, with the pin-contact endings
+    counted in pairs (how often each side alone ended so)."""
+    lines = [f"## {e.title}", "",
+             "**Not in the paper.** swingrl-descent is SwingRL trained on through a third curriculum stage (L4 → L6 "
+             "Storm) whose actor also outputs a descent command c ∈ (0, 1); the gate G obeys it only while the "
+             "world model's estimate, forecast at constant velocity over 0.4 s, keeps the payload within the "
+             "clearance less a 3 mm margin, or once the pins are inside the socket mouths (`docs/storm.md`). "
+             f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every control "
+             "step, failures included; t_seat: median [IQR] over strict successes.", "",
+             "| Level | Method | SR_s [95 % CI] | SR_b [95 % CI] | θ_s (°) | E (mJ) | t_seat (s) |",
+             "|---|---|---|---|---|---|---|"]
+    summaries = []
+    for level in e.levels:
+        for method in e.methods:
+            c = res.cell(e.name, method, level, n)
+            if isinstance(c, Summary):
+                summaries.append(c)
+                lines.append(f"| {level_title(level)} | {method} | {_with_ci(c, True)} | {_with_ci(c, False)} | "
+                             f"{_readable(math.degrees(c.swing_angle), 2)} | {_millijoule(c.swing_energy)} | "
+                             f"{_seat_time(c)} |")
+            else:
+                lines.append(f"| {level_title(level)} | {method} | {c} | – | – | – | – |")
+    if summaries:
+        lines += ["", _OUTCOME_CAPTION, "", outcome_table(summaries).rstrip("\n")]
+    lines += ["", *_comparisons(res, e, n)]
+    lines += ["Pin-contact endings in pairs: episodes that seated after touching a pin first (broad_only) or ended "
+              f"resting on a pin, {e.reference} against each other method on the same episodes (only {e.reference} "
+              "/ only other, exact McNemar p). A timed-out episode's contacts are not recorded.", "",
+              "| Level | other | broad_only | resting_on_pin | either |", "|---|---|---|---|---|"]
+    for level in e.levels:
+        mine = res.played(e.name, e.reference, level, n)
+        for method in e.methods:
+            theirs = res.played(e.name, method, level, n)
+            if method == e.reference:
+                continue
+            if isinstance(mine, str) or isinstance(theirs, str):
+                lines.append(f"| {level} | {method} | not available | – | – |")
+                continue
+            cells = [_paired_counts(mine, theirs, test) for test in (_broad_only, _resting, _pin_ending)]
+            lines.append(f"| {level} | {method} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _broad_only(r: EpisodeRecord) -> bool:
+    return r.success_broad and not r.success_strict
+
+
+def _resting(r: EpisodeRecord) -> bool:
+    return r.failure == "resting_on_pin"
+
+
+def _pin_ending(r: EpisodeRecord) -> bool:
+    return _broad_only(r) or _resting(r)
+
+
+def _paired_counts(a: list[EpisodeRecord], b: list[EpisodeRecord], test) -> str:
+    """``count a / count b (only a / only b, McNemar p)`` of the episodes where ``test`` holds."""
+    from scipy.stats import binomtest
+
+    by_b = {(r.seed, r.episode): r for r in b}
+    pairs = [(test(r), test(by_b[(r.seed, r.episode)])) for r in a]
+    only_a, only_b = sum(x and not y for x, y in pairs), sum(y and not x for x, y in pairs)
+    p = binomtest(only_a, only_a + only_b).pvalue if only_a + only_b else 1.0
+    return (f"{sum(x for x, _ in pairs)} / {sum(y for _, y in pairs)} ({only_a} / {only_b}, p = {p:.2g})")
+
+
 _RENDERERS = {"table2": _table2, "table3a": _table3a, "table3b": _table3b, "table3c": _table3c, "table4": _table4,
-              "storm": _storm}
+              "storm": _storm, "descent": _descent}
 
 
 def _shipped_seed(method: str, checkpoints: dict[str, Path]) -> str:

@@ -128,8 +128,12 @@ def export_actor(actor, path: str | Path, metadata: dict) -> Path:
         "model": "actor", "units": "SI",
         "inputs": {ACTOR_INPUT: {"shape": ["batch", window, spaces.OBS_DIM], "dtype": "float64",
                                  "entries": list(spaces.OBS_NAMES), "order": "oldest first, newest last"}},
-        "outputs": {ACTOR_OUTPUT: {"shape": ["batch", 3], "dtype": "float64", "entries": list(_AXES),
-                                   "meaning": "a_res = bound * tanh(mean): end-effector velocity, m/s"}},
+        "outputs": {ACTOR_OUTPUT: {
+            "shape": ["batch", actor.cfg.action_dim], "dtype": "float64",
+            "entries": list(_AXES) + (["descent_command"] if actor.cfg.descent_command else []),
+            "meaning": "a_res = bound * tanh(mean): end-effector velocity, m/s"
+                       + ("; then the descent command c = (1 + tanh(mean)) / 2 in (0, 1), obeyed by G inside its "
+                          "envelope (controller.json gate.envelope)" if actor.cfg.descent_command else "")}},
         "window": window, "residual_bound": list(actor.cfg.residual_bound),
         "observation_scale": [float(x) for x in np.asarray(spaces.OBS_SCALE, dtype=np.float32)],
     }

@@ -187,7 +187,8 @@ class Curriculum:
         while len(self._outcomes) > self.promotion.window:
             self._outcomes.popleft()
         rate = self.rolling_success()
-        threshold = self.promotion.threshold if self.stage.promotion_threshold is None else self.stage.promotion_threshold
+        threshold = self.stage.promotion_threshold
+        threshold = self.promotion.threshold if threshold is None else threshold
         if rate is None or rate < threshold or self.position_index >= self.promotion.increments:
             return False
         self.position_index += 1

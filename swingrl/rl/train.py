@@ -156,8 +156,9 @@ def _stage3_start(cfg: TrainConfig) -> dict:
         raise TrainingError(f"--init-policy {cfg.init_policy} was trained for a {world_model.config.control_dt} s "
                             f"control period, not --env.control-dt {cfg.env.control_dt}")
     index = Path(cfg.init_policy) / artifacts.INDEX_FILE  # its weights' SHA-256 are in it: one digest names them all
-    provenance = {"policy": str(cfg.init_policy), "index_sha256": hashlib.sha256(index.read_bytes()).hexdigest(), **{k: meta.get(k) for k in ("command", "git_commit", "seed", "steps", "iterations",
-                                                         "wall_time_s", "final_stage", "gate_history")}}
+    kept = ("command", "git_commit", "seed", "steps", "iterations", "wall_time_s", "final_stage", "gate_history")
+    provenance = {"policy": str(cfg.init_policy), "index_sha256": hashlib.sha256(index.read_bytes()).hexdigest(),
+                  **{k: meta.get(k) for k in kept}}
     return {"actor": with_descent_command(actor), "critic": art.weights["critic"], "world_model": world_model,
             "provenance": provenance}
 
@@ -217,7 +218,7 @@ class Trainer:
         self.total_steps, self.iteration, self.train_seconds = 0, 0, 0.0
         if start is not None:  # the schedule's count goes on from stages 1–2
             self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
-        self.first_iteration = self.iteration  # --max-iterations counts the PPO updates from here
+        self.first_iteration, self.first_steps = self.iteration, self.total_steps  # where this schedule's run began
         self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
         self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
@@ -619,7 +620,8 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
         with progress:
             bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
             while not trainer.curriculum.finished:
-                if cfg.max_iterations is not None and trainer.iteration - trainer.first_iteration >= cfg.max_iterations:
+                done = trainer.iteration - trainer.first_iteration
+                if cfg.max_iterations is not None and done >= cfg.max_iterations:
                     break
                 stage_before = trainer.curriculum.stage_index
                 stats = trainer.iterate()
@@ -628,7 +630,7 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
                                     "curriculum/stage": trainer.curriculum.stage_index,
                                     "curriculum/position": trainer.curriculum.position}.items():
                     writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
-                rate = trainer.total_steps / max(trainer.train_seconds, 1e-9)
+                rate = (trainer.total_steps - trainer.first_steps) / max(trainer.train_seconds, 1e-9)
                 status = (f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · "
                           f"{rate:.0f} steps/s · strict {rolling.get('success_strict', float('nan')):.2f}")
                 progress.update(bar, completed=trainer.total_steps, status=status)
