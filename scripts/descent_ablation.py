@@ -1,8 +1,9 @@
 """What stage 3's training adds to swingrl-descent, on tuning episodes (never the benchmark's 0–255).
 
-    python scripts/descent_ablation.py [--levels L6 L4] [--episodes 128] [--workers 2]
+    python scripts/descent_ablation.py [--levels L6 L4] [--episodes 128] [--first-episode 10000] [--agents ...]
 
-Plays the tuning episodes 10 000 … 10 000+N−1 of each level with four agents that share the same prior and gate:
+Plays the episodes K … K+N−1 of each level (K in the tuning or the validation range, never the benchmark's) with
+up to four agents that share the same prior and gate:
 
 * ``swingrl``: the shipped policy (the gate decides every descent);
 * ``swingrl + envelope``: the shipped policy with the descent command at stage 3's start, before any training
@@ -24,7 +25,7 @@ import numpy as np
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import SHIPPED_CHECKPOINTS, assemble
 from swingrl.agents.residual import ResidualPolicy, load_policy, with_descent_command
-from swingrl.episodes import TUNING
+from swingrl.episodes import TUNING, VALIDATION
 from swingrl.eval.metrics import EpisodeRecord
 from swingrl.levels import get_level
 from swingrl.rollout import play
@@ -74,15 +75,21 @@ def main() -> int:
     parser.add_argument("--levels", nargs="+", default=["L6", "L4"])
     parser.add_argument("--episodes", type=int, default=128)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--first-episode", type=int, default=TUNING.start)
+    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=AGENTS)
     args = parser.parse_args()
-    episodes = TUNING.indices(args.episodes)
-    print(f"Tuning episodes {episodes.start}–{episodes.stop - 1} (seed 0) of each level; SR in %, t_seat: median "
-          "over strict successes (s).\n")
+    episodes = range(args.first_episode, args.first_episode + args.episodes)
+    allowed = next((r for r in (TUNING, VALIDATION) if episodes.start in r and episodes.stop - 1 in r), None)
+    if allowed is None:
+        parser.error(f"episodes {episodes.start}–{episodes.stop - 1} must lie in the tuning ({TUNING.start}–"
+                     f"{TUNING.stop - 1}) or the validation range ({VALIDATION.start}–{VALIDATION.stop - 1})")
+    print(f"{allowed.name.capitalize()} episodes {episodes.start}–{episodes.stop - 1} (seed 0) of each level; SR in %, "
+          "t_seat: median over strict successes (s).\n")
     print("| level | agent | SR_s | SR_b | strict | broad_only | timeout | resting_on_pin | other failure | t_seat |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     with ProcessPoolExecutor(args.workers) as pool:
         for level in args.levels:
-            for name in AGENTS:
+            for name in args.agents:
                 records = list(pool.map(run, [(name, level, e) for e in episodes]))
                 strict = sum(r.success_strict for r in records)
                 broad_only = sum(r.success_broad and not r.success_strict for r in records)

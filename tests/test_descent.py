@@ -53,9 +53,13 @@ def test_a_command_opens_the_gate_only_where_the_forecast_stays_inside_the_clear
     # the ends of the forecast bound it: just inside and just outside the limit
     edge = limit - 1e-6
     assert descent_factor(RULE, _state(0.01, offset=(edge, 0.0), velocity=(0.02, 0.0)), 1.0) < 1.0
-    assert env.opens(0.01, edge, 0.0, 0.0, 0.0) and not env.opens(0.01, limit + 1e-6, 0.0, 0.0, 0.0)
-    # below the pin tops the pins are inside the socket mouths: the command applies as it is
-    assert descent_factor(RULE, _state(-0.002, offset=(0.009, 0.0), velocity=(0.05, 0.0)), 0.7) == 0.7
+    assert env.opens(edge, 0.0, 0.0, 0.0) and not env.opens(limit + 1e-6, 0.0, 0.0, 0.0)
+    # the same test below the pin tops: a noisy height estimate there must not let c drive the payload onto a pin
+    off = _state(-0.002, offset=(0.009, 0.0), velocity=(0.05, 0.0))
+    assert descent_factor(RULE, off, 0.7) == descent_factor(RULE, off) == 0.0
+    assert descent_factor(RULE, _state(-0.002, offset=(0.001, 0.0), velocity=(0.005, 0.0)), 0.7) >= 0.7
+    # above the approach height G descends at full speed whatever the command
+    assert descent_factor(RULE, _state(RULE.approach_height + 0.01, offset=(0.05, 0.0)), 0.0) == 1.0
 
 
 def test_the_command_never_reverses_or_speeds_the_descent_beyond_G():
@@ -74,8 +78,7 @@ def test_the_command_never_reverses_or_speeds_the_descent_beyond_G():
         target, prev = rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.1, 0.1, 3)
         plain = gate(target, state, prev)
         assert np.array_equal(gate(np.append(target, 0.0), state, prev), plain)
-        if state[spaces.HEIGHT_ERROR][0] >= PIN_TOP:  # above the pin tops an envelope of no width never opens
-            assert np.array_equal(closed(np.append(target, 1.0), state, prev), plain)
+        assert np.array_equal(closed(np.append(target, 1.0), state, prev), plain)  # an envelope of no width
     with pytest.raises(ValueError, match="descent command"):
         gate(np.zeros(5), slow, prev)
 

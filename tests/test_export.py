@@ -99,8 +99,8 @@ def test_the_descent_commands_bundle_names_its_fourth_output_and_the_envelope(ex
     assert output["shape"] == ["batch", 4] and output["entries"][-1] == "descent_command"
     assert read_metadata(exported / "swingrl" / "actor.onnx")["outputs"]["residual"]["shape"] == ["batch", 3]
     b = load_bundle(exported / "swingrl-descent")
-    assert b.controller["gate"]["envelope"] == {"clearance": 0.0075, "margin": 0.003, "forecast_time": 0.4}
-    assert b.prior.gate.envelope.margin == 0.003
+    assert b.controller["gate"]["envelope"] == {"clearance": 0.0075, "margin": 0.002, "forecast_time": 0.4}
+    assert b.prior.gate.envelope.margin == 0.002
 
 
 # ---------------------------------------------------------------------------------------------- the same numbers

@@ -56,24 +56,22 @@ class GateConfig:
 class DescentEnvelope:
     """The safety envelope of a learned descent command c ∈ [0, 1] (beyond the paper: ``swingrl-descent``).
 
-    Between ``approach_height`` and the pin tops, c may raise G's descent factor to c only while the payload's
-    forecast offset from the target, ‖p̂ + v̂ τ‖ for τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity, the
-    world model's estimate in ``swingrl-descent``), stays within ``clearance − margin``; ``forecast_time`` is about
-    the time a descent at v0 takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its
-    two ends bound it.
-    Below the pin tops the pins are inside the socket mouths and c applies as it is: holding there, pressed
-    against a socket wall by the wind, only ends in resting on a pin. Above the approach height G descends at
-    full speed anyway. The command never reverses the descent and never exceeds G's own speed bound.
+    Below ``approach_height`` c may raise G's descent factor to c only while the payload's forecast offset from the
+    target, ‖p̂ + v̂ τ‖ for τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity, the world model's estimate in
+    ``swingrl-descent``), stays within ``clearance − margin``; ``forecast_time`` is about the time a descent at v0
+    takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its two ends bound it. The test
+    holds at every height, the pin zone included: the camera's height is as noisy as its offset (2 % of 0.20 m),
+    and a rule that let c act wherever ŝ_t put the payload below the pin tops drove it onto pins 5–15 mm off
+    (tuning and validation episodes of L6). Above the approach height G descends at full speed anyway. The command
+    never reverses the descent and never exceeds G's own speed bound.
     """
 
     clearance: float = 0.0075  # m, the sockets' clearance on the rig (L1–L6)
-    margin: float = 0.003  # m, kept free for the estimate's error (camera noise σ ≈ 2.4 mm per axis)
+    margin: float = 0.002  # m, kept free for the estimate's error (camera noise σ ≈ 2.4 mm per axis)
     forecast_time: float = 0.4  # s, ≈ hover_height / v0 (0.375 s): from the hover height to the pins' entry
 
-    def opens(self, height: float, error_x: float, error_y: float, speed_x: float, speed_y: float) -> bool:
-        """Whether a descent command may act at this height above the pin tops, payload error and velocity."""
-        if height < 0.0:
-            return True
+    def opens(self, error_x: float, error_y: float, speed_x: float, speed_y: float) -> bool:
+        """Whether a descent command may act with this payload error (m) and velocity (m/s)."""
         limit = self.clearance - self.margin
         t = self.forecast_time
         return norm(error_x, error_y) <= limit and norm(error_x + speed_x * t, error_y + speed_y * t) <= limit
@@ -129,7 +127,7 @@ def descent_factor(cfg: GateConfig, state: np.ndarray, descent_command: float | 
                * _ramp_down(speed, cfg.speed_full, cfg.speed_tolerance))
     factor = max(clear_above, aligned)
     if descent_command is not None and factor < 1.0 and height < cfg.approach_height:
-        if cfg.envelope.opens(height, s[_PAYLOAD_X], s[_PAYLOAD_Y], vx, vy):
+        if cfg.envelope.opens(s[_PAYLOAD_X], s[_PAYLOAD_Y], vx, vy):
             factor = max(factor, clip(descent_command, 0.0, 1.0))
     return factor
 
