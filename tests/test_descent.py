@@ -165,8 +165,7 @@ def _tiny(out, **changes) -> TrainConfig:
 def test_stage3_starts_from_the_swingrl_artifact_and_continues_its_schedule(tmp_path):
     trainer = Trainer(_tiny(tmp_path / "run"))
     shipped, world_model, art = load_policy(SHIPPED_CHECKPOINTS / "swingrl")
-    assert trainer.curriculum.stage is SCHEDULES["descent"][2].__class__(
-        **{**dataclasses.asdict(STAGE3), "steps": 64})
+    assert trainer.curriculum.stage == dataclasses.replace(STAGE3, steps=64) and trainer.curriculum.stage_index == 2
     assert trainer.total_steps == art.metadata["steps"] and trainer.actor.cfg.descent_command
     window = normalise_actor(torch.zeros(1, 8, spaces.OBS_DIM))
     torch.testing.assert_close(trainer.actor.deterministic(window)[:, :3], shipped.deterministic(window), rtol=0.0,

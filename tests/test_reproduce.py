@@ -154,7 +154,8 @@ def test_render_only_reports_unrun_cells_and_unrendered_figures(tmp_path):
 def test_episode_counts_and_selection():
     full, quick = rep.ReproduceConfig(), rep.ReproduceConfig(quick=True)
     counts = {e.name: rep.episodes_per_cell(full, e) for e in rep.EXPERIMENTS}
-    assert counts == {"table2": 256, "table3a": 256, "table3b": 256, "table3c": 128, "table4": 256, "storm": 256}
+    assert counts == {"table2": 256, "table3a": 256, "table3b": 256, "table3c": 128, "table4": 256, "storm": 256,
+                      "descent": 256}
     assert {rep.episodes_per_cell(quick, e) for e in rep.EXPERIMENTS} == {16}
     cfg = tyro.cli(rep.ReproduceConfig, args=["--quick", "--experiments", "table2", "fig4", "--backend", "ray"])
     assert cfg.quick and cfg.experiments == ("table2", "fig4") and cfg.backend == "ray"

@@ -538,7 +538,7 @@ def _descent(res: _Results, e: Experiment, n: int) -> list[str]:
              "**Not in the paper.** swingrl-descent is SwingRL trained on through a third curriculum stage (L4 → L6 "
              "Storm) whose actor also outputs a descent command c ∈ (0, 1); the gate G obeys it only while the "
              "world model's estimate, forecast at constant velocity over 0.4 s, keeps the payload within the "
-             "clearance less a 3 mm margin, or once the pins are inside the socket mouths (`docs/storm.md`). "
+             "clearance less a 2 mm margin (`docs/storm.md`). "
              f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every control "
              "step, failures included; t_seat: median [IQR] over strict successes.", "",
              "| Level | Method | SR_s [95 % CI] | SR_b [95 % CI] | θ_s (°) | E (mJ) | t_seat (s) |",

@@ -97,8 +97,9 @@ class TrainConfig:
     """Seeds the networks, the sampling, the world-model batches and the training episodes."""
     curriculum: bool = True
     """--no-curriculum: stage 1 on its endpoint distribution (wind 0–8 m/s, full randomisation)."""
-    stage_steps: tuple[int, int] | None = None
-    """Environment steps of stage 1 and stage 2; default the paper's 1.2 M and 0.8 M."""
+    stage_steps: tuple[int, ...] | None = None
+    """Environment steps of each stage (stage 1, stage 2; swingrl-descent: and stage 3); default the paper's 1.2 M and
+    0.8 M (and stage 3's 0.6 M)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     num_envs: int = 16
     num_steps: int = 128  # control steps per simulation per iteration (batch = num_envs × num_steps)
@@ -145,7 +146,7 @@ def _stage3_start(cfg: TrainConfig) -> dict:
     its actor widened by the descent command (``with_descent_command``), its critic and its world model."""
     try:
         actor, world_model, art = load_policy(cfg.init_policy)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         raise TrainingError(f"--init-policy: {err}") from None
     training, meta = art.config.get("training", {}), art.metadata
     if (training.get("method") != "swingrl" or not training.get("curriculum", True) or world_model is None
