@@ -60,11 +60,19 @@ def git_commit(cwd: Path | None = None) -> str:
     return head + ("-dirty" if dirty else "")
 
 
+def program_name(argv0: str) -> str:
+    """The command as a user types it: ``python -m swingrl.cli`` runs the ``swingrl`` entry point."""
+    path = Path(argv0)
+    if path.name == "cli.py" and path.resolve().parent == Path(__file__).resolve().parent:
+        return "swingrl"
+    return path.name
+
+
 def provenance() -> dict:
     """Command, commit, versions and time of the current process: the base of every artifact's metadata."""
     from swingrl.versions import environment
 
-    return {"command": shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]), "git_commit": git_commit(),
+    return {"command": shlex.join([program_name(sys.argv[0]), *sys.argv[1:]]), "git_commit": git_commit(),
             "versions": environment(), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 

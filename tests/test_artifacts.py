@@ -82,8 +82,11 @@ def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_cle
     meta, training = art.metadata, art.config["training"]
     assert meta["command"].startswith(("swingrl train ", "swingrl sweep "))
     assert re.fullmatch(r"[0-9a-f]{40}", meta["git_commit"]), "trained at a dirty or unknown commit"
-    stages = SCHEDULES["curriculum" if training["curriculum"] else "no-curriculum"]
-    assert meta["finished"] and meta["steps"] >= sum(s.steps for s in stages) and meta["final_stage"] == "stage2"
+    schedule = ("descent" if training["method"] == "swingrl-descent"
+                else "curriculum" if training["curriculum"] else "no-curriculum")
+    stages = SCHEDULES[schedule]
+    assert meta["finished"] and meta["steps"] >= sum(s.steps for s in stages)
+    assert meta["final_stage"] == stages[-1].name
     assert meta["seed"] == training["seed"] and (folder / "validation.jsonl").is_file()
     assert {"versions", "wall_time_s", "gate_history"} <= set(meta)
     # The folder a method loads by default (or a seeds/<method>_s<seed> folder) holds what that method's name says.
@@ -93,6 +96,14 @@ def test_every_shipped_policy_is_a_finished_run_of_the_training_command_at_a_cle
         named = [method.replace("_", "-")]
         assert int(seed) == meta["seed"]
     assert named and set(named) <= set(reported_as(training))
+
+
+def test_the_command_is_named_as_a_user_types_it():
+    from swingrl import cli
+
+    assert artifacts.program_name(cli.__file__) == "swingrl"
+    assert artifacts.program_name("/somewhere/else/cli.py") == "cli.py"
+    assert artifacts.program_name("train_speed.py") == "train_speed.py"
 
 
 def test_the_retrained_swingrl_run_reproduced_the_shipped_weights_byte_for_byte():
