@@ -60,8 +60,8 @@ class DescentEnvelope:
     target, ‖p̂ + v̂ τ‖ for τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity, the world model's estimate in
     ``swingrl-descent``), stays within ``clearance − margin``; ``forecast_time`` is about the time a descent at v0
     takes from the hover height to the pins' entry. ‖p̂ + v̂ τ‖ is convex in τ, so its two ends bound it. The test
-    holds at every height, the pin zone included: the camera's height is as noisy as its offset (2 % of 0.20 m),
-    and a rule that let c act wherever ŝ_t put the payload below the pin tops drove it onto pins 5–15 mm off
+    holds at every height, the pin zone included: the camera's height is noisier than its offset (σ 4 mm against
+    2.4 mm), and a rule that let c act wherever ŝ_t put the payload below the pin tops drove it onto pins 5–15 mm off
     (tuning and validation episodes of L6). Above the approach height G descends at full speed anyway. The command
     never reverses the descent and never exceeds G's own speed bound.
     """
