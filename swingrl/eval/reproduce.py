@@ -499,20 +499,11 @@ def _table4(res: _Results, e: Experiment, n: int) -> list[str]:
     return lines + [""]
 
 
-def _storm(res: _Results, e: Experiment, n: int) -> list[str]:
-    """Beyond the paper: each method on L6 (30 s) and L6:horizon=60, and how its episodes ended."""
-    storm = LEVELS["L6"]
-    longer = [get_level(lv) for lv in e.levels if get_level(lv).horizon]
-    default = EnvConfig().episode_steps * EnvConfig().control_dt  # s
+def _cells_by_level(res: _Results, e: Experiment, n: int, intro: str) -> list[str]:
+    """A beyond-the-paper section: ``intro``, a row per (level, method), how the episodes ended, the paired tests."""
     lines = [f"## {e.title}", "",
-             "**Not in the paper**, and no paper numbers exist for it: L6 is L4's system and camera channel in "
-             f"{storm.wind_speed[0]:g}–{storm.wind_speed[1]:g} m/s of mean wind with IEC 61400-1 Kaimal turbulence "
-             f"of intensity {storm.turbulence[0]:g}–{storm.turbulence[1]:g} on top of the paper's gust drift (the "
-             "model and its tests: `docs/storm.md`). "
-             + "".join(f"`{lv.name}` plays the same episodes for {lv.horizon:g} s instead of {default:g} s. "
-                       for lv in longer)
-             + f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every control "
-               "step, failures included; t_seat: median [IQR] over strict successes.", "",
+             intro + f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every "
+                     "control step, failures included; t_seat: median [IQR] over strict successes.", "",
              "| Level | Method | SR_s [95 % CI] | SR_b [95 % CI] | θ_s (°) | E (mJ) | t_seat (s) |",
              "|---|---|---|---|---|---|---|"]
     summaries = []
@@ -531,32 +522,28 @@ def _storm(res: _Results, e: Experiment, n: int) -> list[str]:
     return lines + ["", *_comparisons(res, e, n)]
 
 
+def _storm(res: _Results, e: Experiment, n: int) -> list[str]:
+    """Beyond the paper: each method on L6 (30 s) and L6:horizon=60, and how its episodes ended."""
+    storm = LEVELS["L6"]
+    longer = [get_level(lv) for lv in e.levels if get_level(lv).horizon]
+    default = EnvConfig().episode_steps * EnvConfig().control_dt  # s
+    intro = ("**Not in the paper**, and no paper numbers exist for it: L6 is L4's system and camera channel in "
+             f"{storm.wind_speed[0]:g}–{storm.wind_speed[1]:g} m/s of mean wind with IEC 61400-1 Kaimal turbulence "
+             f"of intensity {storm.turbulence[0]:g}–{storm.turbulence[1]:g} on top of the paper's gust drift (the "
+             "model and its tests: `docs/storm.md`). "
+             + "".join(f"`{lv.name}` plays the same episodes for {lv.horizon:g} s instead of {default:g} s. "
+                       for lv in longer))
+    return _cells_by_level(res, e, n, intro)
+
+
 def _descent(res: _Results, e: Experiment, n: int) -> list[str]:
     """Beyond the paper: swingrl-descent beside swingrl and prior-wm on every level, with the pin-contact endings
     counted in pairs (how often each side alone ended so)."""
-    lines = [f"## {e.title}", "",
-             "**Not in the paper.** swingrl-descent is SwingRL trained on through a third curriculum stage (L4 → L6 "
+    intro = ("**Not in the paper.** swingrl-descent is SwingRL trained on through a third curriculum stage (L4 → L6 "
              "Storm) whose actor also outputs a descent command c ∈ (0, 1); the gate G obeys it only while the "
              "world model's estimate, forecast at constant velocity over 0.4 s, keeps the payload within the "
-             "clearance less a 2 mm margin (`docs/storm.md`). "
-             f"{n} paired episodes per level; SR with 95 % Wilson intervals; θ_s and E averaged over every control "
-             "step, failures included; t_seat: median [IQR] over strict successes.", "",
-             "| Level | Method | SR_s [95 % CI] | SR_b [95 % CI] | θ_s (°) | E (mJ) | t_seat (s) |",
-             "|---|---|---|---|---|---|---|"]
-    summaries = []
-    for level in e.levels:
-        for method in e.methods:
-            c = res.cell(e.name, method, level, n)
-            if isinstance(c, Summary):
-                summaries.append(c)
-                lines.append(f"| {level_title(level)} | {method} | {_with_ci(c, True)} | {_with_ci(c, False)} | "
-                             f"{_readable(math.degrees(c.swing_angle), 2)} | {_millijoule(c.swing_energy)} | "
-                             f"{_seat_time(c)} |")
-            else:
-                lines.append(f"| {level_title(level)} | {method} | {c} | – | – | – | – |")
-    if summaries:
-        lines += ["", _OUTCOME_CAPTION, "", outcome_table(summaries).rstrip("\n")]
-    lines += ["", *_comparisons(res, e, n)]
+             "clearance less a 2 mm margin (`docs/storm.md`). ")
+    lines = _cells_by_level(res, e, n, intro)
     lines += ["Pin-contact endings in pairs: episodes that seated after touching a pin first (broad_only) or ended "
               f"resting on a pin, {e.reference} against each other method on the same episodes (only {e.reference} "
               "/ only other, exact McNemar p). A timed-out episode's contacts are not recorded.", "",
