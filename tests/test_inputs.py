@@ -81,3 +81,15 @@ def test_render_refuses_a_non_positive_size_in_one_line(tmp_path, capsys, flag, 
     err = capsys.readouterr().err.strip()
     assert err.startswith("swingrl render: error: --width and --height must be positive") and "\n" not in err
     assert not out.exists()
+
+
+def test_render_refuses_an_unknown_gl_backend_in_one_line(tmp_path, capsys, monkeypatch):
+    from swingrl.cli import main
+
+    monkeypatch.setenv("MUJOCO_GL", "nonsense")
+    out = tmp_path / "x.mp4"
+    assert main(["render", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("swingrl render: error: MUJOCO_GL='nonsense' is not a MuJoCo OpenGL backend")
+    assert "\n" not in err
+    assert not out.exists()

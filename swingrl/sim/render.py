@@ -11,13 +11,19 @@ import ctypes.util
 import os
 
 
+GL_BACKENDS = ("osmesa", "egl", "glfw")  # the values of MUJOCO_GL that mujoco accepts
+
+
 class MissingLibraryError(FileNotFoundError):
     """A shared library that offscreen rendering needs is not installed."""
 
 
 def use_offscreen_gl() -> None:
     """Select OSMesa for offscreen rendering unless another MUJOCO_GL backend is chosen (e.g. egl on a GPU)."""
-    if os.environ.get("MUJOCO_GL", "osmesa") != "osmesa":
+    backend = os.environ.get("MUJOCO_GL", "osmesa")
+    if backend not in GL_BACKENDS:
+        raise ValueError(f"MUJOCO_GL={backend!r} is not a MuJoCo OpenGL backend; use one of {', '.join(GL_BACKENDS)}")
+    if backend != "osmesa":
         return
     if ctypes.util.find_library("OSMesa") is None:
         raise MissingLibraryError("rendering without a display needs the OSMesa library (libOSMesa), which is not "
