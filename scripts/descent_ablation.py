@@ -7,7 +7,8 @@ up to four agents that share the same prior and gate:
 
 * ``swingrl``: the shipped policy (the gate decides every descent);
 * ``swingrl + envelope``: the shipped policy with the descent command at stage 3's start, before any training
-  (``with_descent_command``: c ≈ 0.95 everywhere), on the shipped world model: the envelope alone;
+  (``with_descent_command``: c ≈ 0.95 everywhere), on the shipped world model with the kinematic height: the
+  envelope alone;
 * ``swingrl-descent``: the shipped policy of stage 3 (its own actor and world model);
 * ``swingrl-descent, c = 0``: the same, its command held at 0: what stage 3 did to the velocity residual and the
   world model without the command.
@@ -59,9 +60,12 @@ def make(name: str, env: EnvConfig) -> Agent:
     if name.startswith("swingrl-descent"):
         actor, world_model, _ = load_policy(SHIPPED_CHECKPOINTS / "swingrl_descent")
         residual = ResidualPolicy(actor)
-        return assemble(env, world_model, WithoutCommand(residual) if name.endswith("c = 0") else residual)
+        return assemble(env, world_model, WithoutCommand(residual) if name.endswith("c = 0") else residual,
+                        kinematic_height=True)
     actor, world_model, _ = load_policy(SHIPPED_CHECKPOINTS / "swingrl")
-    return assemble(env, world_model, with_descent_command(actor) if name.endswith("envelope") else actor)
+    if name.endswith("envelope"):
+        return assemble(env, world_model, with_descent_command(actor), kinematic_height=True)
+    return assemble(env, world_model, actor)
 
 
 def run(task: tuple[str, str, int]) -> EpisodeRecord:

@@ -3,6 +3,7 @@ bundle's agent plays the shipped agent's episodes, and a damaged or incomplete b
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -14,6 +15,7 @@ import torch
 
 from swingrl import artifacts, cli, spaces
 from swingrl.agents.methods import METHODS, make_agent
+from swingrl.agents.prior import DescentEnvelope
 from swingrl.agents.world_model import WorldModelEstimator
 from swingrl.episodes import TUNING
 from swingrl.rig import bundle as bundles
@@ -57,8 +59,9 @@ def test_every_learned_method_writes_a_loadable_bundle(exported, method):
     b = load_bundle(exported / method)
     estimator, residual = METHODS_EXPORTED[method]
     c = b.controller
-    assert b.method == method and c["composition"] == {"estimator": estimator, "controller": "anti-swing-prior",
-                                                        "residual": residual}
+    height = "kinematic" if method == "swingrl-descent" else "camera"
+    assert b.method == method and c["composition"] == {"estimator": estimator, "height": height,
+                                                        "controller": "anti-swing-prior", "residual": residual}
     expected = {name for name, present in (("world_model.onnx", estimator == "world-model"),
                                            ("actor.onnx", residual)) if present}
     assert set(c["manifest"]) == expected == {p.name for p in (exported / method).iterdir()} - {"controller.json"}
@@ -67,6 +70,7 @@ def test_every_learned_method_writes_a_loadable_bundle(exported, method):
     agent = b.make_agent()
     assert isinstance(agent.estimator, WorldModelEstimator) == (estimator == "world-model")
     assert (agent.residual is not None) == residual
+    assert (getattr(agent.estimator, "height", None) is not None) == (height == "kinematic")
 
 
 def test_onnx_metadata_names_inputs_period_bounds_and_source(exported):
@@ -99,8 +103,8 @@ def test_the_descent_commands_bundle_names_its_fourth_output_and_the_envelope(ex
     assert output["shape"] == ["batch", 4] and output["entries"][-1] == "descent_command"
     assert read_metadata(exported / "swingrl" / "actor.onnx")["outputs"]["residual"]["shape"] == ["batch", 3]
     b = load_bundle(exported / "swingrl-descent")
-    assert b.controller["gate"]["envelope"] == {"clearance": 0.0075, "margin": 0.002, "forecast_time": 0.4}
-    assert b.prior.gate.envelope.margin == 0.002
+    assert b.controller["gate"]["envelope"] == dataclasses.asdict(DescentEnvelope())
+    assert b.prior.gate.envelope == DescentEnvelope() and b.controller["composition"]["height"] == "kinematic"
 
 
 # ---------------------------------------------------------------------------------------------- the same numbers
@@ -230,6 +234,8 @@ def test_a_missing_network_is_refused(copy_of):
     (lambda c: c["supervisor"].update(hold_after=5.0), "need 0 < hold_after < stop_after"),
     (lambda c: c["prior"].update(k_x=1.0), "k_x"),
     (lambda c: c["composition"].update(residual=False), "do not fit the composition"),
+    (lambda c: c["composition"].update(height="sonar"), "the height is one of camera or kinematic"),
+    (lambda c: c["composition"].update(height="kinematic"), "a kinematic height refines a world model"),
 ])
 def test_an_incomplete_or_foreign_controller_json_is_refused(copy_of, edit, message):
     b = copy_of("swingrl-no-wm")

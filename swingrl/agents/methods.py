@@ -85,19 +85,23 @@ def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | No
 
 
 def assemble(env: EnvConfig, world_model: WorldModel | StepModel | None = None,
-             actor: ResidualActor | Residual | None = None, prior: PriorConfig | None = None) -> Agent:
+             actor: ResidualActor | Residual | None = None, prior: PriorConfig | None = None,
+             kinematic_height: bool = False) -> Agent:
     """The anti-swing prior for ``env`` (its gains ``prior``, default the tuned ones), with the world model as its
     estimator (hold-last without one) and a residual (none without one): a = G(u_base + a_res).
 
     ``world_model``: a ``WorldModel`` or any ``StepModel`` with its step (e.g. ONNX Runtime in a deployment
     bundle); ``actor``: a trained ``ResidualActor`` (its squashed mean is the residual) or any ``Residual``
     (e.g. the bundle's ONNX actor). Every agent over the prior is built here, so every estimator gets the env's
-    control period."""
+    control period. ``kinematic_height`` (``swingrl-descent``): the world model's estimate takes its height from the
+    end effector's kinematics (``agents.height``)."""
     estimator = HoldLast()
+    if kinematic_height and world_model is None:
+        raise ValueError("the kinematic height refines a world model's estimate; give the world model too")
     if world_model is not None:
         from swingrl.agents.world_model import WorldModelEstimator
 
-        estimator = WorldModelEstimator(world_model, control_dt=env.control_dt)
+        estimator = WorldModelEstimator(world_model, control_dt=env.control_dt, kinematic_height=kinematic_height)
     residual = actor
     if actor is not None and not hasattr(actor, "act"):  # a network, not a Residual yet
         from swingrl.agents.residual import ResidualPolicy
@@ -152,7 +156,8 @@ def _residual_agent(checkpoint: Path, env: EnvConfig, with_world_model: bool, me
                          f"evaluate it with --methods {allowed[0]}")
     if with_world_model and world_model is None:
         raise ValueError(f"{checkpoint} holds no world model, which {method} needs (a damaged artifact?)")
-    return assemble(env, world_model if with_world_model else None, actor if with_residual else None)
+    return assemble(env, world_model if with_world_model else None, actor if with_residual else None,
+                    kinematic_height=method == "swingrl-descent")
 
 
 @register("swingrl", "world model (trained online) + anti-swing prior + recurrent residual policy (the paper's method)",
@@ -182,7 +187,8 @@ def _residual_rl(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent
 
 @register("swingrl-descent",
           "beyond the paper: SwingRL trained on through stage 3 (to L6 Storm) whose policy also commands the descent "
-          "inside a safety envelope on the world model's forecast (`swingrl train --method swingrl-descent`)",
+          "inside a safety envelope on the estimate's forecast, its height from the end effector's kinematics "
+          "(`swingrl train --method swingrl-descent`)",
           needs_checkpoint=True, default_checkpoint=SHIPPED_CHECKPOINTS / "swingrl_descent")
 def _swingrl_descent(level: Level, checkpoint: Path | None, env: EnvConfig) -> Agent:
     return _residual_agent(checkpoint, env, with_world_model=True, method="swingrl-descent")

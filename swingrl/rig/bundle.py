@@ -44,6 +44,7 @@ ACTOR_FILE = "actor.onnx"
 WORLD_MODEL_FILE = "world_model.onnx"
 MODEL_FILES = {"actor": ACTOR_FILE, "world_model": WORLD_MODEL_FILE}
 ESTIMATORS = ("world-model", "hold-last")
+HEIGHTS = ("camera", "kinematic")  # where ŝ_t's height comes from (kinematic: agents.height, swingrl-descent)
 CONTROLLER = "anti-swing-prior"  # the controller every learned method composes with
 KEYS = ("format", "version", "method", "composition", "models", "prior", "gate", "limits", "residual_bound",
         "window", "layout", "supervisor", "runtime", "source", "versions", "manifest")  # what load_bundle requires
@@ -121,6 +122,7 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -
     controller = {
         "format": FORMAT, "version": VERSION, "method": method, "description": METHODS[method].description,
         "composition": {"estimator": "world-model" if world_model is not None else "hold-last",
+                        "height": "kinematic" if getattr(agent.estimator, "height", None) is not None else "camera",
                         "controller": CONTROLLER, "residual": actor is not None},
         "models": models,
         "prior": {f.name: getattr(prior, f.name) for f in fields(prior) if f.name != "gate"},
@@ -178,7 +180,8 @@ class Bundle:
 
         world_model = OnnxWorldModel(self.sessions["world_model"]) if "world_model" in self.sessions else None
         residual = OnnxResidual(self.sessions["actor"]) if "actor" in self.sessions else None
-        return assemble(self.env_config, world_model, residual, prior=self.prior)
+        return assemble(self.env_config, world_model, residual, prior=self.prior,
+                        kinematic_height=self.controller["composition"].get("height") == "kinematic")
 
 
 def load_bundle(directory: str | Path) -> Bundle:
@@ -217,6 +220,10 @@ def load_bundle(directory: str | Path) -> Bundle:
     if estimator not in ESTIMATORS or composition.get("controller") != CONTROLLER or not isinstance(residual, bool):
         raise BundleError(f"{index}: unknown composition {composition}; this swingrl composes an estimator "
                           f"({' or '.join(ESTIMATORS)}) with the {CONTROLLER} and an optional residual")
+    if composition.get("height", "camera") not in HEIGHTS or (
+            composition.get("height") == "kinematic" and estimator != "world-model"):
+        raise BundleError(f"{index}: unknown composition {composition}; the height is one of {' or '.join(HEIGHTS)}, "
+                          "and a kinematic height refines a world model's estimate")
     wanted = {"world_model": estimator == "world-model", "actor": residual}
     if set(models) != {name for name, needed in wanted.items() if needed} or any(
             models[name] != MODEL_FILES[name] for name in models):

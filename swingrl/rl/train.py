@@ -90,7 +90,8 @@ class TrainConfig:
     method: Literal["swingrl", "residual-rl", "swingrl-descent"] = "swingrl"
     """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget);
     swingrl-descent (beyond the paper): stage 3 "storm" on top of a swingrl policy (--init-policy), whose actor
-    also learns a descent command that G obeys inside its safety envelope (``agents.prior.DescentEnvelope``)."""
+    also learns a descent command that G obeys inside its safety envelope (``agents.prior.DescentEnvelope``); its
+    world model's estimate takes the height from the end effector's kinematics (``agents.height``)."""
     out: Path = Path("runs/swingrl")
     """Run directory: checkpoint/ (resume state), policy/ (the artifact), tensorboard/."""
     seed: int = 0
@@ -241,7 +242,9 @@ class Trainer:
 
     def _make_agent(self) -> Agent:
         """The prior with the stage's estimator; the residual is the trainer's batched network."""
-        return assemble(self.cfg.env, self.world_model if self._uses_world_model() else None)
+        uses_world_model = self._uses_world_model()
+        return assemble(self.cfg.env, self.world_model if uses_world_model else None,
+                        kinematic_height=uses_world_model and self.cfg.method == "swingrl-descent")
 
     def _start_episodes(self) -> None:
         """Fresh agents (the estimator follows the stage) and fresh episodes of the current level everywhere."""

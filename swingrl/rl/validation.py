@@ -100,7 +100,7 @@ def validate(snapshot: Snapshot) -> dict:
     strict, broad, seconds = [], [], []
     try:
         for episode in VALIDATION.indices(snapshot.episodes):
-            agent = assemble(snapshot.env, model, actor)
+            agent = assemble(snapshot.env, model, actor, kinematic_height=actor.cfg.descent_command)
             outcome = EpisodeRecord.from_log(play(env, agent, episode, seed=0), snapshot.method)
             strict.append(outcome.success_strict)
             broad.append(outcome.success_broad)
