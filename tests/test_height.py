@@ -110,5 +110,5 @@ def test_on_played_episodes_it_is_several_times_closer_to_the_true_height_than_t
                 if info["premature_contact"] or info["state"][spaces.HEIGHT_ERROR] < 0.06:
                     break  # from the pins' reach on the model does not hold (contact) and the task ends
                 errors.append(step.state_estimate[spaces.HEIGHT_ERROR] - info["state"][spaces.HEIGHT_ERROR])
-    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    assert len(kinematic) > 50 and rms(kinematic) < 0.0015 and rms(kinematic) < rms(camera) / 2
+    kinematic_rms, camera_rms = (float(np.sqrt(np.mean(np.square(e)))) for e in (kinematic, camera))
+    assert len(kinematic) > 50 and kinematic_rms < 0.0015 and kinematic_rms < camera_rms / 2

@@ -97,8 +97,8 @@ class KinematicHeight:
         return out
 
     def state_dict(self) -> dict:
-        return {"ee_height": np.array(self._ee_height), "ee_vz": np.array(self._ee_vz),
-                "depth_sum": self._depth_sum, "frames": self._frames, "last_capture": self._last_capture, "slack": self.slack}
+        return {"ee_height": np.array(self._ee_height), "ee_vz": np.array(self._ee_vz), "depth_sum": self._depth_sum,
+                "frames": self._frames, "last_capture": self._last_capture, "slack": self.slack}
 
     def load_state_dict(self, state: dict) -> None:
         self._ee_height = [float(x) for x in state["ee_height"]]

@@ -540,9 +540,11 @@ def _descent(res: _Results, e: Experiment, n: int) -> list[str]:
     """Beyond the paper: swingrl-descent beside swingrl and prior-wm on every level, with the pin-contact endings
     counted in pairs (how often each side alone ended so)."""
     intro = ("**Not in the paper.** swingrl-descent is SwingRL trained on through a third curriculum stage (L4 → L6 "
-             "Storm) whose actor also outputs a descent command c ∈ (0, 1); the gate G obeys it only while the "
-             "world model's estimate, forecast at constant velocity over 0.4 s, keeps the payload within the "
-             "clearance less a 2 mm margin (`docs/storm.md`). ")
+             "Storm) whose actor also outputs a descent command c ∈ (0, 1). After 3 s of waiting below the "
+             "approach height, G holds the payload 5 mm above the pins and lets c start one committed descent "
+             "only while the estimate, its height from the end effector's kinematics, forecast at constant "
+             "velocity over 0.4 s, keeps the payload within the clearance less a 2.5 mm margin "
+             "(`docs/storm.md`). ")
     lines = _cells_by_level(res, e, n, intro)
     lines += ["Pin-contact endings in pairs: episodes that seated after touching a pin first (broad_only) or ended "
               f"resting on a pin, {e.reference} against each other method on the same episodes (only {e.reference} "
