@@ -128,6 +128,13 @@ MUTATIONS = [
              "        descent_steps = 0  # the pins are not in", "        descent_steps += 1  # the pins are not in",
              "tests/test_descent.py::test_a_committed_descent_starts_on_the_command_runs_at_its_speed_and_turns_back"
              "_when_the_payload_heads_off"),
+    Mutation("controllers", "descent command without patience", "swingrl/agents/prior.py",
+             "acting = phase.waited * self.control_dt > cfg.envelope.patience", "acting = bool(command)",
+             "tests/test_descent.py::test_for_its_patience_below_the_approach_height_G_is_the_papers_and_ignores_the"
+             "_command"),
+    Mutation("controllers", "the hold never climbs", "swingrl/agents/prior.py",
+             "        return env.hold_gain * (env.hover_height - height), 0", "        return z, 0",
+             "tests/test_descent.py::test_the_hold_climbs_back_to_the_hover_height_only_where_G_would_not_descend"),
     Mutation("controllers", "kinematic height ignores slack cables", "swingrl/agents/height.py",
              "        if not self.slack:\n            out[_HEIGHT]", "        if True:\n            out[_HEIGHT]",
              "tests/test_height.py::test_a_frame_far_above_the_kinematics_means_slack_cables_and_hands_the_height_to"
