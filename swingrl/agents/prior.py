@@ -2,8 +2,9 @@
 
 G turns a velocity target into the executed command (paper eq. merge): horizontal speed saturation, a
 vertical target that can only descend and is attenuated by alignment and height (the descent rule), and a
-bounded change per step. It is a pure function of (target, ŝ_t, previous command), so a controller can
-evaluate it on u_base and on u_base + a_res from the same state; only ``commit`` advances that state.
+bounded change per step. It is a pure function of (target, ŝ_t, previous command; and, for a target that carries
+``swingrl-descent``'s descent command, its :class:`DescentPhase`), so a controller can evaluate it on u_base and on
+u_base + a_res from the same state; only ``commit`` advances that state.
 
 G's speed and change limits are not numbers of its own: :meth:`Gate.for_env` derives them from the env's
 ``ActuationLimits`` and control period, and every controller is built for an :class:`EnvConfig` (the one
@@ -206,7 +207,7 @@ class Gate:
                    env.control_dt)
 
     def __call__(self, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
-        """G(target) with no committed descent running (:meth:`command`)."""
+        """G(target) from the empty :class:`DescentPhase` (:meth:`command`); for a velocity target, the paper's G."""
         return self.command(target, state, prev_action)[0]
 
     def command(self, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray,
