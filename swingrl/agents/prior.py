@@ -227,8 +227,9 @@ class Gate:
             raise ValueError(f"G takes a velocity target (3,) or one with a descent command (4,), got "
                              f"{len(command) + 3} entries")
         x, y = clip(x, -speed, speed), clip(y, -speed, speed)
-        below_approach = _floats(state)[_HEIGHT] - cfg.pin_top_height < cfg.approach_height
-        phase = DescentPhase(phase.waited + 1, phase.descending) if command and below_approach else DescentPhase()
+        # only a descent command has a phase: a velocity target (every other method, twice a step) pays nothing here
+        below_approach = bool(command) and _floats(state)[_HEIGHT] - cfg.pin_top_height < cfg.approach_height
+        phase = DescentPhase(phase.waited + 1, phase.descending) if below_approach else DescentPhase()
         acting = phase.waited * self.control_dt > cfg.envelope.patience  # the paper's G until then
         z = descent_factor(cfg, state, command[0] if acting else None) * clip(z, -cfg.max_descent, 0.0)
         if acting:
