@@ -16,7 +16,7 @@ from swingrl.rig.messages import Command, EStop
 
 def test_command_is_zero_until_a_packet_proprio_and_context_have_arrived():
     rig, recorder, _ = scripted()
-    assert rig.tick(at(0)) == Command(at(0), 0, (0.0, 0.0, 0.0), "wait")
+    assert rig.tick(at(0)) == Command(at(0), 0, (0.0, 0.0, 0.0), "wait", at(0) + 0.3)
     feed(rig, proprio(at(1)), CONTEXT, arrival=at(1))
     assert rig.tick(at(1)).velocity == (0.0, 0.0, 0.0)
     feed(rig, camera(at(2)), arrival=at(2))
@@ -179,7 +179,7 @@ def test_on_message_is_safe_from_another_thread_while_ticking():
 def test_on_message_refuses_what_a_rig_does_not_send_and_tick_needs_a_start():
     rig, _, _ = scripted()
     with pytest.raises(ValueError, match="takes proprio, camera, context, estop"):
-        rig.on_message(Command(0.0, 0, (0.0, 0.0, 0.0), "run"), 0.0)
+        rig.on_message(Command(0.0, 0, (0.0, 0.0, 0.0), "run", 0.3), 0.0)
     fresh, _, _ = scripted()
     fresh._start = None
     with pytest.raises(RuntimeError, match="start"):

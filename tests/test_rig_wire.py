@@ -92,7 +92,7 @@ class _Counting:
         self.ticks.append(now)
         if len(self.ticks) == self.slow_tick:
             time.sleep(self.slow)
-        return messages.Command(now, len(self.ticks), (0.0, 0.0, 0.0), "run")
+        return messages.Command(now, len(self.ticks), (0.0, 0.0, 0.0), "run", now + 0.3)
 
     def status(self):
         return {"started": True}

@@ -8,12 +8,14 @@ Defaults are the simulated rig's: the end-effector limits of ``swingrl.sim.confi
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, fields
 
 from swingrl.sim.config import ActuationLimits, EnvConfig, OutcomeConfig
 
 _LIMITS = ActuationLimits()
+MAX_COMMAND_LIFETIME_PERIODS = 5  # a command valid for longer would let a dead controller move the robot too long
 _REACH = OutcomeConfig().workspace_radius
 
 
@@ -63,10 +65,17 @@ class RuntimeConfig:
     """How the controller ticks."""
 
     control_dt: float = EnvConfig().control_dt  # s, one tick (10 Hz); the policy was trained at this period
+    # s: every command is valid for this long after its stamp (three periods: one lost or late command is bridged,
+    # a dead controller is not); the rig brings the end effector to rest once its newest command has expired
+    command_lifetime: float = 0.3
 
     def __post_init__(self):
-        if not self.control_dt > 0:
-            raise ValueError(f"control_dt must be positive, got {self.control_dt}")
+        if not (math.isfinite(self.control_dt) and 0.001 <= self.control_dt <= 1.0):
+            raise ValueError(f"control_dt must lie in 0.001 … 1 s, got {self.control_dt}")
+        if not (math.isfinite(self.command_lifetime)
+                and self.control_dt < self.command_lifetime <= MAX_COMMAND_LIFETIME_PERIODS * self.control_dt):
+            raise ValueError(f"command_lifetime must be more than one control period ({self.control_dt} s) and at "
+                             f"most {MAX_COMMAND_LIFETIME_PERIODS} periods, got {self.command_lifetime}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -13,12 +13,17 @@ proprio     :class:`Proprio`             end-effector position (target frame) an
 camera      :class:`CameraPacket`        the payload entries of the 15-D task state at ``capture_stamp``
 context     :class:`Context`             ξ = [L_eff, m, w_x, w_y] (cable length, payload mass, wind), measured
 estop       :class:`EStop`               engaged=True latches a zero command; engaged=False is the explicit reset
-command     :class:`Command`             the velocity command of one controller tick (controller → rig)
+command     :class:`Command`             the velocity command of one controller tick, valid until a stated time
 trial       :class:`Trial`               a trial starts (a fresh agent, tick 0 at ``stamp``), ends, or the server stops
 =========== ============================ ==================================================================
 
 Keys are published under a prefix (``swingrl/<rig>/``; ``transport``). Every message carries ``kind`` and the
-schema ``version`` so a reader can refuse a message it does not understand in one line.
+schema ``version`` so a reader can refuse a message it does not understand in one line. :func:`decode` never
+raises anything but :class:`MessageError`, whatever the bytes (too long, too deep, numbers too large for a float).
+
+A :class:`Command` expires: the rig executes it until ``valid_until`` at most, and with no valid command it brings
+the end effector to rest (docs/rig.md, "What the robot side must do"), so a controller that crashes, stalls or loses
+the network stops the robot within the expiry plus the deceleration.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ from dataclasses import asdict, dataclass, fields
 
 from swingrl import spaces
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: Command.valid_until
+MAX_PAYLOAD_BYTES = 4096  # the longest message (a camera packet) is ~300 bytes; a larger payload is refused unread
+MAX_NESTING = 3  # a message is an object of numbers, strings, booleans and lists of numbers
 Vector2 = tuple[float, float]
 Vector3 = tuple[float, float, float]
 
@@ -104,13 +111,15 @@ class EStop:
 
 @dataclass(frozen=True)
 class Command:
-    """One controller tick's output (controller → rig): execute ``velocity`` from now until the next command."""
+    """One controller tick's output (controller → rig): execute ``velocity`` from now until the next command, and
+    never after ``valid_until``: a rig holding no valid command brings the end effector to rest."""
 
     stamp: float  # s, rig clock: when the tick computed it
-    tick: int  # the controller's tick count since it started (10 Hz nominal)
+    tick: int  # the controller's step index in its trial (10 Hz nominal); -1 while idle between trials
     velocity: Vector3  # m/s, end-effector velocity, target frame, after the safety supervisor
-    mode: str  # the supervisor's state: "run", "hold" (descent stopped), "stop" (zero, stale camera), "estop",
-    # "wait" (zero: no camera packet, proprio or context yet this trial), "fault" (zero: clock jump, until a restart)
+    mode: str  # the supervisor's state (swingrl.rig.supervisor.MODES): "run", "hold" (descent stopped), "stop"
+    # (zero, stale input), "estop", "wait" (zero: not started), "fault" (zero, latched), "idle" (zero: no trial)
+    valid_until: float  # s, rig clock: the command's expiry (stamp + a few control periods)
 
 
 @dataclass(frozen=True)
@@ -142,21 +151,26 @@ def decode(payload: bytes | str):
 
     Non-finite numbers are *not* refused here (they parse): the supervisor rejects and counts them, so a rig
     that sends NaN is reported, not silently dropped by the transport."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(f"a payload of {len(payload)} bytes; a message has at most {MAX_PAYLOAD_BYTES}")
+    if _nesting(payload) > MAX_NESTING:
+        raise MessageError(f"a payload nested deeper than {MAX_NESTING} levels is not a message")
     try:
         obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as err:
-        raise MessageError(f"not a JSON message: {err}") from None
+    except (ValueError, UnicodeDecodeError, RecursionError) as err:
+        raise MessageError(f"not a JSON message: {_short(err)}") from None
     if not isinstance(obj, dict):
         raise MessageError("a message is a JSON object")
     kind, version = obj.pop("kind", None), obj.pop("version", None)
-    if kind not in MESSAGES:
-        raise MessageError(f"unknown message kind {kind!r}; known: {', '.join(MESSAGES)}")
-    if version != SCHEMA_VERSION:
-        raise MessageError(f"{kind} message of schema version {version!r}; this controller reads {SCHEMA_VERSION}")
+    if not isinstance(kind, str) or kind not in MESSAGES:
+        raise MessageError(f"unknown message kind {_short(kind)}; known: {', '.join(MESSAGES)}")
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
+        raise MessageError(f"{kind} message of schema version {_short(version)}; this controller reads "
+                           f"{SCHEMA_VERSION}")
     cls = MESSAGES[kind]
     names = {f.name for f in fields(cls)}
     if set(obj) != names:
-        raise MessageError(f"{kind} message needs fields {sorted(names)}, got {sorted(obj)}")
+        raise MessageError(f"{kind} message needs fields {sorted(names)}, got {_short(sorted(map(str, obj)))}")
     values = {}
     for f in fields(cls):
         values[f.name] = _typed(kind, f.name, str(f.type), obj[f.name])
@@ -166,29 +180,52 @@ def decode(payload: bytes | str):
 def _typed(kind: str, name: str, annotation: str, value):
     def number(v):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise MessageError(f"{kind}.{name} must be a number, got {v!r}")
-        return float(v)
+            raise MessageError(f"{kind}.{name} must be a number, got {_short(v)}")
+        try:
+            return float(v)
+        except OverflowError:  # an integer literal beyond a float's range
+            raise MessageError(f"{kind}.{name} is an integer too large for a float") from None
 
     if annotation in ("Vector2", "Vector3"):
         size = 2 if annotation == "Vector2" else 3
         if not isinstance(value, list) or len(value) != size:
-            raise MessageError(f"{kind}.{name} must be a list of {size} numbers, got {value!r}")
+            raise MessageError(f"{kind}.{name} must be a list of {size} numbers, got {_short(value)}")
         return tuple(number(v) for v in value)
     if annotation == "float":
         return number(value)
     if annotation == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise MessageError(f"{kind}.{name} must be an integer, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int) or abs(value) > 2**53:
+            raise MessageError(f"{kind}.{name} must be an integer of at most 2**53, got {_short(value)}")
         return value
     if annotation == "bool":
         if not isinstance(value, bool):
-            raise MessageError(f"{kind}.{name} must be true or false, got {value!r}")
+            raise MessageError(f"{kind}.{name} must be true or false, got {_short(value)}")
         return value
     if annotation == "str":
         if not isinstance(value, str):
-            raise MessageError(f"{kind}.{name} must be a string, got {value!r}")
+            raise MessageError(f"{kind}.{name} must be a string, got {_short(value)}")
         return value
     raise AssertionError(f"no decoder for {annotation}")  # a schema field of a new type
+
+
+def _nesting(payload: bytes | str) -> int:
+    """The deepest bracket nesting of a JSON text, counted without parsing it (brackets inside strings too, which
+    only overcounts: no field of a message holds a bracket)."""
+    text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
+    depth = deepest = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def _short(value, limit: int = 80) -> str:
+    """A value for an error line, cut to ``limit`` characters (a hostile payload must not flood the log)."""
+    text = repr(value) if not isinstance(value, BaseException) else str(value)
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def finite(message) -> bool:

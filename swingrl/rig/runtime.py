@@ -164,7 +164,8 @@ class RigController:
         computed = time.perf_counter() - began
         if skipped or computed * self.clock_scale > self.dt:
             c["overruns"] += 1
-        command = Command(now, step, tuple(float(v) for v in sup.previous), sup.mode)
+        command = Command(now, step, tuple(float(v) for v in sup.previous), sup.mode,
+                          now + self.runtime_config.command_lifetime)
         self._last_command = command
         self._last_record = self._record(command, inputs, proposal, skipped, early, computed)
         if self.log is not None:
