@@ -1,7 +1,8 @@
 """Controller latency on the wire: `swingrl rig serve` in its own process, fed over loopback Zenoh, the other core busy.
 
     python benchmarks/rig_latency.py [--ticks 10000] [--time-scale 10] [--real-time-ticks 600] [--input-lead-ms 2]
-                                     [--bundle DIR] [--no-busy] [--priority 0 [50 …]] [--out FILE]
+                                     [--bundle DIR] [--no-busy] [--priority 0 [50 …]] [--transport tcp [tls]]
+                                     [--tls] [--out FILE]
     python benchmarks/rig_latency.py --quick          # ~20 s smoke run (150 ticks at x10), writes nothing
 
 The server runs an exported bundle (default: the shipped swingrl policy, exported here) exactly as on a rig. This
@@ -11,8 +12,11 @@ in-process loop bit for bit, tests/test_rig_wire.py), trial after trial, each st
 ``--input-lead-ms`` of wall time before the controller's tick, like a rig whose drivers deliver just ahead of the
 tick. A busy-loop process keeps the other core busy. ``--priority P …`` repeats the runs with the server's
 threads and this feeding process at SCHED_FIFO priority P, as a rig runs its controller and drivers (0: the
-normal scheduler, the default). The report goes to ``--out`` (default docs/results/rig_latency.txt). Measured in
-the server (``swingrl.rig.serve``), wall time, over the ticks of the trials:
+normal scheduler, the default). ``--transport tls`` (or ``--tls``) runs the same measurement over mutually
+authenticated TLS with access control, on the certificates and configurations of ``swingrl rig secure`` (written
+to a temporary folder); ``--transport tcp tls`` runs both, one after the other, in one report. The report goes to
+``--out`` (default docs/results/rig_latency.txt). Measured in the server (``swingrl.rig.serve``), wall time, over
+the ticks of the trials:
 
 * latency: the newest input's arrival in the server process → the command handed to Zenoh (after ``put``).
   It is the input's wait for the tick (set by the rig: about ``--input-lead-ms``) plus the tick's work;
@@ -25,8 +29,9 @@ every 10 ms of wall time), then ``--real-time-ticks`` (600: a minute) at the rea
 times and mean the same at any scale. A deadline at ×10 is 10 ms of wall time, ten times tighter than the rig's
 100 ms: every stall that misses a 10 Hz deadline (over 100 ms) misses at ×10 too, but a 10–100 ms stall misses only
 at ×10. So the ×10 count bounds the 10 Hz count over the same ticks from above; the real-time run counts misses at
-10 Hz itself, over fewer ticks. Target: p99 latency ≤ 5 ms and no missed deadline in 10 000 ticks. Ticks whose
-step's inputs the feeding process delivered after the tick (it was late itself) are counted and shown apart.
+10 Hz itself, over fewer ticks. Target: p99 latency ≤ 5 ms and no missed deadline in 10 000 ticks, with TLS on as
+with it off. Ticks whose step's inputs the feeding process delivered after the tick (it was late itself) are
+counted and shown apart.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ from swingrl.rig.bundle import load_bundle
 from swingrl.rig.config import RigClock
 from swingrl.rig.serve import set_priority
 from swingrl.rig.simrig import ServerProcess, bundle_of, free_endpoint, trial_messages
+from swingrl.rig.secure import write_recipe
 from swingrl.rig.transport import Link
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "rig_latency.txt"
@@ -85,16 +91,20 @@ def feed(link: Link, clock: RigClock, streams: list[list[list]], ticks: int, dt:
     return windows
 
 
-def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale: float, priority: int) -> dict:
+def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale: float, priority: int,
+            tls: Path | None = None) -> dict:
     """One server run of ``ticks`` trial ticks on a clock ×``scale``, the server and this process at SCHED_FIFO
-    ``priority`` (0: normal): per-tick wall times (ms) and the counts."""
+    ``priority`` (0: normal), over plain TCP or (``tls``: the folder of ``swingrl rig secure``'s files) mTLS:
+    per-tick wall times (ms) and the counts."""
     dt = load_bundle(bundle).runtime.control_dt
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
-    endpoint, epoch, out = free_endpoint(), time.monotonic(), workdir / "serve.json"
+    endpoint, epoch, out = free_endpoint("tcp" if tls is None else "tls"), time.monotonic(), workdir / "serve.json"
     clock = RigClock(epoch, scale)
-    server = ServerProcess(bundle, endpoint, epoch, scale, out=out, priority=priority)
+    server = ServerProcess(bundle, endpoint, epoch, scale, out=out, priority=priority,
+                           zenoh_config=None if tls is None else tls / "controller.json5")
     try:
-        with Link(connect=[endpoint], sends=("proprio", "camera", "context", "trial")) as link:
+        with Link(connect=[endpoint], sends=("proprio", "camera", "context", "trial"),
+                  zenoh_config=None if tls is None else tls / "rig.json5") as link:
             set_priority(priority)  # the feeding rig keeps time as the server does
             for kind in ("trial", "proprio"):
                 link.wait_for_receiver(kind, timeout=120)
@@ -119,6 +129,7 @@ def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale:
     wait = (t["woke"] - t["newest_arrival"]) * wall
     return {
         "summary": summary, "dt": dt, "scale": scale, "priority": priority, "period_ms": dt * wall,
+        "transport": "tcp" if tls is None else "tls",
         "trials": len(windows),
         "ticks": int(in_trial.sum()), "latency": (t["published"] - t["newest_arrival"]) * wall, "wait": wait,
         "work": (t["published"] - t["woke"]) * wall, "wake": (t["woke"] - t["scheduled"]) * wall,
@@ -136,7 +147,8 @@ def section(args, m: dict) -> list[str]:
         f"{args.injected_loss:g}), clock x{m['scale']:g} ({m['period_ms']:g} ms wall period), inputs "
         f"{args.input_lead_ms:g} ms before each tick, " + ("a busy loop on the other core" if args.busy else
                                                            "no busy loop") + ", server and feeder scheduled "
-        + (f"SCHED_FIFO {m['priority']}" if m["priority"] else "normally"),
+        + (f"SCHED_FIFO {m['priority']}" if m["priority"] else "normally") + ", over loopback "
+        + ("mTLS with access control (swingrl rig secure)" if m["transport"] == "tls" else "TCP"),
         "",
         "| wall time per tick (ms) | p50 | p99 | max | p99 / target |",
         "|---|---|---|---|---|",
@@ -179,12 +191,17 @@ def main() -> int:
     parser.add_argument("--no-busy", dest="busy", action="store_false", help="leave the other core idle")
     parser.add_argument("--priority", type=int, nargs="+", default=[0],
                         help="SCHED_FIFO priorities of the server and the feeder, one run each (0: normal)")
+    parser.add_argument("--transport", nargs="+", choices=("tcp", "tls"), default=["tcp"],
+                        help="plain TCP and/or mTLS with access control (swingrl rig secure), one run each")
+    parser.add_argument("--tls", action="store_true", help="the same as --transport tls")
     parser.add_argument("--out", type=Path, default=None, help=f"write the report here (default: {RESULTS}, "
                         "except with --quick)")
     parser.add_argument("--quick", action="store_true", help="a small configuration (~20 s), to check the script")
     args = parser.parse_args()
     if args.quick:
         args.ticks, args.real_time_ticks, args.episodes = min(args.ticks, 150), 0, 1
+    if args.tls:
+        args.transport = ["tls"]
     if args.ticks < 1 or args.real_time_ticks < 0 or args.episodes < 1 or not args.time_scale > 0:
         parser.error("--ticks and --episodes must be >= 1, --real-time-ticks >= 0 and --time-scale > 0")
     lines = [f"`python benchmarks/rig_latency.py{''.join(' ' + a for a in sys.argv[1:])}`"]
@@ -194,9 +211,13 @@ def main() -> int:
         streams = [trial_messages(make_agent(), LEVEL, episode, injected_loss=args.injected_loss)
                    for episode in TUNING.indices(args.episodes)]
         runs = [(args.ticks, args.time_scale)] + ([(args.real_time_ticks, 1.0)] if args.real_time_ticks else [])
-        for priority in args.priority:
-            for ticks, scale in runs:
-                lines += ["", *section(args, measure(args, bundle, Path(tmp), streams, ticks, scale, priority))]
+        tls = write_recipe(Path(tmp) / "tls")["ca.pem"].parent if "tls" in args.transport else None
+        for transport in dict.fromkeys(args.transport):
+            for priority in args.priority:
+                for ticks, scale in runs:
+                    m = measure(args, bundle, Path(tmp), streams, ticks, scale, priority,
+                                tls if transport == "tls" else None)
+                    lines += ["", *section(args, m)]
     text = "\n".join(lines) + "\n"
     print(text, end="")
     out = args.out or (None if args.quick else RESULTS)

@@ -48,6 +48,14 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
     "rig replay": ("swingrl.rig.replay", "ReplayConfig", "main",
                    "Rerun the controller on an MCAP log's inputs and compare its commands with the logged ones.",
                    None),
+    "rig keygen": ("swingrl.rig.signing", "KeygenConfig", "keygen",
+                   "Write an Ed25519 key pair for signing bundles (export --sign, rig sign; rig serve --trust).",
+                   "dir"),
+    "rig sign": ("swingrl.rig.signing", "SignConfig", "sign",
+                 "Sign a bundle (again, after editing its controller.json) with an Ed25519 private key.", None),
+    "rig secure": ("swingrl.rig.secure", "SecureConfig", "main",
+                   "Write a lab CA, rig and controller certificates, and Zenoh configs: an mTLS bus with an ACL.",
+                   "dir"),
 }
 
 

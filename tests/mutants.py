@@ -153,6 +153,12 @@ MUTATIONS = [
     Mutation("world model", "lambda in formula", "swingrl/rl/wm_train.py", "huber + cfg.nll_weight * nll",
              "huber + 0.5 * nll",
              "tests/test_world_model.py::test_loss_matches_a_hand_computation_with_the_papers_weights"),
+    # the deployment bundle
+    Mutation("bundle", "residual-bound metadata compared only by length", "swingrl/rig/bundle.py",
+             'if name == "actor" and meta["residual_bound"] != data["residual_bound"]:',
+             'if name == "actor" and len(meta["residual_bound"]) != len(data["residual_bound"]):',
+             "tests/test_bundle_integrity.py::test_a_residual_bound_of_the_same_length_but_other_values_is_refused",
+             quick=True),
     # PPO and the trainer
     Mutation("ppo", "advantage normalisation removed", "swingrl/rl/ppo.py", "if cfg.normalise_advantages:",
              "if False:", SURROGATE, quick=True),

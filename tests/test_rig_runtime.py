@@ -171,19 +171,20 @@ def test_on_message_is_safe_from_another_thread_while_ticking():
     thread.join()
     rig.tick(at(step))
     handled += len(rig._last_record["inputs"])
-    assert handled == n  # none lost, none handled twice
-    assert rig.counters["duplicates"] == 1  # the stamp of ready()'s proprio
-    assert len(rig._proprio_stamps) == n and rig._proprio_stamps == sorted(rig._proprio_stamps)
+    assert handled + rig.counters["dropped_overflow"] == n  # each handled once or dropped by the bounded inbox, counted
+    duplicates = rig.counters["duplicates"]  # the stamp of ready()'s proprio, unless the flood dropped it
+    assert duplicates <= 1 and len(rig._proprio_stamps) == handled - duplicates + 1 and rig._proprio_stamps == sorted(rig._proprio_stamps)
 
 
-def test_on_message_refuses_what_a_rig_does_not_send_and_tick_needs_a_start():
+def test_on_message_refuses_what_a_rig_does_not_send_and_an_idle_controller_commands_zero():
     rig, _, _ = scripted()
     with pytest.raises(ValueError, match="takes proprio, camera, context, estop"):
         rig.on_message(Command(0.0, 0, (0.0, 0.0, 0.0), "run", 0.3), 0.0)
     fresh, _, _ = scripted()
-    fresh._start = None
-    with pytest.raises(RuntimeError, match="start"):
-        fresh.tick(1.0)
+    fresh.end()
+    feed(fresh, proprio(1.0), CONTEXT, camera(1.0), arrival=1.0)
+    assert fresh.tick(1.0) == Command(1.0, -1, (0.0, 0.0, 0.0), "idle", 1.3)
+    assert fresh.counters["dropped_idle"] == 3 and not fresh.status()["started"]
     with pytest.raises(ValueError, match="finite"):
         rig.tick(float("nan"))
 

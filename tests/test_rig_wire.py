@@ -16,6 +16,7 @@ import math
 import os
 import queue
 import signal
+import threading
 import time
 import warnings
 
@@ -81,9 +82,17 @@ class _Counting:
 
     def __init__(self, slow_tick: int | None = None, slow: float = 0.0):
         self.starts, self.ticks, self.slow_tick, self.slow, self.inputs = [], [], slow_tick, slow, []
+        self.idle = True
 
     def start(self, now):
         self.starts.append(now)
+        self.idle = False
+
+    def end(self):
+        self.idle = True
+
+    def announce(self, now):
+        pass
 
     def on_message(self, message, arrival):
         self.inputs.append((message, arrival))
@@ -111,12 +120,12 @@ def test_serve_ticks_on_the_grid_and_skips_what_a_slow_tick_missed_without_a_bur
     controller = _Counting(slow_tick=3, slow=2.5 * dt / scale)  # the third tick ends half-way through step 4
     server = Server(controller, RigClock(time.monotonic(), scale), dt)
     server.run(_Sent(), ticks=8)
-    times = np.array(controller.ticks)
-    steps = np.round((times - controller.starts[0]) / dt)
-    assert list(steps) == [0, 1, 2, 5, 6, 7, 8, 9]  # 3 and 4 skipped, not made up; then on the grid again
+    times = np.array(controller.ticks[:-1])  # the last: the final zero command at shutdown
+    grid = np.round(times / dt)  # an idle server ticks on the multiples of dt
+    assert list(grid - grid[0]) == [0, 1, 2, 5, 6, 7, 8, 9]  # 3 and 4 skipped, not made up; then on the grid again
     assert server.counters["skipped"] == 2 and server.counters["late"] == 1
     assert server.summary()["missed_deadlines"] == 3
-    assert np.all(times - controller.starts[0] - steps * dt >= 0)  # never early
+    assert np.all(times - grid * dt >= -1e-9)  # never early
 
 
 def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(capsys):
@@ -131,9 +140,10 @@ def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(ca
     assert [a for _, a in controller.inputs] == [2.5]
     start = server.clock.now() + 0.5
     server.on_payload("trial", messages.encode(messages.Trial(start, "start")), 3.0)
-    server.on_payload("trial", messages.encode(messages.Trial(start + 0.2, "stop")), 3.1)
-    assert server.run(_Sent()) == "stop message"
-    assert controller.starts[-1] == start
+    threading.Timer(0.1, server.on_payload, ("trial", messages.encode(messages.Trial(start + 1.0, "stop")), 3.1)).start()
+    sent = _Sent()
+    assert server.run(sent) == "stop message"  # 2 rig s at ×20: the trial started at its stamp, on its grid
+    assert controller.starts == [start] and controller.idle and len(sent.commands) == len(controller.ticks)
 
 
 # ---------------------------------------------------------------------------------------------- the trial episode
@@ -205,7 +215,9 @@ def test_serve_shuts_down_cleanly_on_sigterm_with_its_log_closed(bundle, tmp_pat
     finally:
         server.kill()
     assert summary["stopped"] == "SIGTERM" and summary["ticks"] > 0
-    assert len(read_log(log).ticks) == summary["ticks"]  # every tick logged, the file finished
+    ticks = read_log(log).ticks
+    assert len(ticks) == summary["ticks"] + 1  # every tick and the final zero command logged, the file finished
+    assert ticks[-1]["command"] == [0.0, 0.0, 0.0] and ticks[-1]["mode"] == "idle"
 
 
 def first_disturbed_step(trace: list[dict], ticks: list[dict], dt: float, ages: list[int] | None = None) -> int | None:
@@ -253,7 +265,8 @@ def test_two_trials_through_the_wire_match_the_in_process_agent(bundle, tmp_path
     assert summary["stopped"] == "stop message" and summary["malformed"] == 2
     assert len(summary["trials"]) == len(trials)
     run = read_log(log)
-    assert len(run.ticks) == summary["ticks"] and not replay(run, load_bundle(bundle).make_agent)
+    assert len(run.ticks) == summary["ticks"] + 1  # every tick, and the final zero command
+    assert not replay(run, load_bundle(bundle).make_agent)
     make_agent, dt = load_bundle(bundle).make_agent, run.runtime.control_dt
     for (level, episode, loss), result, trial in zip(trials, results, summary["trials"]):
         steps, commands, c, trace = result["steps"], result["commands"], trial["counters"], result["trace"]

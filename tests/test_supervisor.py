@@ -19,7 +19,7 @@ NAN, INF = float("nan"), float("inf")
 
 
 def test_speed_limit_clips_each_axis_of_the_final_command():
-    cfg = SupervisorConfig(max_accel=(100.0, 100.0, 100.0))
+    cfg = SupervisorConfig(max_accel=(5.0, 5.0, 5.0))
     rig, _, _ = scripted((0.5, -0.05, -0.4), supervisor=cfg)
     assert ready(rig).velocity == (0.3, -0.05, -0.15)
     assert rig.counters["limited"] == 1
@@ -42,20 +42,22 @@ def test_commands_within_the_limits_up_to_rounding_pass_bit_for_bit():
     sup.previous = np.array([0.1, -0.2, -0.04])
     proposal = sup.previous + np.array([0.1, -0.1, -0.05])  # the largest change allowed, y at the speed limit
     assert proposal[1] < -0.3  # -0.30000000000000004: over the limit by rounding only
-    assert np.array_equal(sup.command(proposal.copy(), "run", (0.0, 0.0, 1.0)), proposal)
+    assert np.array_equal(sup.command(proposal.copy(), "run", 0, (0.0, 0.0, 1.0)), proposal)
     assert counters["limited"] == 0
-    assert sup.command(np.array([0.2, -0.3 - 1e-6, -0.09]), "run", (0.0, 0.0, 1.0))[1] == -0.3
+    assert sup.command(np.array([0.2, -0.3 - 1e-6, -0.09]), "run", 0, (0.0, 0.0, 1.0))[1] == -0.3
     assert counters["limited"] == 1
 
 
 def test_workspace_box_zeroes_an_axis_that_would_leave_it_and_keeps_the_others():
     rig, _, _ = scripted((0.1, -0.1, -0.04))
-    feed(rig, proprio(at(0), x=0.595, y=0.595, z=1.0), CONTEXT, camera(at(0)), arrival=at(0))
+    feed(rig, proprio(at(0), x=0.595, y=0.595, z=1.0), CONTEXT, camera(at(0), x=0.595, y=0.595), arrival=at(0))
     command = rig.tick(at(0))
     assert command.velocity == (0.0, -0.1, -0.04)  # x would cross 0.6 m within a period; y moves back in
     assert rig.counters["workspace_clamps"] == 1
-    feed(rig, proprio(at(1), x=0.0, y=0.0, z=0.002), arrival=at(1))  # at the floor: no further down
-    assert rig.tick(at(1)).velocity == pytest.approx((0.1, -0.1, 0.0))
+    low = SupervisorConfig(workspace_min=(-0.6, -0.6, 0.5))
+    rig, _, _ = scripted((0.1, -0.1, -0.04), supervisor=low)
+    feed(rig, proprio(at(0), z=0.502), CONTEXT, camera(at(0), height=0.0), arrival=at(0))  # at the box's floor
+    assert rig.tick(at(0)).velocity == pytest.approx((0.1, -0.1, 0.0))
 
 
 def test_a_stale_camera_holds_the_descent_then_stops():
@@ -129,10 +131,11 @@ def test_nonfinite_proprio_and_bad_contexts_are_rejected():
     rig, recorder, _ = scripted()
     feed(rig, proprio(at(0), x=NAN), Context(0.0, -0.5, 6.0, (0.0, 0.0)), Context(0.0, 0.5, INF, (0.0, 0.0)),
          camera(at(0)), arrival=at(0))
-    assert rig.tick(at(0)).mode == "wait"  # nothing usable but the packet
+    assert rig.tick(at(0)).mode == "wait"  # nothing usable: the packet cannot be checked without proprio, context
     assert rig.counters["rejected_nonfinite"] == 2 and rig.counters["rejected_implausible"] == 1
+    assert rig.counters["unverifiable"] == 1
     feed(rig, proprio(at(1)), Context(at(1), 0.5, 6.0, (1.0, 0.0)), Context(at(0.5), 0.6, 6.0, (0.0, 0.0)),
-         arrival=at(1))
+         camera(at(1)), arrival=at(1))
     assert rig.tick(at(1)).mode == "run"
     assert rig.counters["dropped_old"] == 1 and recorder.seen[-1]["context"].tolist() == [0.5, 6.0, 1.0, 0.0]
 

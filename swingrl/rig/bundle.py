@@ -9,11 +9,17 @@ A bundle is a directory:
   controller, residual), the prior's gains and gate G, the end-effector limits and control period the gate was
   built for, the residual bound, the state / o_t / context layouts by entry name, the rig's
   :class:`SupervisorConfig` and :class:`RuntimeConfig`, where the networks came from (the source artifact's
-  SHA-256), the versions of the packages that wrote it, and the manifest: the SHA-256 of every other file.
+  SHA-256), the versions of the packages that wrote it, and the manifest: the SHA-256 of every other file;
+* ``signature.json`` (optional, :mod:`swingrl.rig.signing`): an Ed25519 signature over the SHA-256 of every other
+  file, ``controller.json`` included.
 
 :func:`load_bundle` checks the format, the keys and the manifest before anything runs, and refuses a damaged,
-incomplete or foreign bundle with one line (:class:`BundleError`). ``controller.json`` is the file a rig edits
-(its supervisor limits, say); its fields are validated by the configs they rebuild. :meth:`Bundle.make_agent` is
+incomplete or foreign bundle with one line (:class:`BundleError`). Every file is read once (a symlink, or
+anything but a regular file, is refused: it could point out of the bundle), and what is hashed, verified and
+loaded are those bytes; :attr:`Bundle.digests` holds their SHA-256 for the rig's log. Given a trusted key, the
+signature is checked before anything is parsed. ``controller.json`` is the file a rig edits (its supervisor
+limits, say); its fields are validated by the configs they rebuild, and the supervisor's speed and acceleration
+limits may only tighten the actuation limits the gate was built for. :meth:`Bundle.make_agent` is
 the controller: the networks on ONNX Runtime, the prior and G in NumPy, as an :class:`Agent` with the API of
 ``make_agent``'s, so the rig runtime and the evaluation run either.
 """
@@ -21,9 +27,13 @@ the controller: the networks on ONNX Runtime, the prior and G in NumPy, as an :c
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
+import math
+import os
+import stat
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Annotated
 
@@ -34,7 +44,9 @@ from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import METHODS, assemble, make_agent, method_names
 from swingrl.agents.prior import AntiSwingPrior, DescentEnvelope, GateConfig, PriorConfig
+from swingrl.rig import signing
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
+from swingrl.rig.signing import SIGNATURE_FILE
 from swingrl.sim.config import ActuationLimits, EnvConfig
 
 FORMAT = "swingrl-bundle"
@@ -65,11 +77,15 @@ class ExportConfig:
         "swingrl")
     checkpoint: Path | None = None
     """The method's artifact directory; default: its shipped one (checkpoints/)."""
+    sign: Path | None = None
+    """Sign the bundle with this Ed25519 private key in PEM (`swingrl rig keygen`), writing signature.json, so
+    that `swingrl rig serve --trust` runs it only as written."""
 
 
 # ---------------------------------------------------------------------------------------------- export
-def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -> Path:
+def export(method: str, out: str | Path, checkpoint: str | Path | None = None, sign=None) -> Path:
     """Write the bundle of ``method`` (its ``checkpoint``, default the shipped one) into ``out``; returns ``out``.
+    ``sign``: an Ed25519 private key (:func:`swingrl.rig.signing.load_private_key`) to sign it with.
 
     The composition is read off the agent ``make_agent`` assembles (methods.py is the one place that knows it),
     so a bundle is that agent, and the artifact is refused there if it was trained as another method."""
@@ -84,7 +100,7 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -
                           f"methods are {', '.join(EXPORTABLE)}")
     out = Path(out)
     existing = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    foreign = [name for name in existing if name not in (CONTROLLER_FILE, *MODEL_FILES.values())]
+    foreign = [name for name in existing if name not in (CONTROLLER_FILE, SIGNATURE_FILE, *MODEL_FILES.values())]
     if foreign:
         raise BundleError(f"--out {out} holds files that are not a bundle's ({', '.join(foreign[:3])}"
                           f"{', …' if len(foreign) > 3 else ''}); export into a new or empty directory, or over an "
@@ -110,7 +126,7 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -
         metadata["residual_bound"] = list(actor.cfg.residual_bound)
 
     out.mkdir(parents=True, exist_ok=True)
-    for name in (CONTROLLER_FILE, *MODEL_FILES.values()):  # an earlier bundle: until the new index, no bundle
+    for name in (CONTROLLER_FILE, SIGNATURE_FILE, *MODEL_FILES.values()):  # an old bundle: gone until the index
         (out / name).unlink(missing_ok=True)
     models = {}
     if world_model is not None:
@@ -140,16 +156,20 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None) -
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "git_commit": artifacts.git_commit(),
         "manifest": {name: artifacts.sha256(out / name) for name in models.values()},
     }
-    (out / CONTROLLER_FILE).write_text(json.dumps(controller, indent=2) + "\n")  # last: then it is a bundle
+    (out / CONTROLLER_FILE).write_text(json.dumps(controller, indent=2) + "\n")  # then it is a bundle
+    if sign is not None:
+        signing.write_signature(out, sign, _digests(_read_files(out)))
     return out
 
 
 def main(cfg: ExportConfig) -> int:
-    out = export(cfg.method, cfg.out, cfg.checkpoint)
-    bundle = load_bundle(out)  # what a rig will do first: it must accept what was written
-    files = [out / CONTROLLER_FILE, *(out / name for name in bundle.controller["manifest"])]
-    sizes = ", ".join(f"{f.name} {f.stat().st_size / 1024:.0f} KiB" for f in files)
+    key = signing.load_private_key(cfg.sign) if cfg.sign is not None else None  # a bad key: before any work
+    out = export(cfg.method, cfg.out, cfg.checkpoint, sign=key)
+    # what a rig will do first: it must accept what was written (and, signed, only with this key)
+    bundle = load_bundle(out, trust=None if key is None else key.public_key())
+    sizes = ", ".join(f"{name} {(out / name).stat().st_size / 1024:.0f} KiB" for name in bundle.digests)
     print(f"wrote the {bundle.method} bundle to {out}: {sizes}")
+    print(f"SHA-256: {bundle.digest_summary()}")
     return 0
 
 
@@ -167,6 +187,14 @@ class Bundle:
     prior: PriorConfig
     limits: ActuationLimits
     sessions: dict  # model name ("actor", "world_model") -> onnxruntime.InferenceSession
+    digests: dict[str, str] = field(default_factory=dict)  # file name -> SHA-256 (hex) of every file, as loaded
+    signed_by: str | None = None  # the trusted key's fingerprint, when the signature was checked
+
+    def digest_summary(self) -> str:
+        """One line for a lab log: the SHA-256 of controller.json, then of every other file, and the key."""
+        names = sorted(self.digests, key=lambda name: (name != CONTROLLER_FILE, name))
+        line = ", ".join(f"{name} {self.digests[name]}" for name in names)
+        return line + (f"; signed by the trusted key {self.signed_by}" if self.signed_by else "")
 
     @property
     def env_config(self) -> EnvConfig:
@@ -184,17 +212,32 @@ class Bundle:
                         kinematic_height=self.controller["composition"].get("height") == "kinematic")
 
 
-def load_bundle(directory: str | Path) -> Bundle:
-    """The bundle in ``directory``, checked: format and version, every key, every file against the manifest, the
-    configs it rebuilds, and the networks' metadata against controller.json. Anything else: :class:`BundleError`."""
+def load_bundle(directory: str | Path, trust=None) -> Bundle:
+    """The bundle in ``directory``, checked: no symlink and nothing but regular files, format and version, every
+    key, every file against the manifest, the configs it rebuilds, the supervisor within the actuation limits,
+    and the networks' metadata against controller.json. ``trust``: an Ed25519 public key (a PEM file, or the key)
+    whose signature over exactly the bundle's current files is required. Anything else: :class:`BundleError`."""
     path = Path(directory)
     index = path / CONTROLLER_FILE
     if not path.is_dir():
         raise BundleError(f"bundle {path} is not a directory")
-    if not index.is_file():
+    if not (index.is_file() or index.is_symlink()):
         raise BundleError(f"{path} holds no {CONTROLLER_FILE}: not a bundle (write one with `swingrl export`)")
+    key = None
+    if trust is not None:
+        try:
+            key = signing.load_public_key(trust) if isinstance(trust, (str, Path)) else trust
+        except ValueError as err:
+            raise BundleError(str(err)) from None
+    files = _read_files(path)
+    digests = _digests(files)
+    if key is not None:
+        try:
+            signing.verify(str(path), files.get(SIGNATURE_FILE), digests, key)
+        except ValueError as err:
+            raise BundleError(str(err)) from None
     try:
-        data = json.loads(index.read_text(encoding="utf-8"))
+        data = json.loads(files[CONTROLLER_FILE].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise BundleError(f"{index} is not valid JSON: {err}") from None
     if not isinstance(data, dict):
@@ -205,7 +248,7 @@ def load_bundle(directory: str | Path) -> Bundle:
     missing = [k for k in KEYS if k not in data]
     if missing:
         raise BundleError(f"{index} lacks {', '.join(missing)}: an incomplete bundle")
-    _check_manifest(path, data)
+    _check_manifest(path, data, digests)
     try:
         composition, models = dict(data["composition"]), dict(data["models"])
         supervisor = SupervisorConfig.from_dict(data["supervisor"])
@@ -216,6 +259,7 @@ def load_bundle(directory: str | Path) -> Bundle:
         limits = ActuationLimits(**data["limits"])
     except (TypeError, ValueError) as err:
         raise BundleError(f"{index}: {err}") from None
+    _check_supervisor(index, supervisor, limits)
     estimator, residual = composition.get("estimator"), composition.get("residual")
     if estimator not in ESTIMATORS or composition.get("controller") != CONTROLLER or not isinstance(residual, bool):
         raise BundleError(f"{index}: unknown composition {composition}; this swingrl composes an estimator "
@@ -228,34 +272,91 @@ def load_bundle(directory: str | Path) -> Bundle:
     if set(models) != {name for name, needed in wanted.items() if needed} or any(
             models[name] != MODEL_FILES[name] for name in models):
         raise BundleError(f"{index}: models {models} do not fit the composition {composition}")
-    sessions = _sessions(path, models, runtime, data)
-    return Bundle(path, str(data["method"]), data, supervisor, runtime, prior, limits, sessions)
+    sessions = _sessions(path, models, runtime, data, files)
+    return Bundle(path, str(data["method"]), data, supervisor, runtime, prior, limits, sessions, digests,
+                  None if key is None else signing.fingerprint(key))
 
 
-def _check_manifest(path: Path, data: dict) -> None:
+def _shown(name: str) -> str:
+    return name if name.isprintable() else repr(name)
+
+
+def _read_files(path: Path) -> dict[str, bytes]:
+    """Every file of the bundle directory ``path`` (name -> bytes), each opened once without following links.
+    A symlink could lead out of the bundle, and a FIFO or device would block or never end: both are refused, as
+    is a subdirectory (a bundle is a flat directory of files)."""
+    root = path.resolve()
+    files = {}
+    for entry in sorted(path.iterdir()):
+        shown = path / _shown(entry.name)
+        if entry.is_symlink():
+            raise BundleError(f"{shown} is a symlink (to {_shown(os.readlink(entry))}): a bundle holds its own "
+                              "files, not links")
+        if entry.resolve().parent != root:
+            raise BundleError(f"{shown} resolves to {_shown(str(entry.resolve()))}, outside the bundle {root}")
+        try:
+            fd = os.open(entry, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+        except OSError as err:
+            raise BundleError(f"{shown} cannot be read: {err.strerror}") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise BundleError(f"{shown} is not a regular file: a bundle is a flat directory of files")
+        with os.fdopen(fd, "rb") as f:
+            files[entry.name] = f.read()
+    return files
+
+
+def _digests(files: dict[str, bytes]) -> dict[str, str]:
+    return {name: hashlib.sha256(data).hexdigest() for name, data in sorted(files.items())}
+
+
+def _check_manifest(path: Path, data: dict, digests: dict[str, str]) -> None:
     manifest = data["manifest"]
-    if not isinstance(manifest, dict) or not isinstance(data["models"], dict):
-        raise BundleError(f"{path / CONTROLLER_FILE}: manifest and models must be JSON objects")
+    if not isinstance(manifest, dict) or not isinstance(data["models"], dict) or not all(
+            isinstance(name, str) for name in data["models"].values()):
+        raise BundleError(f"{path / CONTROLLER_FILE}: manifest and models must be JSON objects (models: of file "
+                          "names)")
     unlisted = sorted(set(data["models"].values()) - set(manifest))
     if unlisted:
         raise BundleError(f"{path / CONTROLLER_FILE}: the manifest does not list {', '.join(unlisted)}")
+    root = path.resolve()
     for name, digest in manifest.items():
         file = path / str(name)
-        if file.parent != path:
+        if (str(name) in ("", ".", "..", CONTROLLER_FILE, SIGNATURE_FILE) or file.parent != path
+                or file.is_symlink() or file.resolve().parent != root):
             raise BundleError(f"{path / CONTROLLER_FILE}: manifest entry {name!r} is not a file of the bundle")
-        if not file.is_file():
+        if str(name) not in digests:
             raise BundleError(f"{file} is missing: an incomplete bundle")
-        if artifacts.sha256(file) != digest:
+        if digests[str(name)] != digest:
             raise BundleError(f"{file} does not match its SHA-256 in the manifest: the file is damaged or was "
                               "replaced")
+
+
+_BOUNDS = {"max_speed": ("max_speed_xy", "max_speed_xy", "max_speed_z", "m/s"),
+           "max_accel": ("max_accel_xy", "max_accel_xy", "max_accel_z", "m/s²")}  # supervisor -> ActuationLimits
+
+
+def _check_supervisor(index: Path, supervisor: SupervisorConfig, limits: ActuationLimits) -> None:
+    """The supervisor may tighten the actuation limits the gate and the policy were built for, never widen them:
+    a command the gate would never send, let through, is a command no trial has tested."""
+    for setting, (*bounds, unit) in _BOUNDS.items():
+        for axis, value, bound_name in zip("xyz", getattr(supervisor, setting), bounds):
+            bound = getattr(limits, bound_name)
+            if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (
+                    math.isfinite(bound) and bound > 0):
+                raise BundleError(f"{index}: limits {bound_name} must be a positive finite number, got {bound!r}")
+            if not value <= bound:
+                raise BundleError(f"{index}: supervisor {setting} {axis} is {value} {unit}, above the bundle's "
+                                  f"actuation limit {bound_name} {bound} {unit} the gate was built for")
 
 
 _METADATA = {"actor": ("model", "method", "control_dt", "window", "residual_bound"),
              "world_model": ("model", "method", "control_dt", "hidden_size")}  # what the runtime reads
 
 
-def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict) -> dict:
-    """ONNX Runtime sessions of the networks, after their metadata agreed with controller.json."""
+def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict, files: dict[str, bytes]) -> dict:
+    """ONNX Runtime sessions of the networks (from the bytes that were hashed), after their metadata agreed with
+    controller.json."""
     from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidGraph, InvalidProtobuf
 
     from swingrl.rig.onnx_models import session, session_metadata
@@ -263,7 +364,7 @@ def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict) -> d
     sessions = {}
     for name, file in models.items():
         try:
-            sess = session(path / file)
+            sess = session(files[file])
             meta = session_metadata(sess)
         except (Fail, InvalidGraph, InvalidProtobuf, json.JSONDecodeError) as err:
             raise BundleError(f"{path / file} is not a readable ONNX model: {str(err).splitlines()[0]}") from None

@@ -18,14 +18,16 @@ channels are the same messages laid out per kind for a viewer. Rig times go into
 (clamped at 0); the exact float seconds are in the messages. JSON has no NaN or infinity, so non-finite numbers
 (a rig that sent them: the supervisor rejects them) are written as the strings "NaN", "Infinity" and "-Infinity"
 and read back as floats. Metadata ``swingrl.controller`` holds the supervisor and runtime configs and the clock
-scale; ``swingrl.agent`` says how the agent was made (``bundle``, or ``method``, ``level``, ``checkpoint``).
+scale; ``swingrl.agent`` says how the agent was made (``bundle``, or ``method``, ``level``, ``checkpoint``);
+``swingrl.bundle_sha256`` holds the SHA-256 of every file of the bundle the controller was loaded from (file
+name -> hex), so a log names exactly what ran.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
@@ -34,6 +36,7 @@ from swingrl.rig.messages import MESSAGES
 INPUT_TOPICS = {kind: f"/{kind}" for kind in ("proprio", "camera", "context", "estop")}
 COMMAND_TOPIC, TICK_TOPIC = "/command", "/tick"
 CONTROLLER_METADATA, AGENT_METADATA = "swingrl.controller", "swingrl.agent"
+BUNDLE_METADATA = "swingrl.bundle_sha256"
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 _NUMBER = {"type": ["number", "string"], "description": "non-finite values as the strings NaN, Infinity, -Infinity"}
 _VECTOR = {"type": ["array", "null"], "items": _NUMBER}
@@ -56,7 +59,8 @@ def _message_schema(kind: str, extra: dict) -> dict:
 _TICK_SCHEMA = {
     "title": "swingrl.rig.Tick", "type": "object",
     "properties": {
-        "trial": {"type": "integer"}, "start": _NUMBER, "tick": {"type": "integer"}, "time": _NUMBER,
+        "trial": {"type": "integer"}, "start": {**_NUMBER, "type": ["number", "string", "null"]},
+        "tick": {"type": "integer"}, "time": _NUMBER,
         "mode": {"type": "string"},
         "inputs": {"type": "array", "items": {"type": "object", "properties": {
             "kind": {"type": "string"}, "arrival": _NUMBER, "outcome": {"type": "string"},
@@ -101,9 +105,11 @@ class TickLog:
     """An MCAP file being written: ``with TickLog(path, agent={"bundle": dir}) as log: RigController(…, log=log)``.
 
     ``agent``: how the controller's agent was made, for a replay (``bundle``, or ``method``, ``level``,
-    ``checkpoint``). Write from the control thread only (the controller does)."""
+    ``checkpoint``); ``bundle_sha256``: the bundle's files and their SHA-256 (``Bundle.digests``). Write from the
+    control thread only (the controller does)."""
 
-    def __init__(self, path: str | Path, agent: dict[str, str] | None = None):
+    def __init__(self, path: str | Path, agent: dict[str, str] | None = None,
+                 bundle_sha256: dict[str, str] | None = None):
         from mcap.writer import Writer
 
         self.path = Path(path)
@@ -122,6 +128,8 @@ class TickLog:
         self._sequence = 0
         if agent:
             self._writer.add_metadata(AGENT_METADATA, {str(k): str(v) for k, v in agent.items()})
+        if bundle_sha256:
+            self._writer.add_metadata(BUNDLE_METADATA, {str(k): str(v) for k, v in bundle_sha256.items()})
 
     def _channel(self, topic: str, schema: dict) -> int:
         schema_id = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
@@ -172,6 +180,7 @@ class LoggedRun:
     clock_scale: float
     agent: dict[str, str]
     ticks: list[dict]
+    bundle_sha256: dict[str, str] = field(default_factory=dict)  # file name -> SHA-256 of the bundle that ran
 
 
 def read_log(path: str | Path) -> LoggedRun:
@@ -201,5 +210,6 @@ def read_log(path: str | Path) -> LoggedRun:
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: damaged {CONTROLLER_METADATA} metadata: {err}") from None
     return LoggedRun(supervisor, runtime, clock_scale, metadata.get(AGENT_METADATA, {}),
-                     [_restored(record) for _, record in sorted(ticks, key=lambda item: item[0])])
+                     [_restored(record) for _, record in sorted(ticks, key=lambda item: item[0])],
+                     metadata.get(BUNDLE_METADATA, {}))
 

@@ -30,13 +30,14 @@ WM_INPUTS = ("state", "command", "prev_command", "context", "steps_since_measure
 WM_OUTPUTS = ("next_state", "log_sigma", "h_next", "c_next")
 
 
-def session(path: str | Path) -> ort.InferenceSession:
-    """A single-threaded CPU session of an ONNX file."""
+def session(path: str | Path | bytes) -> ort.InferenceSession:
+    """A single-threaded CPU session of an ONNX file, or of a model's bytes (a bundle runs the bytes it hashed)."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    model = path if isinstance(path, bytes) else str(path)
+    return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
 
 
 def session_metadata(sess: ort.InferenceSession) -> dict:

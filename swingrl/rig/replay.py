@@ -61,7 +61,10 @@ def replay(run: LoggedRun, make_agent: Callable) -> list[Difference]:
     controller = RigController(make_agent, run.supervisor, run.runtime, clock_scale=run.clock_scale)
     trial, differences = None, []
     for record in run.ticks:
-        if record["trial"] != trial:
+        if record["start"] is None:  # an idle tick, between trials
+            if not controller.idle:
+                controller.end()
+        elif record["trial"] != trial:
             trial = record["trial"]
             controller.start(record["start"])
         for item in record["inputs"]:
@@ -105,15 +108,16 @@ def plot_trial(run: LoggedRun, out: Path, trial: int | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    trials = sorted({r["trial"] for r in run.ticks})
+    in_trials = [r for r in run.ticks if r["start"] is not None]  # idle ticks between trials aside
+    trials = sorted({r["trial"] for r in in_trials})
     if not trials:
-        raise ValueError("the log holds no ticks to plot")
-    if trial is None:  # a server's log opens with the idle wait before the rig's first trial start
+        raise ValueError("the log holds no trial ticks to plot")
+    if trial is None:  # the last trial in which the controller ran
         ran = [t for t in trials if any(r["trial"] == t and r["mode"] == "run" for r in run.ticks)]
         trial = (ran or trials)[-1]
     if trial not in trials:
         raise ValueError(f"the log holds trials {', '.join(map(str, trials))}, not {trial}")
-    ticks = [r for r in run.ticks if r["trial"] == trial]
+    ticks = [r for r in in_trials if r["trial"] == trial]
     start = ticks[0]["start"]
     stepped = [r for r in ticks if r["state_estimate"] is not None]
     packets = [item["message"] for r in ticks for item in r["inputs"] if item["kind"] == "camera"

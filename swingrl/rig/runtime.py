@@ -45,6 +45,7 @@ safe choice, and a restart is cheap.
 from __future__ import annotations
 
 import bisect
+import collections
 import math
 import threading
 import time
@@ -62,6 +63,11 @@ from swingrl.rig.supervisor import (STAMP_TOLERANCE, Supervisor, camera_refusal,
                                     proprio_refusal)
 
 INPUTS = (Proprio, CameraPacket, Context, EStop)  # what on_message takes
+# messages of a kind the inbox holds between two ticks (a rig sends one of each per period): a flood drops the oldest
+INBOX_LIMITS = {Proprio: 64, CameraPacket: 64, Context: 16, EStop: 64}
+HANDLING_ORDER = (EStop, Proprio, Context, CameraPacket)  # a tick's inputs by kind: a packet is checked against
+# the proprioception and context of the same tick
+MAX_PACKETS = 64  # accepted camera packets kept while the agent has not started (it keeps only what it needs)
 
 
 @dataclass
@@ -73,15 +79,17 @@ class _Packet:
 
 class RigController:
     """The trained controller as a rig runs it: ``start``, then ``on_message`` whenever a message arrives and
-    ``tick`` every control period. ``make_agent`` is called once, here, so a trial start costs nothing (tick 0
-    is not delayed by loading networks); the agent is reset at the start of every trial.
+    ``tick`` every control period, in every state: with no trial (before the first ``start``, after ``end``) a
+    tick is a zero command of mode "idle" (or "estop"), so the rig always sees a live controller. ``make_agent``
+    is called once, here, so a trial start costs nothing (tick 0 is not delayed by loading networks); the agent is
+    reset at the start of every trial.
 
     ``clock_scale``: the rig clock's acceleration (``RigClock.scale``), to tell a tick's computation time in rig
     seconds from the wall-clock seconds it is measured in."""
 
     def __init__(self, make_agent: Callable[[], Agent], supervisor: SupervisorConfig = SupervisorConfig(),
                  runtime: RuntimeConfig = RuntimeConfig(), log: TickLog | None = None, *, clock_scale: float = 1.0):
-        if not clock_scale > 0:
+        if not (math.isfinite(clock_scale) and clock_scale > 0):
             raise ValueError(f"clock_scale must be positive, got {clock_scale}")
         self.agent = make_agent()
         self.supervisor_config, self.runtime_config = supervisor, runtime
@@ -91,13 +99,19 @@ class RigController:
         self.counters = new_counters()
         self.supervisor = Supervisor(supervisor, self.dt, self.counters)
         self._lock = threading.Lock()
-        self._inbox: list[tuple[object, float]] = []
+        self._inbox = {kind: collections.deque() for kind in INBOX_LIMITS}  # kind -> (sequence, message, arrival)
+        self._sequence = 0
+        self._overflow = 0  # inputs dropped by a full inbox since the last tick
+        self._engaged: EStop | None = None  # an engagement since the last tick: it survives any overflow
         self._proprio_stamps: list[float] = []  # the proprioception history, in stamp order
         self._proprio: list[Proprio] = []
+        self._sent: collections.deque = collections.deque(maxlen=64)  # (stamp, velocity, valid_until) sent
         self._context: Context | None = None
         self._history = supervisor.stop_after + supervisor.max_clock_jump + self.dt  # s of proprio kept
         self.trial = 0
-        self._start: float | None = None
+        self._start: float | None = None  # None: no trial (idle)
+        self._announced = False  # a start is due: idle ticks keep the inputs for it
+        self._agent_step: int | None = None
         self._last_command: Command | None = None
         self._last_record: dict | None = None
         if log is not None:
@@ -106,9 +120,11 @@ class RigController:
     # ------------------------------------------------------------------ the API the middleware calls
     def start(self, now: float) -> None:
         """A trial starts: tick 0 is at rig time ``now``. Counters, camera packets and the agent start afresh;
-        proprioception and context are kept (measurements of the same clock); a latched e-stop stays latched."""
+        proprioception and context are kept (measurements of the same clock); a latched e-stop stays latched.
+        What arrived while idle was discarded by the idle ticks, except since :meth:`announce`."""
         if not math.isfinite(now):
             raise ValueError(f"start time must be a finite rig time, got {now}")
+        self._announced = False
         self.trial += 1
         self._start, self._last_time = float(now), float(now)
         self._step = -1  # the last step a tick ran
@@ -119,26 +135,76 @@ class RigController:
         self.counters.update(new_counters())
         self.supervisor.start()
 
+    def announce(self, now: float) -> None:
+        """A trial start is due (the server received it): everything queued so far is discarded, and the idle ticks
+        until the start keep what arrives from now on for the trial (a rig sends tick 0's inputs before tick 0)."""
+        inbox, engaged, _ = self._take_inbox()
+        if engaged is not None:
+            self.supervisor.engage(engaged.stamp, now)
+        self.counters["dropped_idle"] += len(inbox) - (engaged is not None)
+        self._announced = True
+
+    def end(self) -> None:
+        """The trial ends: idle (zero commands, mode "idle") until the next start."""
+        self._start, self._agent_step, self._announced = None, None, False
+        self.supervisor.end()
+
+    @property
+    def idle(self) -> bool:
+        return self._start is None
+
     def on_message(self, message, arrival: float) -> None:
-        """Queue a message received at rig time ``arrival``; the next tick handles it (any thread may call this)."""
+        """Queue a message received at rig time ``arrival``; the next tick handles it (any thread may call this).
+        Each kind's queue is bounded (``INBOX_LIMITS``): when full, its oldest message is dropped and counted; an
+        e-stop engagement is never lost."""
         if not isinstance(message, INPUTS):
             raise ValueError(f"the controller takes {', '.join(KIND[c] for c in INPUTS)} messages, "
                              f"not {type(message).__name__}")
         with self._lock:
-            self._inbox.append((message, float(arrival)))
+            queue = self._inbox[type(message)]
+            if len(queue) >= INBOX_LIMITS[type(message)]:
+                queue.popleft()
+                self._overflow += 1
+            self._sequence += 1
+            queue.append((self._sequence, message, float(arrival)))
+            if isinstance(message, EStop) and message.engaged and self._engaged is None:
+                self._engaged = message
+
+    def _take_inbox(self) -> tuple[list[tuple[object, float]], EStop | None, int]:
+        """Everything queued, in arrival order, with the first engagement among it (or dropped from it) and the
+        overflow count; the inbox is empty after."""
+        with self._lock:
+            queued = sorted(item for queue in self._inbox.values() for item in queue)
+            for queue in self._inbox.values():
+                queue.clear()
+            engaged, self._engaged = self._engaged, None
+            overflow, self._overflow = self._overflow, 0
+        return [(message, arrival) for _, message, arrival in queued], engaged, overflow
+
+    def _take_estops(self) -> tuple[list[tuple[object, float]], EStop | None, int]:
+        """The queued e-stops only (the rest stays queued for the announced trial)."""
+        with self._lock:
+            queue = self._inbox[EStop]
+            queued = [(message, arrival) for _, message, arrival in queue]
+            queue.clear()
+            engaged, self._engaged = self._engaged, None
+        return queued, engaged, 0
 
     def tick(self, now: float) -> Command:
         """One control tick at rig time ``now``: the command to send."""
         began = time.perf_counter()
-        if self._start is None:
-            raise RuntimeError("call start(now) before the first tick()")
         if not math.isfinite(now):
             raise ValueError(f"tick time must be a finite rig time, got {now}")
-        with self._lock:
-            inbox, self._inbox = self._inbox, []
+        if self.idle and self._announced:
+            inbox, engaged, overflow = self._take_estops()
+        else:
+            inbox, engaged, overflow = self._take_inbox()
         c, sup = self.counters, self.supervisor
+        c["dropped_overflow"] += overflow
+        if self.idle:
+            return self._idle_tick(now, inbox, engaged, began)
         c["ticks"] += 1
-        inputs = [self._accept(message, arrival, now) for message, arrival in inbox]
+        inputs = self._handle_inputs(inbox, engaged, now)
         previous, self._last_time = self._last_time, now
         if now < previous - STAMP_TOLERANCE or now - previous > self.supervisor_config.max_clock_jump:
             c["clock_jumps"] += 1
@@ -158,16 +224,44 @@ class RigController:
                 proposal = self._step_agent(step, now, mode)
             else:
                 proposal = self._proposal if ready else None
-                sup.command(proposal, mode, self._ee_position())
+                sup.command(proposal, mode, step, self._dead_reckoned(now))
         else:
-            sup.command(None, "fault", None)
+            sup.command(None, "fault", step, None)
         computed = time.perf_counter() - began
         if skipped or computed * self.clock_scale > self.dt:
             c["overruns"] += 1
-        command = Command(now, step, tuple(float(v) for v in sup.previous), sup.mode,
+        command = self._send(now, step, sup.previous, sup.mode)
+        self._last_record = self._record(command, inputs, proposal, skipped, early, computed)
+        if self.log is not None:
+            self.log.write_tick(self._last_record)
+        return command
+
+    def _send(self, now: float, step: int, velocity: np.ndarray, mode: str) -> Command:
+        command = Command(now, step, tuple(float(v) for v in velocity), mode,
                           now + self.runtime_config.command_lifetime)
         self._last_command = command
-        self._last_record = self._record(command, inputs, proposal, skipped, early, computed)
+        self._sent.append((command.stamp, np.array(command.velocity), command.valid_until))
+        return command
+
+    def _idle_tick(self, now: float, inbox: list, engaged: EStop | None, began: float) -> Command:
+        """No trial: e-stops act (engage, release), every other input is discarded and counted; a zero command."""
+        inputs = []
+        if engaged is not None:
+            self.supervisor.engage(engaged.stamp, now)
+        for message, arrival in inbox:
+            outcome = self._estop(message, now) if isinstance(message, EStop) else "dropped_idle"
+            if outcome in self.counters:
+                self.counters[outcome] += 1
+            inputs.append(_input_record(message, arrival, outcome))
+        self.supervisor.mode = "estop" if self.supervisor.estop else "idle"
+        self.supervisor.previous = np.zeros(3)
+        command = self._send(now, -1, self.supervisor.previous, self.supervisor.mode)
+        self._last_record = {
+            "trial": self.trial, "start": None, "tick": -1, "time": now, "mode": command.mode, "inputs": inputs,
+            "skipped_steps": 0, "early": False, "camera_age": None, "proprio_age": None, "observation_age": None,
+            "capture_stamp": None, "state_estimate": None, "target": None, "base_action": None, "residual": None,
+            "proposal": None, "command": list(command.velocity), "counters": dict(self.counters),
+            "compute_time": time.perf_counter() - began, "lateness": 0.0}
         if self.log is not None:
             self.log.write_tick(self._last_record)
         return command
@@ -175,9 +269,9 @@ class RigController:
     def status(self) -> dict:
         """The controller's state for an operator (JSON-serialisable)."""
         record = self._last_record or {}
-        return {"mode": self.supervisor.mode, "trial": self.trial, "start": self._start,
+        return {"mode": self.supervisor.mode, "trial": self.trial, "start": self._start, "idle": self.idle,
                 "tick": record.get("tick"), "time": record.get("time"),
-                "started": self._start is not None and self._agent_step is not None,
+                "started": not self.idle and self._agent_step is not None,
                 "camera_age": record.get("camera_age"), "observation_age": record.get("observation_age"),
                 "proprio_age": record.get("proprio_age"), "estop": self.supervisor.estop,
                 "fault": self.supervisor.fault, "counters": dict(self.counters),
@@ -185,42 +279,66 @@ class RigController:
 
     def step_of(self, t: float) -> int:
         """The control step index of rig time ``t`` in this trial: round((t − start) / control_dt)."""
+        if self.idle:
+            raise RuntimeError("no trial: call start(now) first")
         return round((t - self._start) / self.dt)
 
     # ------------------------------------------------------------------ inputs
-    def _accept(self, message, arrival: float, now: float) -> dict:
-        """Apply the input rules to one message; its fate ("used" or the counter that refused it) for the log."""
-        kind = KIND[type(message)]
+    def _handle_inputs(self, inbox: list, engaged: EStop | None, now: float) -> list[dict]:
+        """Apply the input rules to a tick's inputs, kind by kind (``HANDLING_ORDER``, e-stops first), in arrival
+        order within a kind; their fates for the log, in arrival order. The bounded inbox bounds a tick's work (at
+        most the sum of ``INBOX_LIMITS`` inputs), and the work does not depend on the wall clock, so a replay of
+        the log makes the same decisions."""
+        if engaged is not None:
+            self.supervisor.engage(engaged.stamp, now)
+        fates: dict[int, dict] = {}
+        for kind in HANDLING_ORDER:
+            for index, (message, arrival) in enumerate(inbox):
+                if isinstance(message, kind):
+                    fates[index] = _input_record(message, arrival, self._accept(message, now))
+        return [fates[index] for index in range(len(inbox))]
+
+    def _accept(self, message, now: float) -> str:
+        """Apply the input rules to one message: "used" (or the e-stop's action) or the counter that refused it."""
         if isinstance(message, EStop):
-            outcome = self._estop(message)
+            outcome = self._estop(message, now)
         elif isinstance(message, CameraPacket):
             newest = self._packets[-1].message if self._packets else None
-            outcome = camera_refusal(self.supervisor_config, message, now, self._start, newest) or "used"
+            ee = self._proprio_position_at(message.capture_stamp) if self._proprio else None
+            length = self._context.cable_length if self._context is not None else None
+            outcome = camera_refusal(self.supervisor_config, message, now, self._start, newest, ee, length) or "used"
             if outcome == "used":
                 self._packets.append(_Packet(message, self.step_of(message.capture_stamp)))
+                if self._agent_step is None and len(self._packets) > MAX_PACKETS:
+                    del self._packets[:-MAX_PACKETS]
                 self.counters["packets_used"] += 1
         elif isinstance(message, Proprio):
-            outcome = proprio_refusal(message, now) or self._add_proprio(message)
+            newest = self._proprio[-1] if self._proprio else None
+            outcome = proprio_refusal(self.supervisor_config, message, now, newest) or self._add_proprio(message)
         else:
             outcome = context_refusal(message, now, self._context) or "used"
             if outcome == "used":
                 self._context = message
         if outcome in self.counters:
             self.counters[outcome] += 1
-        return {"kind": kind, "arrival": arrival, "outcome": outcome, "message": asdict(message)}
+        return outcome
 
-    def _estop(self, message: EStop) -> str:
-        """An engagement always counts, whatever its stamp; a release needs a finite one."""
+    def _estop(self, message: EStop, now: float) -> str:
+        """An engagement always counts, whatever its stamp; a release needs a finite stamp, not from the future,
+        after the engagement's."""
         if message.engaged:
-            self.supervisor.on_estop(True)
+            self.supervisor.engage(message.stamp, now)
             return "engaged"
         if not math.isfinite(message.stamp):
             return "rejected_nonfinite"
-        self.supervisor.on_estop(False)
-        return "released"
+        if message.stamp > now + STAMP_TOLERANCE:
+            return "dropped_future"
+        return "released" if self.supervisor.release(message.stamp) else "stale_releases"
 
     def _add_proprio(self, message: Proprio) -> str:
         stamps = self._proprio_stamps
+        if stamps and message.stamp < stamps[-1] - self._history:
+            return "dropped_old"
         i = bisect.bisect_left(stamps, message.stamp)
         if i < len(stamps) and stamps[i] == message.stamp:
             return "duplicates"
@@ -231,7 +349,32 @@ class RigController:
             del stamps[:old], self._proprio[:old]
         return "used"
 
+    def _dead_reckoned(self, now: float) -> np.ndarray | None:
+        """The end-effector position at ``now``: the newest proprioception moved on by the commands sent since it
+        was measured (each from its stamp to the next command or its expiry), so the workspace box is checked
+        where the end effector has gone, not where it last was seen (None before any proprioception)."""
+        if not self._proprio:
+            return None
+        newest = self._proprio[-1]
+        position, t = np.array(newest.ee_position, dtype=float), newest.stamp
+        sent = list(self._sent)
+        for k, (stamp, velocity, valid_until) in enumerate(sent):
+            following = sent[k + 1][0] if k + 1 < len(sent) else now
+            begin, end = max(stamp, t), min(following, valid_until, now)
+            if end > begin:
+                position += velocity * (end - begin)
+        return position
+
     # ------------------------------------------------------------------ the observation
+    def _proprio_position_at(self, t: float) -> np.ndarray:
+        """The end-effector position (target frame) at rig time t, interpolated as :meth:`_proprio_at` is."""
+        stamps, history = self._proprio_stamps, self._proprio
+        i = min(max(bisect.bisect_left(stamps, t), 1), len(stamps) - 1)
+        if len(stamps) == 1 or t <= stamps[0] or t >= stamps[-1]:
+            return np.array(history[0 if t <= stamps[0] else -1].ee_position, dtype=float)
+        a, b = np.array(history[i - 1].ee_position), np.array(history[i].ee_position)
+        return a + (t - stamps[i - 1]) / (stamps[i] - stamps[i - 1]) * (b - a)
+
     def _proprio_at(self, t: float) -> np.ndarray:
         """obs["proprio"] at rig time t: the message stamped at t, else linearly interpolated between the two around
         it, else (outside the history) the nearest."""
@@ -283,7 +426,7 @@ class RigController:
 
         def supervise(action: np.ndarray) -> np.ndarray:
             proposal[:] = action
-            return self.supervisor.command(action, mode, self._ee_position())
+            return self.supervisor.command(action, mode, step, self._dead_reckoned(now))
 
         self._act(self._observation(step, now), supervise)
         self._agent_step, self._proposal = step, proposal
@@ -306,9 +449,6 @@ class RigController:
     def _proprio_age(self, now: float) -> float:
         return now - (self._proprio_stamps[-1] if self._proprio_stamps else self._start)
 
-    def _ee_position(self):
-        return self._proprio[-1].ee_position if self._proprio else None
-
     def _record(self, command: Command, inputs: list[dict], proposal, skipped: int, early: bool,
                 computed: float) -> dict:
         """The tick's log record (``swingrl.rig.log``)."""
@@ -328,6 +468,10 @@ class RigController:
             "command": list(command.velocity), "counters": dict(self.counters),
             "compute_time": computed, "lateness": command.stamp - self._time_of(command.tick),
         }
+
+
+def _input_record(message, arrival: float, outcome: str) -> dict:
+    return {"kind": KIND[type(message)], "arrival": arrival, "outcome": outcome, "message": asdict(message)}
 
 
 def _proprio_vector(message: Proprio) -> np.ndarray:

@@ -38,16 +38,20 @@ import numpy as np
 
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
-from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as
+from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
 
-IDLE_WAIT = 0.5  # s wall: how long an idle server blocks before looking again
-CLOCK_MISMATCH = 5.0  # s rig time: a trial start this far from our clock means the two sides keep other clocks
+IDLE_WAIT = 0.5  # s wall: the longest the loop blocks before looking at the clock again
+START_TOLERANCE = 2.0  # s rig time: a trial start stamped farther from this clock is refused (the sides keep other
+# clocks, or the message is forged or replayed); the server keeps ticking
 
 
 @dataclass(frozen=True)
 class ServeConfig:
     bundle: Path = Path("bundles/swingrl")
     """The exported controller (`swingrl export --out DIR`)."""
+    trust: Path | None = None
+    """Run the bundle only if it is signed by this Ed25519 public key in PEM (`swingrl rig keygen`, `swingrl export
+    --sign`) over exactly its current files."""
     rig: str = DEFAULT_RIG
     """Rig name: messages travel under swingrl/<rig>/…"""
     listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
@@ -67,6 +71,10 @@ class ServeConfig:
     priority: int = 0
     """Real-time priority (SCHED_FIFO, 1-99) of every thread of the server (the tick loop, the transport's), as a
     rig runs its controller; 0: the normal scheduler. Needs CAP_SYS_NICE (root)."""
+    zenoh_config: Path | None = None
+    """A Zenoh JSON5 config (TLS, access control: `swingrl rig secure`); --listen and --connect override its own."""
+    insecure: bool = False
+    """Allow an endpoint off loopback without TLS (anyone who reaches it is obeyed)."""
 
 
 class Server:
@@ -74,10 +82,11 @@ class Server:
 
     def __init__(self, controller, clock: RigClock, control_dt: float):
         self.controller, self.clock, self.dt = controller, clock, control_dt
-        self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0}
+        self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0, "refused_starts": 0}
         self.trials: list[dict] = []  # per trial: the controller's counters and status at its end
         self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "published": []}
-        self.next_tick: float | None = None  # None: idle, between trials
+        self.next_tick: float | None = None  # the rig time of the next tick
+        self._pending_start: float | None = None  # a trial start received, due at this rig time
         self._control: queue.SimpleQueue = queue.SimpleQueue()  # trial messages and stop requests
         self._lock = threading.Lock()
         self._newest_arrival = math.nan  # rig time; NaN until the first input
@@ -110,22 +119,24 @@ class Server:
 
     # -------------------------------------------------------------- the main thread
     def run(self, link: Link, ticks: int | None = None) -> str:
-        """Tick until a stop (message, signal) or ``ticks`` ticks; returns why it stopped."""
+        """Tick until a stop (message, signal) or ``ticks`` ticks; returns why it stopped. Every tick publishes a
+        command, idle or not, and the last thing sent is a zero command."""
         self.next_tick = math.floor(self.clock.now() / self.dt + 1.0) * self.dt
-        self.controller.start(self.next_tick)
         while self._stop_reason is None:
-            wait = IDLE_WAIT if self.next_tick is None else (self.next_tick - self.clock.now()) / self.clock.scale
+            wait = (self.next_tick - self.clock.now()) / self.clock.scale
             if wait > 0:
                 try:
-                    self._handle(self._control.get(timeout=wait))
+                    self._handle(self._control.get(timeout=min(wait, IDLE_WAIT)))
                 except queue.Empty:
                     pass
                 continue
+            if self._pending_start is not None and self.next_tick >= self._pending_start - 1e-9:
+                self._begin_trial(self._pending_start)
             self._tick(link, self.next_tick)
             if ticks is not None and self.counters["ticks"] >= ticks:
                 self._stop_reason = f"{ticks} ticks"
-        if self.next_tick is not None and self.controller.status()["started"]:
-            self._close_trial()
+        self._end_trial()
+        link.send(self.controller.tick(self.clock.now()))  # idle now: a final zero command
         return self._stop_reason
 
     def _handle(self, item) -> None:
@@ -133,22 +144,36 @@ class Server:
             self._stop_reason = item
         elif item.event == "start":
             now = self.clock.now()
-            if abs(item.stamp - now) > CLOCK_MISMATCH:
-                print(f"swingrl rig serve: warning: a trial starts at rig time {item.stamp:.3f} s but this clock "
-                      f"reads {now:.3f} s: give both sides the same --epoch and --time-scale", file=sys.stderr)
-            if self.next_tick is not None and self.controller.status()["started"]:
-                self._close_trial()  # a new trial without an end: the last one still counts
-            self.controller.start(item.stamp)
-            self.next_tick = item.stamp
+            if abs(item.stamp - now) > START_TOLERANCE:
+                self.counters["refused_starts"] += 1
+                print(f"swingrl rig serve: refused a trial start at rig time {item.stamp:.3f} s: this clock reads "
+                      f"{now:.3f} s, more than {START_TOLERANCE:g} s away (give both sides the same --epoch and "
+                      "--time-scale)", file=sys.stderr, flush=True)
+                return
+            self._pending_start = item.stamp
+            self.controller.announce(now)
+            if item.stamp <= now:
+                self.next_tick = now  # tick 0 is due: the controller steps the time that has passed
+            else:  # tick on, on the start's grid, until tick 0
+                self.next_tick = item.stamp - math.floor((item.stamp - now) / self.dt) * self.dt
         elif item.event == "end":
-            if self.next_tick is not None:  # a repeated end changes nothing
-                self._close_trial()
-            self.next_tick = None
+            self._pending_start = None
+            self._end_trial()  # a repeated end changes nothing
         else:
             self._stop_reason = "stop message"
 
-    def _close_trial(self) -> None:
-        self.trials.append({"counters": dict(self.controller.counters), "status": _jsonable(self.controller.status())})
+    def _begin_trial(self, start: float) -> None:
+        self._end_trial()  # a new trial without an end: the last one still counts
+        self._pending_start = None
+        self.controller.start(start)
+
+    def _end_trial(self) -> None:
+        if self.controller.idle:
+            return
+        if self.controller.status()["started"]:
+            self.trials.append({"counters": dict(self.controller.counters),
+                                "status": _jsonable(self.controller.status())})
+        self.controller.end()
 
     def _tick(self, link: Link, scheduled: float) -> None:
         with self._lock:
@@ -209,6 +234,7 @@ def main(cfg: ServeConfig) -> int:
     from swingrl.rig.log import TickLog
     from swingrl.rig.runtime import RigController
 
+    session_config(cfg.listen, cfg.connect, cfg.zenoh_config, cfg.insecure)  # a bad one: one line, before loading
     if cfg.ticks is not None and cfg.ticks < 1:
         raise ValueError(f"--ticks must be >= 1, got {cfg.ticks}")
     top = os.sched_get_priority_max(os.SCHED_FIFO)
@@ -217,9 +243,11 @@ def main(cfg: ServeConfig) -> int:
     for path in (cfg.log, cfg.out):
         if path is not None and not path.parent.is_dir():
             raise ValueError(f"{path}: no folder {path.parent}")
-    bundle = load_bundle(cfg.bundle)
+    bundle = load_bundle(cfg.bundle, trust=cfg.trust)
+    print(f"swingrl rig serve: bundle {cfg.bundle} SHA-256 {bundle.digest_summary()}", file=sys.stderr, flush=True)
     clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
-    log = TickLog(cfg.log, agent={"bundle": str(cfg.bundle.resolve())}) if cfg.log is not None else None
+    log = (TickLog(cfg.log, agent={"bundle": str(cfg.bundle.resolve())}, bundle_sha256=bundle.digests)
+           if cfg.log is not None else None)
     try:
         controller = RigController(bundle.make_agent, supervisor=bundle.supervisor, runtime=bundle.runtime, log=log,
                                    clock_scale=clock.scale)
@@ -227,7 +255,8 @@ def main(cfg: ServeConfig) -> int:
         for signum in (signal.SIGTERM, signal.SIGINT):
             signal.signal(signum, lambda num, _frame: server.request_stop(signal.Signals(num).name))
         with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("command",), receives=RIG_INPUTS,
-                  on_payload=server.on_payload, clock=clock.now) as link:
+                  on_payload=server.on_payload, clock=clock.now, zenoh_config=cfg.zenoh_config,
+                  insecure=cfg.insecure) as link:
             if cfg.priority:
                 set_priority(cfg.priority)  # the session's threads too, and the ones it starts later
             print(f"swingrl rig serve: {bundle.method} on {', '.join(cfg.listen + cfg.connect)} (rig {cfg.rig}), "

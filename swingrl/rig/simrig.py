@@ -71,7 +71,7 @@ from swingrl.sim.env import HoistEnv
 
 OPERATOR_SECONDS = 60.0  # s: the paper's rig trials, judged seated by an operator within 60 s (Table IV)
 START_PERIODS = 3  # tick 0 of a trial is announced this many control periods ahead
-END_QUIET_PERIODS = 3  # control periods without a command that confirm the controller took the trial's end
+END_QUIET_PERIODS = 3  # control periods to wait for an idle command confirming the controller took the trial's end
 
 
 @dataclass(frozen=True)
@@ -102,6 +102,10 @@ class SimRigConfig:
     """Wall seconds to wait for the controller to be subscribed before the trial."""
     out: Path | None = None
     """Also write the result, with the per-step trace of executed commands, to this JSON file."""
+    zenoh_config: Path | None = None
+    """A Zenoh JSON5 config (TLS, access control: `swingrl rig secure`); --listen and --connect override its own."""
+    insecure: bool = False
+    """Allow an endpoint off loopback without TLS (anyone who reaches it is obeyed)."""
 
 
 def rig_level(level: str | Level, injected_loss: float = 0.0) -> Level:
@@ -276,18 +280,19 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
 
 
 def _end(link: Link, inbox: _CommandInbox, clock: RigClock, dt: float, timeout: float = 30.0) -> None:
-    """Send ``Trial(end)`` until the controller has gone quiet (it stops ticking on an end), resending while
-    commands still come: a message put just before this process exits could be lost, and the server would then
-    tick on until the next trial."""
+    """Send ``Trial(end)`` until the controller's commands say it is idle (tick -1, stamped after the end was
+    sent), resending every few periods: a message put just before this process exits could be lost, and the
+    server would then run the trial on until the next one."""
     deadline = time.monotonic() + timeout
     while True:
-        heard = inbox.received
-        link.send(messages.Trial(clock.now(), "end"))
-        clock.sleep_until(clock.now() + END_QUIET_PERIODS * dt)
-        if inbox.received == heard:
+        sent = clock.now()
+        link.send(messages.Trial(sent, "end"))
+        clock.sleep_until(sent + END_QUIET_PERIODS * dt)
+        newest = inbox.latest()
+        if newest is not None and newest.tick == -1 and newest.stamp > sent:
             return
         if time.monotonic() > deadline:
-            raise TimeoutError(f"the controller still ticks {timeout:g} s after the trial's end")
+            raise TimeoutError(f"the controller still runs the trial {timeout:g} s after the trial's end")
 
 
 def main(cfg: SimRigConfig) -> int:
@@ -299,7 +304,8 @@ def main(cfg: SimRigConfig) -> int:
     clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
     inbox = _CommandInbox()
     with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("proprio", "camera", "context", "trial"),
-              receives=("command",), on_payload=inbox.on_payload, clock=clock.now) as link:
+              receives=("command",), on_payload=inbox.on_payload, clock=clock.now, zenoh_config=cfg.zenoh_config,
+              insecure=cfg.insecure) as link:
         try:
             for kind in ("trial", "proprio"):
                 link.wait_for_receiver(kind, cfg.wait)
@@ -316,11 +322,11 @@ def main(cfg: SimRigConfig) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- both processes
-def free_endpoint() -> str:
-    """A loopback TCP endpoint on a port that was free a moment ago (the OS picks it)."""
+def free_endpoint(protocol: str = "tcp") -> str:
+    """A loopback endpoint (``tcp``, or ``tls`` over TCP) on a port that was free a moment ago (the OS picks it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        return f"{protocol}/127.0.0.1:{s.getsockname()[1]}"
 
 
 def _rig_command(name: str, *args) -> list[str]:
@@ -332,10 +338,11 @@ class ServerProcess:
     reads while it runs could fill and stall it); :meth:`finish` returns its summary, the last stdout line."""
 
     def __init__(self, bundle: str | Path, endpoint: str, epoch: float, time_scale: float, log_path=None,
-                 out=None, ticks: int | None = None, rig: str = DEFAULT_RIG, priority: int = 0):
+                 out=None, ticks: int | None = None, rig: str = DEFAULT_RIG, priority: int = 0,
+                 zenoh_config: str | Path | None = None, insecure: bool = False):
         args = ["--bundle", bundle, "--listen", endpoint, "--epoch", repr(epoch), "--time-scale", time_scale,
-                "--rig", rig, "--priority", priority]
-        for flag, value in (("--log", log_path), ("--out", out), ("--ticks", ticks)):
+                "--rig", rig, "--priority", priority] + (["--insecure"] if insecure else [])
+        for flag, value in (("--log", log_path), ("--out", out), ("--ticks", ticks), ("--zenoh-config", zenoh_config)):
             if value is not None:
                 args += [flag, value]
         self._stderr = tempfile.TemporaryFile(mode="w+")
@@ -367,12 +374,15 @@ class ServerProcess:
 
 
 def run_sim(endpoint: str, epoch: float, time_scale: float, level: str, episode: int, injected_loss: float = 0.0,
-            stop: bool = False, out=None, rig: str = DEFAULT_RIG, timeout: float = 300.0) -> dict:
+            stop: bool = False, out=None, rig: str = DEFAULT_RIG, timeout: float = 300.0,
+            zenoh_config: str | Path | None = None, insecure: bool = False) -> dict:
     """`swingrl rig sim` in its own process, connecting to ``endpoint``: its judged result (a failure raises)."""
     args = ["--level", level, "--injected-loss", injected_loss, "--episode", episode, "--connect", endpoint,
             "--epoch", repr(epoch), "--time-scale", time_scale, "--rig", rig, "--stop" if stop else "--no-stop"]
-    if out is not None:
-        args += ["--out", out]
+    args += ["--insecure"] if insecure else []
+    for flag, value in (("--out", out), ("--zenoh-config", zenoh_config)):
+        if value is not None:
+            args += [flag, value]
     done = subprocess.run(_rig_command("sim", *args), capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0:
         raise RuntimeError(f"swingrl rig sim failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
@@ -390,16 +400,21 @@ def bundle_of(method_or_bundle: str | Path, workdir: Path) -> Path:
 
 
 def run_trial(method_or_bundle: str | Path, level: str = "L5", episode: int = 0, injected_loss: float = 0.0,
-              time_scale: float = 1.0, log_path: str | Path | None = None) -> dict:
+              time_scale: float = 1.0, log_path: str | Path | None = None,
+              zenoh_configs: tuple[str | Path | None, str | Path | None] = (None, None), protocol: str = "tcp",
+              insecure: bool = False) -> dict:
     """One trial through the wire: the controller (a bundle, or a learned method exported for it) in one process,
-    the simulated rig in another, on a fresh loopback port and a shared epoch. The rig's judged result, with the
-    controller's counters for the trial and the server's timing summary."""
+    the simulated rig in another, on a fresh loopback port (``protocol``: ``tls`` with ``swingrl rig secure``'s
+    configurations) and a shared epoch; ``zenoh_configs`` are the controller's and the rig's ``--zenoh-config``.
+    The rig's judged result, with the controller's counters for the trial and the server's timing summary."""
     with tempfile.TemporaryDirectory() as tmp:
         bundle = bundle_of(method_or_bundle, Path(tmp))
-        endpoint, epoch = free_endpoint(), time.monotonic()
-        server = ServerProcess(bundle, endpoint, epoch, time_scale, log_path)
+        endpoint, epoch = free_endpoint(protocol), time.monotonic()
+        server = ServerProcess(bundle, endpoint, epoch, time_scale, log_path, zenoh_config=zenoh_configs[0],
+                               insecure=insecure)
         try:
-            result = run_sim(endpoint, epoch, time_scale, level, episode, injected_loss, stop=True)
+            result = run_sim(endpoint, epoch, time_scale, level, episode, injected_loss, stop=True,
+                             zenoh_config=zenoh_configs[1], insecure=insecure)
         except BaseException:
             server.kill()
             raise

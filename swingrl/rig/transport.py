@@ -5,6 +5,11 @@ endpoints it was given and to nothing else it might discover: the server listens
 ``tcp/127.0.0.1:7447``, loopback) and the rig connects to it (``--connect``; it retries until the other side is up).
 A listen endpoint that cannot be bound fails the start (``listen/exit_on_failure``) instead of running deaf.
 
+Security: ``--zenoh-config FILE`` starts from a Zenoh JSON5 configuration (TLS certificates, access control,
+authentication: ``swingrl rig secure`` writes one per side) and sets the endpoints, the peer mode and the
+scouting above on top of it. An endpoint off loopback that is neither ``tls/`` nor ``quic/`` is refused unless
+``--insecure``: a plain TCP port on a network obeys whoever reaches it.
+
 Messages (:mod:`swingrl.rig.messages`, JSON) travel under ``swingrl/<rig>/<kind>``: the rig publishes
 ``proprio``, ``camera``, ``context``, ``estop`` and ``trial``; the controller publishes ``command``. A key carries
 one kind; the receiver still checks the payload's own ``kind`` (:func:`decode_as`). Publishers are *express*
@@ -13,10 +18,12 @@ one kind; the receiver still checks the payload's own ``kind`` (:func:`decode_as
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 
 import zenoh
 
@@ -27,6 +34,8 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RIG_INPUTS = ("proprio", "camera", "context", "estop", "trial")  # rig → controller
 CONTROLLER_OUTPUTS = ("command",)  # controller → rig
 _RIG_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # one key chunk: no "/", and none of Zenoh's wildcards "*", "$", "?", "#"
+ENCRYPTED_PROTOCOLS = ("tls", "quic")  # links that carry TLS: encrypted, and authenticated with certificates
+LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")  # links with no network address: this machine only
 
 
 def key(rig: str, kind: str) -> str:
@@ -46,12 +55,59 @@ def decode_as(kind: str, payload: bytes):
     return message
 
 
-def session_config(listen: Iterable[str] = (), connect: Iterable[str] = ()) -> zenoh.Config:
-    """A peer-mode Zenoh configuration on exactly these endpoints, with no scouting."""
+def endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint ``proto/host:port?…#…`` (``[v6]`` without its brackets; "" if none)."""
+    address = endpoint.partition("/")[2].split("?")[0].split("#")[0]
+    if address.startswith("["):
+        return address[1:].partition("]")[0]
+    return address.rpartition(":")[0] if ":" in address else address
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a host names this machine only: ``localhost``, 127.0.0.0/8 or ::1."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # another host name: it may resolve anywhere
+        return False
+
+
+def check_endpoint(endpoint: str, insecure: bool = False) -> None:
+    """ValueError unless ``endpoint`` is encrypted (``tls/``, ``quic/``), local to this machine (loopback, a Unix
+    socket or pipe), or ``insecure`` is given."""
+    protocol = endpoint.partition("/")[0]
+    if insecure or protocol in ENCRYPTED_PROTOCOLS or protocol in LOCAL_PROTOCOLS:
+        return
+    if protocol in ("tcp", "udp", "ws") and is_loopback(endpoint_host(endpoint)):
+        return
+    raise ValueError(f"{endpoint} is reachable off this machine without TLS, so anyone who reaches it is obeyed: "
+                     "use a tls/ endpoint with --zenoh-config (swingrl rig secure), or pass --insecure")
+
+
+def load_config(path: Path, flag: str = "--zenoh-config") -> zenoh.Config:
+    """A user's Zenoh configuration file (JSON5, JSON or YAML); ValueError in one line naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{flag} {path}: no such file")
+    try:
+        return zenoh.Config.from_file(str(path))
+    except (zenoh.ZError, OSError, ValueError) as err:
+        raise ValueError(f"{flag} {path}: {_one_line(err)}") from None
+
+
+def session_config(listen: Iterable[str] = (), connect: Iterable[str] = (), zenoh_config: Path | None = None,
+                   insecure: bool = False) -> zenoh.Config:
+    """A peer-mode Zenoh configuration on exactly these endpoints, with no scouting.
+
+    With ``zenoh_config`` (a Zenoh configuration file) its settings are kept (TLS, access control, authentication,
+    buffers, …), but its ``mode``, ``listen/endpoints``, ``connect/endpoints`` and scouting are replaced by these:
+    the endpoints given on the command line win, so one file serves any port. An endpoint off loopback without
+    TLS is a ValueError unless ``insecure`` (:func:`check_endpoint`)."""
     listen, connect = list(listen), list(connect)
     if not listen and not connect:
         raise ValueError(f"give a --listen or --connect endpoint, e.g. {DEFAULT_ENDPOINT}")
-    config = zenoh.Config()
+    config = zenoh.Config() if zenoh_config is None else load_config(zenoh_config)
     settings = {
         "mode": "peer",
         "listen/endpoints": listen,
@@ -65,6 +121,8 @@ def session_config(listen: Iterable[str] = (), connect: Iterable[str] = ()) -> z
             config.insert_json5(name, json.dumps(value))
         except zenoh.ZError as err:
             raise ValueError(f"bad Zenoh setting {name}={value}: {_first_line(err)}") from None
+    for endpoint in listen + connect:  # after Zenoh has checked their form
+        check_endpoint(endpoint, insecure)
     return config
 
 
@@ -76,9 +134,10 @@ class Link:
     def __init__(self, rig: str = DEFAULT_RIG, *, listen: Iterable[str] = (), connect: Iterable[str] = (),
                  sends: Iterable[str] = (), receives: Iterable[str] = (),
                  on_payload: Callable[[str, bytes, float], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, zenoh_config: Path | None = None,
+                 insecure: bool = False):
         keys = {kind: key(rig, kind) for kind in (*sends, *receives)}
-        config = session_config(listen, connect)
+        config = session_config(listen, connect, zenoh_config, insecure)
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as err:
@@ -133,6 +192,11 @@ class Link:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _one_line(err: Exception) -> str:
+    """An error of several lines (a parser's, with its caret drawing) as one, without the Rust source location."""
+    return " ".join(str(err).split()).split(" at /")[0]
 
 
 def _first_line(err: Exception) -> str:

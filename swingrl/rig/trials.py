@@ -18,6 +18,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from swingrl.episodes import BENCHMARK_SEED
 from swingrl.eval.evaluate import append_line, locked, open_for_append
@@ -26,6 +27,7 @@ from swingrl.eval.paper_numbers import TABLE_IV
 from swingrl.rig.bundle import export, load_bundle
 from swingrl.rig.log import read_log
 from swingrl.rig.simrig import play_in_process, rig_level, run_trial
+from swingrl.rig.transport import load_config
 from swingrl.sim.core import validate_episode
 
 TRIALS_FILE = "trials.jsonl"
@@ -49,6 +51,14 @@ class TrialsConfig:
     """Rig seconds per wall second on both sides (1 = real time)."""
     logs: bool = True
     """Write each trial's MCAP log to OUT/logs/."""
+    zenoh_config_controller: Path | None = None
+    """The controller process's --zenoh-config (`swingrl rig secure`'s controller.json5)."""
+    zenoh_config_rig: Path | None = None
+    """The simulated rig process's --zenoh-config (`swingrl rig secure`'s rig.json5)."""
+    protocol: Literal["tcp", "tls"] = "tcp"
+    """The loopback link between the two processes (tls with `swingrl rig secure`'s configurations)."""
+    insecure: bool = False
+    """Passed to both processes (their links stay on loopback, which needs no TLS)."""
 
     def __post_init__(self):
         if self.trials < 1:
@@ -86,6 +96,10 @@ def _bundle(cfg: TrialsConfig, method: str) -> Path:
 
 
 def run(cfg: TrialsConfig, progress=print) -> Path:
+    for flag, path in (("--zenoh-config-controller", cfg.zenoh_config_controller),
+                       ("--zenoh-config-rig", cfg.zenoh_config_rig)):
+        if path is not None:
+            load_config(path, flag)  # a bad file is one line, before any trial
     cfg.out.mkdir(parents=True, exist_ok=True)
     with locked(cfg.out, "swingrl rig trials"), open_for_append(cfg.out / TRIALS_FILE) as wire_file, \
             open_for_append(cfg.out / IN_PROCESS_FILE) as local_file:  # a kill mid-line: that line is cut
@@ -106,7 +120,9 @@ def run(cfg: TrialsConfig, progress=print) -> Path:
                             log.parent.mkdir(exist_ok=True)
                             log.unlink(missing_ok=True)  # a trial cut short left a partial log
                         started = time.monotonic()
-                        result = run_trial(bundle, "L5", episode, loss, cfg.time_scale, log)
+                        result = run_trial(bundle, "L5", episode, loss, cfg.time_scale, log,
+                                           (cfg.zenoh_config_controller, cfg.zenoh_config_rig), cfg.protocol,
+                                           cfg.insecure)
                         wire[key] = {**result, "method": method, "injected_loss": float(loss), "episode": episode,
                                      "wall_seconds": round(time.monotonic() - started, 3),
                                      "late_inputs": late_inputs(log) if log is not None else None}
