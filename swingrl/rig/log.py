@@ -21,12 +21,18 @@ and read back as floats. Metadata ``swingrl.controller`` holds the supervisor an
 scale; ``swingrl.agent`` says how the agent was made (``bundle``, or ``method``, ``level``, ``checkpoint``);
 ``swingrl.bundle_sha256`` holds the SHA-256 of every file of the bundle the controller was loaded from (file
 name -> hex), so a log names exactly what ran.
+
+A controller killed mid-run (``kill -9``, a power cut) leaves a log without its footer and summary. So that such a
+log still holds the run up to the kill, messages go into small chunks (``CHUNK_BYTES``: about a second of ticks)
+handed to the operating system as each is written (nothing waits in this process's buffer), and :func:`read_log` reads the file front
+to back, keeping every complete record before the cut and saying that the log was cut (``LoggedRun.truncated``).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import struct
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -37,6 +43,7 @@ INPUT_TOPICS = {kind: f"/{kind}" for kind in ("proprio", "camera", "context", "e
 COMMAND_TOPIC, TICK_TOPIC = "/command", "/tick"
 CONTROLLER_METADATA, AGENT_METADATA = "swingrl.controller", "swingrl.agent"
 BUNDLE_METADATA = "swingrl.bundle_sha256"
+CHUNK_BYTES = 32 * 1024  # uncompressed bytes per MCAP chunk: ~9 ticks of ~3.5 kB, so a kill loses about 1 s of them
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 _NUMBER = {"type": ["number", "string"], "description": "non-finite values as the strings NaN, Infinity, -Infinity"}
 _VECTOR = {"type": ["array", "null"], "items": _NUMBER}
@@ -101,6 +108,21 @@ def _nanoseconds(t) -> int:
     return max(round(t * 1e9), 0) if isinstance(t, float) and math.isfinite(t) else 0
 
 
+class _Flushed:
+    """A file each of whose writes reaches the operating system at once, so a kill of this process keeps it."""
+
+    def __init__(self, file):
+        self._file = file
+
+    def write(self, data) -> int:
+        written = self._file.write(data)
+        self._file.flush()
+        return written
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+
 class TickLog:
     """An MCAP file being written: ``with TickLog(path, agent={"bundle": dir}) as log: RigController(…, log=log)``.
 
@@ -117,7 +139,7 @@ class TickLog:
             raise ValueError(f"log {self.path} is a directory, not a file")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file)
+        self._writer = Writer(_Flushed(self._file), chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library="swingrl")
         self._channels = {}
         for kind, topic in INPUT_TOPICS.items():
@@ -181,24 +203,45 @@ class LoggedRun:
     agent: dict[str, str]
     ticks: list[dict]
     bundle_sha256: dict[str, str] = field(default_factory=dict)  # file name -> SHA-256 of the bundle that ran
+    truncated: bool = False  # the file ends without its footer (the writer was killed): the ticks up to the cut
+
+
+def _records(path: Path) -> tuple[dict[str, dict[str, str]], list[tuple[int, dict]], bool]:
+    """The metadata and the /tick messages (sequence, record) of an MCAP file read front to back, and whether the
+    file was cut: without its footer, every record before the first one the cut runs through."""
+    import zstandard
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Header, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    metadata, ticks, topics, started = {}, [], {}, False
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                started = started or isinstance(record, Header)
+                if isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message) and topics.get(record.channel_id) == TICK_TOPIC:
+                    ticks.append((record.sequence, json.loads(record.data)))
+                elif isinstance(record, Footer):
+                    return metadata, ticks, False
+        except (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError) as err:
+            if not started:  # not an MCAP file at all (or cut inside its first record)
+                raise ValueError(f"{path} is not a readable MCAP log: {err}") from None
+    return metadata, ticks, True
 
 
 def read_log(path: str | Path) -> LoggedRun:
     """The run in an MCAP log written by :class:`TickLog`; a missing file is FileNotFoundError, anything else that
-    is not such a log a ValueError."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
+    is not such a log a ValueError. A log cut by a kill gives its complete records, with ``truncated`` set."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"log {path} does not exist")
     try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            ticks = [(message.sequence, json.loads(message.data))
-                     for _, channel, message in reader.iter_messages(topics=[TICK_TOPIC], log_time_order=False)]
-    except (McapError, OSError, ValueError, EOFError) as err:
+        metadata, ticks, truncated = _records(path)
+    except OSError as err:
         raise ValueError(f"{path} is not a readable MCAP log: {err}") from None
     if CONTROLLER_METADATA not in metadata:
         raise ValueError(f"{path} is not a swingrl rig log (no {CONTROLLER_METADATA} metadata)")
@@ -211,5 +254,5 @@ def read_log(path: str | Path) -> LoggedRun:
         raise ValueError(f"{path}: damaged {CONTROLLER_METADATA} metadata: {err}") from None
     return LoggedRun(supervisor, runtime, clock_scale, metadata.get(AGENT_METADATA, {}),
                      [_restored(record) for _, record in sorted(ticks, key=lambda item: item[0])],
-                     metadata.get(BUNDLE_METADATA, {}))
+                     metadata.get(BUNDLE_METADATA, {}), truncated)
 

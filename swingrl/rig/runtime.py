@@ -97,7 +97,7 @@ class RigController:
         self.clock_scale = clock_scale
         self.log = log
         self.counters = new_counters()
-        self.supervisor = Supervisor(supervisor, self.dt, self.counters)
+        self.supervisor = Supervisor(supervisor, self.dt, self.counters, horizon=runtime.command_lifetime)
         self._lock = threading.Lock()
         self._inbox = {kind: collections.deque() for kind in INBOX_LIMITS}  # kind -> (sequence, message, arrival)
         self._sequence = 0

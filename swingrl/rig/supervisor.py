@@ -38,7 +38,7 @@ run     the policy's command
 In *hold* and *run* the command is then limited: per axis to ±``max_speed``; its change to ``max_accel`` × one
 control period per control step of rig time (measured from the last command of the previous step, so ticks that
 come early or late within a step cannot ramp faster); and an axis that would carry the end effector out of the
-workspace box within one period (or further out of it) is zeroed. The box is checked against the end effector's
+workspace box before the command expires (or further out of it) is zeroed. The box is checked against the end effector's
 position *dead-reckoned* from the newest proprioception with the commands sent since (``runtime``), not against
 a stale measurement.
 
@@ -209,11 +209,13 @@ def context_refusal(message: Context, now: float, newest: Context | None) -> str
 class Supervisor:
     """The command rules and their latches (e-stop, fault); the input rules are the functions above."""
 
-    def __init__(self, config: SupervisorConfig, control_dt: float, counters: dict[str, int]):
+    def __init__(self, config: SupervisorConfig, control_dt: float, counters: dict[str, int],
+                 horizon: float | None = None):
         if not config.proprio_stale_after >= control_dt:
             raise ValueError(f"supervisor proprio_stale_after ({config.proprio_stale_after} s) is shorter than the "
                              f"control period ({control_dt} s): proprioception would always be stale")
         self.config, self.control_dt, self.counters = config, control_dt, counters
+        self.horizon = control_dt if horizon is None else horizon  # s a command may execute (its lifetime)
         self.max_speed = np.asarray(config.max_speed, dtype=float)
         self.max_change = np.asarray(config.max_accel, dtype=float) * control_dt  # per control step
         self.low, self.high = np.asarray(config.workspace_min, float), np.asarray(config.workspace_max, float)
@@ -314,7 +316,7 @@ class Supervisor:
         return v
 
     def _keep_inside(self, v: np.ndarray, position: np.ndarray) -> None:
-        ahead = position + v * self.control_dt
+        ahead = position + v * self.horizon  # where the command could take it before it expires
         out = ((ahead < self.low) & (v < 0)) | ((ahead > self.high) & (v > 0))
         if out.any():
             v[out] = 0.0
