@@ -95,6 +95,16 @@ def test_packet_end_effector_entries_are_the_proprio_at_the_capture_instant_inte
     assert recorder.seen[-1]["packet"][spaces.EE_OFFSET][0] == 0.14
 
 
+def test_packet_end_effector_entries_interpolate_with_the_nearer_proprio_weighing_more():
+    """Captured a quarter of the way from one proprio message to the next: three quarters of the first."""
+    rig, recorder, _ = scripted()
+    feed(rig, proprio(at(0), x=0.10, v=(0.2, 0.0, 0.0)), proprio(at(1), x=0.14, v=(0.6, 0.0, 0.0)), CONTEXT,
+         camera(at(0.25)), arrival=at(1))
+    rig.tick(at(1))
+    packet = recorder.seen[-1]["packet"]
+    assert packet[spaces.EE_OFFSET][0] == pytest.approx(0.11) and packet[spaces.EE_VELOCITY][0] == pytest.approx(0.3)
+
+
 def test_a_delayed_first_packet_starts_the_agent_at_its_capture_step_with_the_zero_commands_sent_meanwhile():
     rig, recorder, _ = scripted()
     feed(rig, proprio(at(0)), CONTEXT, arrival=at(0))

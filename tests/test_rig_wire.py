@@ -311,7 +311,28 @@ def test_a_trial_start_on_another_clock_is_reported_in_one_line(capsys):
     assert capsys.readouterr().err == ""
     server._handle(messages.Trial(clock.now() + 600.0, "start"))  # another epoch
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "same --epoch and --time-scale" in err[0]
+    assert len(err) == 1 and "refused a trial start" in err[0] and "same --epoch and --time-scale" in err[0]
+    server._handle(messages.Trial(1e300, "start"))  # far ahead: refused, no overflow, the server ticks on
+    assert server.counters["refused_starts"] == 2 and server._pending_start == pytest.approx(clock.now() + 0.3, abs=1)
+
+
+def test_the_server_publishes_a_command_every_tick_in_every_state_and_a_final_zero():
+    """Idle before any trial, e-stopped while idle, then shut down: every tick sends a zero command with its mode
+    and an expiry a few periods ahead, so a watchdog on the robot side sees a live controller."""
+    from swingrl.agents.methods import make_agent
+    from swingrl.rig.runtime import RigController
+
+    controller = RigController(lambda: make_agent("prior", "L5"))
+    server = Server(controller, RigClock(time.monotonic(), 20.0), 0.1)
+    threading.Timer(0.05, server.on_payload, ("estop", messages.encode(messages.EStop(0.0, True)), 0.0)).start()
+    threading.Timer(0.2, server.request_stop, ("test",)).start()
+    sent = _Sent()
+    assert server.run(sent) == "test"
+    modes = [c.mode for c in sent.commands]
+    assert len(sent.commands) >= 20 and modes[0] == "idle" and modes[-1] == "estop" and "estop" in modes
+    assert all(c.velocity == (0.0, 0.0, 0.0) and c.tick == -1 for c in sent.commands)
+    assert all(c.valid_until - c.stamp == pytest.approx(controller.runtime_config.command_lifetime)
+               for c in sent.commands)
 
 
 def test_rig_trials_resumes_from_its_records_after_a_kill_mid_line(tmp_path):

@@ -209,3 +209,118 @@ def test_default_staleness_thresholds_rarely_trigger_on_the_simulated_channels()
               f"> hold_after {cfg.hold_after} s in {held:.2%}, at most {oldest.max():.1f} s")
         assert held <= hold_share and not np.any(oldest > cfg.stop_after)
         assert math.isclose(oldest.max(), round(oldest.max() / DT) * DT)
+
+
+# ---------------------------------------------------------------------------------------------- nothing trusted
+def test_an_estop_release_stamped_before_the_engagement_or_from_the_future_does_not_release():
+    rig, _, _ = scripted()
+    ready(rig, 0)
+    feed(rig, EStop(at(1), True), proprio(at(1)), arrival=at(1))
+    assert rig.tick(at(1)).mode == "estop"
+    feed(rig, EStop(at(0.5), False), EStop(at(1), False), EStop(at(50), False), proprio(at(2)), arrival=at(2))
+    assert rig.tick(at(2)).mode == "estop"  # replayed / reordered / forged-ahead releases
+    assert rig.counters["stale_releases"] == 2 and rig.counters["dropped_future"] == 1
+    feed(rig, EStop(at(2.5), False), proprio(at(3)), camera(at(3)), arrival=at(3))
+    assert rig.tick(at(3)).mode == "run"
+
+
+def test_a_nonfinite_policy_proposal_latches_fault_until_the_next_start():
+    rig, _, controller = scripted()
+    ready(rig, 0)
+    controller.velocity = np.array([NAN, 0.0, 0.0])
+    feed(rig, proprio(at(1)), camera(at(1)), arrival=at(1))
+    assert rig.tick(at(1)) .mode == "fault"
+    controller.velocity = np.array([0.1, 0.0, -0.04])  # a healthy proposal again: still fault, latched
+    feed(rig, proprio(at(2)), camera(at(2)), arrival=at(2))
+    command = rig.tick(at(2))
+    assert command.mode == "fault" and command.velocity == (0.0, 0.0, 0.0)
+    assert rig.counters["nonfinite_commands"] == 1 and "non-finite" in rig.status()["fault"]
+    rig.start(at(3))
+    assert ready(rig, 3).mode == "run"
+
+
+@pytest.mark.parametrize("packet, counter", [
+    (camera(at(0), x=1e6), "rejected_absurd"),  # the first packet of a trial, an absurd offset
+    (camera(at(0), x=1.5), "rejected_implausible"),  # 1.5 m from an end effector on 0.5 m cables
+    (camera(at(0), height=1.0), "rejected_implausible"),  # the payload above the plate
+    (camera(at(0), height=-0.5), "rejected_implausible"),  # lower than taut cables can hold it
+])
+def test_the_first_camera_packet_must_show_a_payload_hanging_from_the_end_effector(packet, counter):
+    rig, recorder, _ = scripted()
+    feed(rig, proprio(at(0)), CONTEXT, packet, arrival=at(0))
+    assert rig.tick(at(0)).mode == "wait" and rig.counters[counter] == 1 and not recorder.seen
+    assert ready(rig, 1).mode == "run"  # a plausible packet then starts the trial
+
+
+@pytest.mark.parametrize("bad, counter", [
+    (proprio(at(1), x=1e308), "rejected_absurd"),
+    (proprio(at(1), x=3.0), "rejected_implausible"),  # far outside the box widened by 0.5 m
+    (proprio(at(1), v=(5.0, 0.0, 0.0)), "rejected_implausible"),  # faster than the robot can move
+    (proprio(at(1), x=0.3), "rejected_implausible"),  # 0.3 m from the last measurement within 0.1 s
+])
+def test_implausible_proprioception_is_rejected_and_a_stale_one_stops(bad, counter):
+    rig, recorder, _ = scripted()
+    ready(rig, 0)
+    feed(rig, bad, camera(at(1)), arrival=at(1))
+    command = rig.tick(at(1))
+    assert rig.counters[counter] == 1 and all(np.isfinite(command.velocity))
+    assert recorder.seen[-1]["proprio"][0] == 0.0  # the estimator never saw it
+    for step in (2, 3, 4):  # no valid proprio since step 0: stale after proprio_stale_after (0.3 s)
+        feed(rig, bad, camera(at(step)), arrival=at(step))
+        command = rig.tick(at(step))
+    assert command.mode == "stop" and command.velocity == (0.0, 0.0, 0.0)
+
+
+def test_early_ticks_within_a_step_cannot_ramp_the_command_past_one_periods_change():
+    rig, _, _ = scripted((0.3, 0.0, 0.0))
+    assert ready(rig, 0).velocity[0] == pytest.approx(0.1)
+    for k in range(1, 6):  # five more ticks within step 0
+        command = rig.tick(at(0) + 0.008 * k)
+        assert command.tick == 0 and command.velocity[0] == pytest.approx(0.1)
+    feed(rig, proprio(at(1)), camera(at(1)), arrival=at(1))
+    assert rig.tick(at(1)).velocity[0] == pytest.approx(0.2)  # the next step: one period's change
+
+
+def test_a_flood_is_bounded_dropped_oldest_first_and_counted():
+    rig, _, _ = scripted()
+    ready(rig, 0)
+    for k in range(20000):
+        rig.on_message(camera(at(0.5) + 1e-6 * k), at(0.5))
+    feed(rig, proprio(at(1)), EStop(at(0.6), True), arrival=at(1))
+    began = time.perf_counter()
+    command = rig.tick(at(1))
+    spent = time.perf_counter() - began
+    record = rig._last_record
+    assert command.mode == "estop"  # the engagement is not lost in the flood
+    assert len(record["inputs"]) <= 64 + 2 and rig.counters["dropped_overflow"] == 20000 - 64
+    assert spent < 10.0  # bounded work (not a timing claim: unbounded work here took minutes)
+
+
+def test_what_arrives_while_idle_is_discarded_but_an_estop_still_acts():
+    rig, recorder, _ = scripted()
+    ready(rig, 0)
+    rig.end()
+    feed(rig, proprio(at(1)), camera(at(1)), EStop(at(1), True), arrival=at(1))
+    command = rig.tick(at(1))
+    assert command.tick == -1 and command.mode == "estop" and command.velocity == (0.0, 0.0, 0.0)
+    assert rig.counters["dropped_idle"] == 2
+    feed(rig, EStop(at(1.5), False), camera(at(1.8)), arrival=at(1.8))
+    rig.announce(at(1.9))  # a start is due: what came before it is discarded …
+    feed(rig, proprio(at(2)), CONTEXT, camera(at(2)), arrival=at(1.95))
+    assert rig.tick(at(1.95)).mode == "estop"  # (the release above was discarded with the rest)
+    feed(rig, EStop(at(1.96), False), arrival=at(1.96))
+    assert rig.tick(at(1.97)).mode == "idle"
+    rig.start(at(2))
+    assert rig.tick(at(2)).mode == "run"  # … what came after it is the trial's
+    assert recorder.seen[-1]["packet"][spaces.PAYLOAD_OFFSET][0] == 0.01
+
+
+@pytest.mark.parametrize("field, value", [
+    ("max_speed", (NAN, 0.3, 0.15)), ("max_speed", (100.0, 0.3, 0.15)), ("max_accel", (1.0, INF, 0.5)),
+    ("workspace_min", (-1e9, -0.6, 0.0)), ("workspace_max", (0.6, NAN, 2.0)), ("max_clock_jump", NAN),
+    ("max_payload_speed", INF), ("stop_after", NAN), ("hold_after", NAN), ("proprio_stale_after", 5.0),
+    ("max_speed", ("0.3", 0.3, 0.15)), ("max_speed", (True, 0.3, 0.15)),
+])
+def test_no_setting_can_switch_a_rule_off(field, value):
+    with pytest.raises(ValueError, match=field.split("_")[0]):
+        SupervisorConfig(**{field: value})

@@ -165,10 +165,12 @@ def test_the_box_property_is_not_vacuous():
 
 def test_without_proprio_the_dead_reckoned_box_still_holds_and_the_mode_stops():
     """Proprioception cut while the camera streams: the box is checked where the commands have taken the end
-    effector, and the mode goes to stop once proprio is older than proprio_stale_after."""
+    effector, and the mode goes to stop once proprio is older than proprio_stale_after (its ceiling, 1 s, here:
+    long enough for the newest measurement to be 0.2 m behind)."""
     controller = Constant((0.3, 0.0, 0.0))
-    rig = RigController(lambda: Agent(Recorder(), controller), CFG, RUNTIME)
-    robot, t = Robot((0.5, 0.0, 1.0)), 10.0
+    cfg = SupervisorConfig(proprio_stale_after=1.0)
+    rig = RigController(lambda: Agent(Recorder(), controller), cfg, RUNTIME)
+    robot, t = Robot((0.45, 0.0, 1.0)), 10.0
     rig.start(t)
     rig.on_message(CONTEXT, t)
     rig.on_message(_proprio(t, robot, "honest"), t)

@@ -24,8 +24,9 @@ name -> hex), so a log names exactly what ran.
 
 A controller killed mid-run (``kill -9``, a power cut) leaves a log without its footer and summary. So that such a
 log still holds the run up to the kill, messages go into small chunks (``CHUNK_BYTES``: about a second of ticks)
-handed to the operating system as each is written (nothing waits in this process's buffer), and :func:`read_log` reads the file front
-to back, keeping every complete record before the cut and saying that the log was cut (``LoggedRun.truncated``).
+handed to the operating system as each is written (nothing waits in this process's buffer), and :func:`read_log`
+reads the file front to back, keeping every complete record before the cut and saying that the log was cut
+(``LoggedRun.truncated``).
 """
 
 from __future__ import annotations

@@ -24,6 +24,29 @@ Where the delay comes from, so that the loop through the wire has the in-process
   executes the older command it holds, one period more delay, as a real robot would (counted in the result's
   ``commands``, with the step in the trace).
 
+Commands expire, and without a valid one the rig stops. ``lead`` before T_t the rig latches the newest command (by
+stamp) that had *arrived* by then (its arrival on the rig clock, so a simulator that itself runs late latches what
+a punctual one would have) and executes it during the period T_t → T_{t+1} only if it is *valid* for that whole
+period:
+
+* stamped in this trial (not before tick 0 − dt/2) and not after the latch (no command from the future);
+* finite, with a lifetime ``valid_until − stamp`` of at most ``MAX_COMMAND_LIFETIME_PERIODS`` control periods;
+* ``valid_until ≥ T_{t+1}``: never executed past its expiry. A healthy controller's command, stamped at T_{t−1}
+  and valid for ``command_lifetime`` (0.3 s), is valid with a period to spare: one late or lost command is
+  bridged, two are not.
+
+With no valid command (none yet, expired, or one of a zero mode: fault, estop, idle, stop, wait) the rig commands
+zero, and the robot's own acceleration limits (``ActuationLimits``: 1.0 m/s² horizontally, 0.5 m/s² vertically)
+bring the end effector to rest. That is the rig's *stopping rule*, a controlled stop (IEC 60204-1 stop category 2):
+at most max_speed / max_accel = 0.3 s from any speed the limits allow, so a controller that dies at rig time F
+leaves the end effector at rest by F + 0.3 s (the expiry) + 0.3 s (the deceleration). A trial that has held no
+valid motion command for ``abandon_after`` seconds ends there, judged ``abandoned``, instead of running to 60 s.
+
+Faults the rig plays itself (``swingrl rig faults``; none by default), from ``fault_at`` rig seconds after tick 0
+on: the ``cut`` streams are no longer published (a dead camera, a dead robot-state feed); this rig's clock reads
+``skew`` seconds ahead (every stamp it sends, and its test of a command's expiry); ``flood`` copies of the newest
+camera packet go out within ``flood_seconds`` of wall time, from a second thread (a runaway camera driver).
+
 A camera packet is published at the step the channel delivers it (the env realises the episode's delay, noise and
 bursty loss: the packet shown at step t was captured at step c_t), with ``capture_stamp`` = T_{c_t}, and only
 when it is a new packet. The end-effector height (not in the 15-D task state, which is relative) comes from the
@@ -32,7 +55,9 @@ end-effector's kinematics.
 Judgement: the trial runs to 60 s (``OPERATOR_SECONDS``, the paper's operator waited that long); the episode is
 the benchmark's for its first 30 s (:func:`trial_scenario`). ``strict`` is the benchmark's rule
 (``info["success_strict"]`` within the benchmark's horizon, a timeout after it); ``seated_60s`` is the operator's
-(seated, broad success, within 60 s). The result is one JSON line on stdout (and ``--out``).
+(seated, broad success, within 60 s). On stdout, ``{"start": S}`` as one JSON line once tick 0 is announced (a
+harness times its faults by it), then the result as one JSON line (also written to ``--out``, with the per-step
+trace: the command executed, whether it was valid, its mode, and the end effector's true velocity at the step).
 
 :func:`run_trial` runs one trial with both processes (``swingrl rig serve`` and ``swingrl rig sim``) on a fresh
 loopback port and a shared epoch, for scripts and tests; :func:`play_in_process` plays the same trial without the
@@ -41,6 +66,7 @@ wire, to compare.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
@@ -52,7 +78,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 import tyro
@@ -61,7 +87,8 @@ from swingrl import spaces
 from swingrl.episodes import BENCHMARK_SEED
 from swingrl.levels import LEVEL_SPEC_HELP, Level, get_level, variant
 from swingrl.rig import messages
-from swingrl.rig.config import RigClock
+from swingrl.rig.config import MAX_COMMAND_LIFETIME_PERIODS, RigClock
+from swingrl.rig.supervisor import ZERO_MODES
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, Link, decode_as
 from swingrl.sim import scenario as scenario_lib
 from swingrl.sim.channel import ChannelRealisation
@@ -106,6 +133,51 @@ class SimRigConfig:
     """A Zenoh JSON5 config (TLS, access control: `swingrl rig secure`); --listen and --connect override its own."""
     insecure: bool = False
     """Allow an endpoint off loopback without TLS (anyone who reaches it is obeyed)."""
+    abandon_after: float = 3.0
+    """End the trial (judged abandoned) once it has held no valid motion command for this many rig seconds: the
+    controller died or latched a stop, and the end effector came to rest long before."""
+    cut: tuple[Literal["camera", "proprio", "context"], ...] = ()
+    """Fault: stop publishing these streams from --fault-at on."""
+    skew: float = 0.0
+    """Fault: from --fault-at on, this rig's clock reads this many seconds ahead (every stamp it sends, and its
+    test of a command's expiry)."""
+    flood: int = 0
+    """Fault: at --fault-at, publish this many copies of the newest camera packet within --flood-seconds."""
+    flood_seconds: float = 3.0
+    """Wall seconds the --flood is spread over."""
+    fault_at: float = 1.0
+    """Rig seconds after tick 0 at which --cut, --skew and --flood begin."""
+
+    def faults(self) -> "RigFaults":
+        return RigFaults(self.cut, self.skew, self.flood, self.flood_seconds, self.fault_at)
+
+
+@dataclass(frozen=True)
+class RigFaults:
+    """The faults the simulated rig plays itself (module docstring); the default plays none."""
+
+    cut: tuple[str, ...] = ()  # streams no longer published: camera, proprio, context
+    skew: float = 0.0  # s this rig's clock reads ahead
+    flood: int = 0  # copies of the newest camera packet published at once, from a second thread
+    flood_seconds: float = 3.0  # wall seconds the flood is spread over
+    at: float = 1.0  # rig seconds after tick 0 at which they begin
+
+    def __post_init__(self):
+        unknown = set(self.cut) - {"camera", "proprio", "context"}
+        if unknown:
+            raise ValueError(f"--cut takes camera, proprio or context, got {', '.join(sorted(unknown))}")
+        if not math.isfinite(self.skew) or abs(self.skew) > OPERATOR_SECONDS:
+            raise ValueError(f"--skew must be finite and at most {OPERATOR_SECONDS:g} s, got {self.skew}")
+        if not 0 <= self.flood <= 1_000_000:
+            raise ValueError(f"--flood must lie in 0 … 1000000 packets, got {self.flood}")
+        if not 0 < self.flood_seconds <= OPERATOR_SECONDS:
+            raise ValueError(f"--flood-seconds must lie in (0, {OPERATOR_SECONDS:g}] s, got {self.flood_seconds}")
+        if not 0 <= self.at < OPERATOR_SECONDS:
+            raise ValueError(f"--fault-at must lie in [0, {OPERATOR_SECONDS:g}) s, got {self.at}")
+
+    @property
+    def any(self) -> bool:
+        return bool(self.cut or self.skew or self.flood)
 
 
 def rig_level(level: str | Level, injected_loss: float = 0.0) -> Level:
@@ -171,16 +243,22 @@ def play_in_process(agent, level: str | Level, episode: int, seed: int = BENCHMA
 
 
 class _CommandInbox:
-    """The newest command received (by stamp), filled on the transport's thread."""
+    """The commands received, with their arrival on the rig clock (the last ``HISTORY``), filled on the transport's
+    thread. A command with a non-finite number is counted as malformed and dropped."""
+
+    HISTORY = 64  # commands kept: 6.4 s of ticks, far more than a latch looks back
 
     def __init__(self):
         self._lock = threading.Lock()
+        self._arrived: collections.deque = collections.deque(maxlen=self.HISTORY)  # (arrival, command)
         self.newest: messages.Command | None = None
         self.received = self.malformed = 0
 
     def on_payload(self, kind: str, payload: bytes, arrival: float) -> None:
         try:
             command = decode_as(kind, payload)
+            if not messages.finite(command):
+                raise messages.MessageError("a command with a non-finite number")
         except messages.MessageError as err:
             with self._lock:
                 self.malformed += 1
@@ -188,12 +266,18 @@ class _CommandInbox:
             return
         with self._lock:
             self.received += 1
+            self._arrived.append((arrival, command))
             if self.newest is None or command.stamp > self.newest.stamp:
                 self.newest = command
 
-    def latest(self) -> messages.Command | None:
+    def latest(self, arrived_by: float = math.inf) -> messages.Command | None:
+        """The newest command (by stamp) of those that arrived by rig time ``arrived_by``."""
         with self._lock:
-            return self.newest
+            best = None
+            for arrival, command in self._arrived:
+                if arrival <= arrived_by and (best is None or command.stamp > best.stamp):
+                    best = command
+            return best
 
 
 def step_messages(env: HoistEnv, obs: dict, info: dict, stamp_of, t: int, last_capture: int) -> tuple[list, int]:
@@ -232,64 +316,122 @@ def trial_messages(agent, level: str | Level, episode: int, seed: int = BENCHMAR
 
 
 def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, episode: int, seed: int,
-               lead: float, config: EnvConfig = EnvConfig()) -> tuple[dict, list[dict]]:
-    """One trial on the rig clock (module docstring): the judged result and the per-step trace of commands."""
+               lead: float, config: EnvConfig = EnvConfig(), faults: RigFaults = RigFaults(),
+               abandon_after: float = math.inf, on_start=None) -> tuple[dict, list[dict]]:
+    """One trial on the rig clock (module docstring): the judged result and the per-step trace. ``on_start(S)`` is
+    called once tick 0 (rig time S) has been announced."""
     dt = config.control_dt
     env = trial_env(level, config)
     obs, info = env.reset(options={"scenario": trial_scenario(level, episode, seed, config)})
     start = math.ceil(clock.now() / dt + START_PERIODS) * dt  # the controller's tick 0, on the 10 Hz grid
-    published = {"proprio": 0, "context": 0, "camera": 0}
+    published = {"proprio": 0, "context": 0, "camera": 0, "flood": 0}
+    fault_step = math.ceil(round(faults.at / dt, 9))  # the first step the rig's own faults apply to
+    lifetime = MAX_COMMAND_LIFETIME_PERIODS * dt + 1e-9
+    flood: _Flood | None = None
 
     def stamp_of(step: int) -> float:
         return start + step * dt
 
+    def skew(step: int) -> float:  # how far this rig's clock reads ahead at a step
+        return faults.skew if step >= fault_step else 0.0
+
     def publish(t: int, last_capture: int) -> int:
-        sent, capture = step_messages(env, obs, info, stamp_of, t, last_capture)
+        nonlocal flood
+        sent, capture = step_messages(env, obs, info, lambda step: stamp_of(step) + skew(step), t, last_capture)
         for message in sent:
+            kind = messages.KIND[type(message)]
+            if t >= fault_step and kind in faults.cut:
+                continue
             link.send(message)
-            published[messages.KIND[type(message)]] += 1
+            published[kind] += 1
+            if kind == "camera" and faults.flood and flood is None and t >= fault_step:
+                flood = _Flood(link, message, faults.flood, faults.flood_seconds)
+                flood.start()
         return capture
 
     link.send(messages.Trial(start, "start"))
-    clock.sleep_until(stamp_of(0) - lead * dt)
-    capture = publish(0, -1)
-    trace, modes, t, done = [], {}, 0, False
-    while not done:
-        t += 1
-        clock.sleep_until(stamp_of(t) - lead * dt)
-        command = inbox.latest()
-        if command is not None and command.stamp >= start - 0.5 * dt:  # sent in this trial
-            tick, velocity = command.tick, command.velocity
-            modes[command.mode] = modes.get(command.mode, 0) + 1
-        else:
-            tick, velocity = None, (0.0, 0.0, 0.0)
-        trace.append({"step": t - 1, "tick": tick, "velocity": list(velocity)})
-        obs, _, terminated, truncated, info = env.step(np.asarray(velocity))
-        done = terminated or truncated
-        capture = publish(t, capture)
+    if on_start is not None:
+        on_start(start)
+    trace, modes, t, done, ended, invalid, still = [], {}, 0, False, "episode", 0, 0
+    try:
+        clock.sleep_until(stamp_of(0) - lead * dt)
+        capture = publish(0, -1)
+        while not done:
+            t += 1
+            latch = stamp_of(t) - lead * dt
+            clock.sleep_until(latch)
+            command = inbox.latest(arrived_by=latch)
+            ours = command is not None and command.stamp >= start - 0.5 * dt  # sent in this trial
+            valid = (ours and command.stamp <= latch + skew(t) and command.valid_until - command.stamp <= lifetime
+                     and command.valid_until >= stamp_of(t + 1) + skew(t))  # valid to the end of its period
+            motion = valid and command.mode not in ZERO_MODES
+            velocity = command.velocity if motion else (0.0, 0.0, 0.0)
+            if valid:
+                modes[command.mode] = modes.get(command.mode, 0) + 1
+            invalid += int(ours and not valid)
+            still = 0 if motion else still + 1
+            trace.append({"step": t - 1, "tick": command.tick if valid else None, "velocity": list(velocity),
+                          "valid": valid, "mode": command.mode if ours else None,
+                          "ee_velocity": [float(v) for v in info["state"][spaces.EE_VELOCITY]]})
+            obs, _, terminated, truncated, info = env.step(np.asarray(velocity))
+            done = terminated or truncated
+            capture = publish(t, capture)
+            if not done and still * dt >= abandon_after - 1e-9:
+                done, ended = True, "abandoned"
+    finally:
+        if flood is not None:
+            flood.stopped.set()
+            flood.join()
+            published["flood"] = flood.sent
     clock.sleep_until(stamp_of(t) + 0.5 * dt)  # the tick that reads the last step has run
     _end(link, inbox, clock, dt)
+    if ended == "abandoned":  # no outcome of its own: the episode did not end
+        info = {**info, "success_strict": False, "success_broad": False, "failure": "abandoned"}
     on_time = sum(entry["tick"] == entry["step"] for entry in trace)
-    missing = sum(entry["tick"] is None for entry in trace)
+    missing = sum(entry["tick"] is None for entry in trace)  # steps without a valid command
     return {
-        "level": level.name, "episode": int(episode), "seed": int(seed), **judge(info, t, config),
+        "level": level.name, "episode": int(episode), "seed": int(seed), **judge(info, t, config), "ended": ended,
+        "premature_contact": bool(info["premature_contact"]),
         "commands": {"on_time": on_time, "late": len(trace) - on_time - missing, "missing": missing,
-                     "received": inbox.received, "malformed": inbox.malformed, "modes": modes},
+                     "invalid": invalid, "received": inbox.received, "malformed": inbox.malformed, "modes": modes},
         "published": published, "start": start, "time_scale": clock.scale, "lead": lead,
+        **({"faults": dataclasses.asdict(faults)} if faults.any else {}),
     }, trace
+
+
+class _Flood(threading.Thread):
+    """``count`` copies of one camera packet, evenly over ``seconds`` of wall time; stops early when told."""
+
+    def __init__(self, link: Link, packet: messages.CameraPacket, count: int, seconds: float):
+        super().__init__(name="flood", daemon=True)
+        self._link, self._payload = link, messages.encode(packet)
+        self._count, self._seconds = count, seconds
+        self.stopped, self.sent = threading.Event(), 0
+
+    def run(self) -> None:
+        began = time.monotonic()
+        for i in range(self._count):
+            if self.stopped.is_set():
+                return
+            delay = began + i * self._seconds / self._count - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self._link.send_payload("camera", self._payload)
+            self.sent += 1
 
 
 def _end(link: Link, inbox: _CommandInbox, clock: RigClock, dt: float, timeout: float = 30.0) -> None:
     """Send ``Trial(end)`` until the controller's commands say it is idle (tick -1, stamped after the end was
     sent), resending every few periods: a message put just before this process exits could be lost, and the
-    server would then run the trial on until the next one."""
+    server would then run the trial on until the next one. A controller that sent nothing meanwhile is gone (a
+    live one sends a command every tick): there is nothing to end."""
     deadline = time.monotonic() + timeout
     while True:
-        sent = clock.now()
+        heard, sent = inbox.received, clock.now()
         link.send(messages.Trial(sent, "end"))
         clock.sleep_until(sent + END_QUIET_PERIODS * dt)
         newest = inbox.latest()
-        if newest is not None and newest.tick == -1 and newest.stamp > sent:
+        if (newest is not None and newest.tick == -1 and newest.stamp > sent) or inbox.received == heard:
             return
         if time.monotonic() > deadline:
             raise TimeoutError(f"the controller still runs the trial {timeout:g} s after the trial's end")
@@ -301,6 +443,9 @@ def main(cfg: SimRigConfig) -> int:
     validate_seed(cfg.seed, "--seed")
     if not 0.0 < cfg.lead < 1.0:
         raise ValueError(f"--lead must lie in (0, 1) control periods, got {cfg.lead}")
+    if not cfg.abandon_after > 0:
+        raise ValueError(f"--abandon-after must be positive (inf: never), got {cfg.abandon_after}")
+    faults = cfg.faults()
     clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
     inbox = _CommandInbox()
     with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("proprio", "camera", "context", "trial"),
@@ -311,7 +456,9 @@ def main(cfg: SimRigConfig) -> int:
                 link.wait_for_receiver(kind, cfg.wait)
         except TimeoutError as err:  # a user error: nothing to play against
             raise ValueError(f"{err}: is `swingrl rig serve` running on {', '.join(cfg.connect + cfg.listen)}?")
-        result, trace = play_trial(link, inbox, clock, level, cfg.episode, cfg.seed, cfg.lead)
+        result, trace = play_trial(link, inbox, clock, level, cfg.episode, cfg.seed, cfg.lead, faults=faults,
+                                   abandon_after=cfg.abandon_after,
+                                   on_start=lambda start: print(json.dumps({"start": start}), flush=True))
         if cfg.stop:
             link.send_until_unsubscribed(messages.Trial(clock.now(), "stop"), cfg.wait)
     result["injected_loss"] = cfg.injected_loss

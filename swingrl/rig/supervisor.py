@@ -245,9 +245,8 @@ class Supervisor:
 
     def release(self, stamp: float) -> bool:
         """A reset: it releases only an engagement stamped before it (an older release, replayed or reordered, is
-        refused: counted ``stale_releases``)."""
+        refused: the caller counts it as ``stale_releases``)."""
         if self.estop and stamp <= self.estop_stamp:
-            self.counters["stale_releases"] += 1
             return False
         self.estop = False
         return True
