@@ -9,8 +9,18 @@ Agent (estimate ŝ, prior u_base and a_base, residual, gate), passes the command
 
 Threads: :meth:`RigController.on_message` only appends (message, arrival) to an inbox under a lock, so it is cheap
 and safe from a middleware callback thread; :meth:`RigController.tick` takes the whole inbox at its start and
-handles it in arrival order on the control thread. Every rule and the agent run on that one thread, and a replay
-that feeds each tick its logged inbox (:mod:`swingrl.rig.replay`) computes the same commands.
+handles it on the control thread: e-stops first, then proprioception, contexts and camera packets, each kind in
+arrival order (so a packet is checked against the proprioception and context that came with it). Every rule and
+the agent run on that one thread, and a replay that feeds each tick its logged inbox (:mod:`swingrl.rig.replay`)
+computes the same commands. The inbox is bounded per kind (``INBOX_LIMITS``, the oldest dropped and counted, an
+e-stop engagement never lost), so a flood cannot stall a tick: a tick's work is bounded and does not depend on the
+wall clock.
+
+States: with no trial (before the first :meth:`~RigController.start`, after :meth:`~RigController.end`) every
+tick is a zero command of mode "idle" (or "estop"), tick -1; an idle tick applies e-stops and discards every other
+input (counted), so nothing stale survives into the next trial. :meth:`~RigController.announce` (the server
+received a trial start) discards what is queued and keeps what arrives after it for the trial. Every command is
+valid for ``RuntimeConfig.command_lifetime`` after its stamp.
 
 Time. The step index of rig time t is k(t) = round((t − start) / control_dt), ``start`` being the time of tick 0
 (:meth:`RigController.start`). A camera packet's capture step is c = k(capture_stamp) and its age at a tick is

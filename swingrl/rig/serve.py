@@ -8,12 +8,16 @@ reached this process); trial messages and signals go to the main thread, which s
 ticks the controller and publishes the command.
 
 Ticks are at rig times S + k·dt (dt: the bundle's ``RuntimeConfig.control_dt``, 10 Hz): S is the first multiple
-of dt after the server starts, and a rig's ``Trial(start)`` moves it to the trial's tick 0 and restarts the
-controller (a fresh agent). A tick that wakes so late that the next tick time has passed is not made up with a
-burst: the missed times are skipped (counted), and the controller is ticked once with the real time, which it
-handles. ``Trial(end)`` idles the server until the next start; ``Trial(stop)``, ``--ticks N``, SIGTERM or SIGINT
-shut it down cleanly (the log and the session closed, a summary printed as one JSON line). A payload that does
-not decode is counted and reported in one line on stderr, and the server goes on.
+of dt after the server starts. The server ticks and publishes a command on every tick in every state — idle
+before the first trial and between trials, waiting, e-stopped, in fault — each with its mode and its expiry
+(``Command.valid_until``), so a watchdog on the robot side sees a live controller, and shutdown publishes a final
+zero. A rig's ``Trial(start)`` stamped within ``START_TOLERANCE`` of this clock moves the grid to the trial's tick
+0 (idle ticks go on until then) and restarts the controller there (a fresh agent); one stamped farther away is
+refused in one line and the server ticks on. A tick that wakes so late that the next tick time has passed is not
+made up with a burst: the missed times are skipped (counted), and the controller is ticked once with the real
+time, which it handles. ``Trial(end)`` idles the controller until the next start; ``Trial(stop)``, ``--ticks N``,
+SIGTERM or SIGINT shut it down cleanly (the log and the session closed, a summary printed as one JSON line). A
+payload that does not decode is counted and reported in one line on stderr, and the server goes on.
 
 Every tick's timing is kept on the rig clock and reported in wall seconds (÷ the time scale): *latency* is from the
 newest input's arrival in this process to the command having been handed to the transport, *work* from the
