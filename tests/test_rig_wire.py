@@ -146,6 +146,20 @@ def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(ca
     assert controller.starts == [start] and controller.idle and len(sent.commands) == len(controller.ticks)
 
 
+def test_serve_counts_hostile_payloads_without_raising_and_without_flooding_its_log(capsys):
+    from swingrl.rig.serve import MALFORMED_LINES
+
+    server = Server(_Counting(), RigClock(time.monotonic(), 20.0), 0.1)
+    hostile = [b'{"kind": {"a": 1}, "version": 2}', b'{"kind": "estop", "version": 2, "stamp": 1' + b"0" * 400 +
+               b', "engaged": false}', b"[" * 100000, b"\x00" * 10, b'{"kind": "estop", "version": 1, "stamp": 1.0, '
+               b'"engaged": false}']
+    for k in range(3000):
+        server.on_payload("estop", hostile[k % len(hostile)], 1.0)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert server.counters["malformed"] == 3000 and len(lines) == MALFORMED_LINES + 3
+    assert all(len(line) < 400 for line in lines)
+
+
 # ---------------------------------------------------------------------------------------------- the trial episode
 def test_the_60_s_trial_is_the_benchmark_episode_for_the_benchmark_horizon():
     level, episode, config = rig_level("L5", injected_loss=0.3), TUNING.start + 3, EnvConfig()

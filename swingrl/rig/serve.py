@@ -44,6 +44,7 @@ from swingrl.rig import messages
 from swingrl.rig.config import RigClock
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
 
+MALFORMED_LINES = 20  # malformed payloads reported one line each; after these, every 1000th
 IDLE_WAIT = 0.5  # s wall: the longest the loop blocks before looking at the clock again
 START_TOLERANCE = 2.0  # s rig time: a trial start stamped farther from this clock is refused (the sides keep other
 # clocks, or the message is forged or replayed); the server keeps ticking
@@ -106,8 +107,9 @@ class Server:
             with self._lock:
                 self.counters["malformed"] += 1
                 count = self.counters["malformed"]
-            print(f"swingrl rig serve: malformed {kind} payload ignored ({count} so far): {err}", file=sys.stderr,
-                  flush=True)
+            if count <= MALFORMED_LINES or count % 1000 == 0:  # a flood of garbage must not flood the log too
+                print(f"swingrl rig serve: malformed {kind} payload ignored ({count} so far): {err}", file=sys.stderr,
+                      flush=True)
             return
         if isinstance(message, messages.Trial):
             self._control.put(message)
