@@ -401,3 +401,24 @@ def _bundle_agent(directory: str, method: str, level) -> Agent:
     if method != bundle.method:
         raise ValueError(f"the bundle {directory} holds {bundle.method!r}, not {method!r}")
     return bundle.make_agent()
+
+
+# ---------------------------------------------------------------------------------------------- signing
+@dataclass(frozen=True)
+class SignConfig:
+    """Which bundle to sign (again) with which key."""
+
+    bundle: Path
+    """The bundle directory (`swingrl export --out DIR`); it must load (`load_bundle`) before it is signed."""
+    key: Path
+    """The Ed25519 private key in PEM (`swingrl rig keygen`)."""
+
+
+def sign_main(cfg: SignConfig) -> int:
+    """`swingrl rig sign`: sign a bundle that loads (again, after an edit of controller.json)."""
+    key = signing.load_private_key(cfg.key)
+    bundle = load_bundle(cfg.bundle)  # never sign a bundle that would be refused anyway
+    signing.write_signature(cfg.bundle, key, bundle.digests)
+    load_bundle(cfg.bundle, trust=key.public_key())
+    print(f"signed the {bundle.method} bundle {cfg.bundle} with key {signing.fingerprint(key.public_key())}")
+    return 0

@@ -178,24 +178,3 @@ def keygen(cfg: KeygenConfig) -> int:
     public_file.write_bytes(key.public_key().public_bytes(Encoding.PEM, PublicFormat.SubjectPublicKeyInfo))
     print(f"wrote {private_file} (private, 0600) and {public_file}: key {fingerprint(key.public_key())}")
     return 0
-
-
-@dataclass(frozen=True)
-class SignConfig:
-    """Which bundle to sign (again) with which key."""
-
-    bundle: Path
-    """The bundle directory (`swingrl export --out DIR`); it must load (`load_bundle`) before it is signed."""
-    key: Path
-    """The Ed25519 private key in PEM (`swingrl rig keygen`)."""
-
-
-def sign(cfg: SignConfig) -> int:
-    from swingrl.rig.bundle import load_bundle
-
-    key = load_private_key(cfg.key)
-    bundle = load_bundle(cfg.bundle)  # never sign a bundle that would be refused anyway
-    write_signature(cfg.bundle, key, bundle.digests)
-    load_bundle(cfg.bundle, trust=key.public_key())
-    print(f"signed the {bundle.method} bundle {cfg.bundle} with key {fingerprint(key.public_key())}")
-    return 0
