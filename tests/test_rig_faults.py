@@ -107,18 +107,25 @@ def test_a_zero_mode_command_is_a_stop_and_a_late_command_is_bridged_once():
     assert [e["tick"] for e in trace[:4]] == [0, 0, 2, 3]  # tick 1 never came: tick 0's command bridged it
     assert [e["valid"] for e in trace[:4]] == [True] * 4 and trace[3]["mode"] == "estop"
     assert trace[3]["velocity"] == [0.0, 0.0, 0.0]  # a zero mode commands zero, whatever its velocity says
-    assert result["commands"] == {**result["commands"], "on_time": 3, "late": 1, "invalid": len(trace) - 4}
+    assert trace[4]["tick"] == 3 and trace[4]["valid"]  # the stop is held, and bridges a period too
+    # no motion from step 3 on: abandoned after 0.5 s of it (steps 3 … 7), steps 5 … 7 without a valid command
+    assert len(trace) == 8 and result["ended"] == "abandoned"
+    assert result["commands"] == {**result["commands"], "on_time": 3, "late": 2, "missing": 3, "invalid": 3}
 
 
 def test_the_rigs_own_faults_cut_a_stream_and_skew_its_clock_from_the_fault_on():
-    result, trace, link = play(lambda start: [], abandon_after=1.0,
-                               faults=RigFaults(cut=("camera",), skew=2.0, at=0.5))
+    def healthy(start):  # a command every tick, each on time
+        return [(start + k * DT + 0.002, command(start + k * DT + 0.001, k)) for k in range(40)]
+
+    result, trace, link = play(healthy, abandon_after=1.0, faults=RigFaults(cut=("camera",), skew=2.0, at=0.5))
     start = result["start"]
+    # the skewed clock sees every command expired from the fault on (step 4's executes from T_5 = the fault)
+    assert [e["valid"] for e in trace] == [True] * 4 + [False] * 10 and result["ended"] == "abandoned"
     proprio = [m for _, m in link.sent if isinstance(m, messages.Proprio)]
     assert [round(m.stamp - start, 9) for m in proprio] == [round(k * DT + (2.0 if k >= 5 else 0.0), 9)
                                                               for k in range(len(proprio))]
     assert all(t < start + 0.5 for t, m in link.sent if isinstance(m, messages.CameraPacket))
-    assert result["faults"]["cut"] == ["camera"] and result["published"]["camera"] >= 1
+    assert list(result["faults"]["cut"]) == ["camera"] and result["published"]["camera"] >= 1
 
 
 def test_the_rig_refuses_bad_fault_options_in_one_line(capsys):
@@ -128,7 +135,7 @@ def test_the_rig_refuses_bad_fault_options_in_one_line(capsys):
             RigFaults(**bad)
     assert cli(["rig", "sim", "--skew", "nan"]) == 2 and "--skew" in capsys.readouterr().err
     with pytest.raises(ValueError, match="tuning episodes"):
-        FaultsConfig(episodes=(5,))
+        FaultsConfig(episodes=(5,)).validate()
     assert cli(["rig", "faults", "--episodes", "3"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
@@ -205,7 +212,8 @@ def test_a_server_killed_mid_descent_leaves_the_end_effector_at_rest_within_a_se
     record = play_fault(cfg, "kill", cfg.episodes[0], bundle, tmp_path / "kill.mcap", tmp_path / "kill.json")
     assert record["done"][0]["what"] == "SIGKILL" and record["server"]["error"] == "killed by SIGKILL"
     assert record["rest_after"] is not None and record["rest_after"] <= REST_WITHIN, record["transitions"]
-    assert record["rest_final"] == record["rest_after"] and not record["limits_exceeded"]
+    assert record["rest_final"] is not None and record["rest_final"] <= REST_WITHIN  # and it stays at rest
+    assert not record["limits_exceeded"]
     assert record["detected"][0].startswith("rig: no valid command") and record["aim_met"]
     assert max(record["peak_commanded"]) > 0.01  # it was moving when the server died
     assert record["outcome"]["ended"] == "abandoned" and not record["premature_contact"]

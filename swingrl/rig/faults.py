@@ -64,7 +64,7 @@ import numpy as np
 from swingrl.episodes import BENCHMARK_SEED, TUNING
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
-from swingrl.rig.simrig import ServerProcess, bundle_of, free_endpoint, rig_level
+from swingrl.rig.simrig import RigFaults, ServerProcess, bundle_of, free_endpoint, rig_level
 from swingrl.rig.transport import Link
 from swingrl.sim.config import ActuationLimits, EnvConfig
 
@@ -122,7 +122,8 @@ class FaultsConfig:
     """The rig ends a trial once it has held no valid motion command for this many rig seconds (the flood's trial
     waits for the flood's end on top)."""
 
-    def __post_init__(self):
+    def validate(self) -> None:
+        """ValueError, in one line, for settings no fault trial can run with (before any work)."""
         rig_level(self.level)
         if not self.episodes or not self.faults:
             raise ValueError("give at least one --episodes and one --faults")
@@ -134,6 +135,9 @@ class FaultsConfig:
             raise ValueError(f"--time-scale must lie in (0, 20], got {self.time_scale}")
         if not 0 <= self.fault_at <= 20:
             raise ValueError(f"--fault-at must lie in [0, 20] rig seconds, got {self.fault_at}")
+        RigFaults(skew=self.skew, flood=self.flood, flood_seconds=self.flood_seconds, at=self.fault_at)
+        if not self.abandon_after > 0:
+            raise ValueError(f"--abandon-after must be positive, got {self.abandon_after}")
         for name in ("stall", "network_cut"):
             if not 0 < getattr(self, name) <= 10:
                 flag = f"--{name.replace('_', '-')}"
@@ -311,7 +315,7 @@ def _forged_packet(cfg: FaultsConfig, bundle: Path, episode: int, at: float) -> 
     from swingrl.rig.simrig import trial_messages
 
     stream = trial_messages(load_bundle(bundle).make_agent(), cfg.level, episode, BENCHMARK_SEED)
-    step = min(round(at / 0.1), len(stream) - 1)
+    step = min(round(at / EnvConfig().control_dt), len(stream) - 1)
     packet = next(m for sent in reversed(stream[:step + 1]) for m in sent if isinstance(m, messages.CameraPacket))
     return replace(packet, swing_offset=(packet.swing_offset[0] + FORGED_OFFSET, packet.swing_offset[1]),
                    payload_offset=(packet.payload_offset[0] + FORGED_OFFSET, packet.payload_offset[1]))
@@ -438,8 +442,9 @@ def analyse(cfg: FaultsConfig, fault: str, result: dict, trace: list[dict], done
     if fault == "none":
         rest = rest_final = None
     counters, log_state, forged_fate = _from_log(log, start, at, forged)
-    detected = ([] if expiry is None else [f"rig: no valid command (+{expiry:g} s)"]) + \
-        ([] if mode is None else [f"controller: mode {mode[0]} (+{mode[1]:g} s)"]) + \
+    reactions = ([] if expiry is None else [(expiry, f"rig: no valid command (+{expiry:g} s)")]) + \
+        ([] if mode is None else [(mode[1], f"controller: mode {mode[0]} (+{mode[1]:g} s)")])
+    detected = [text for _, text in sorted(reactions)] + \
         [f"{name} {counters[name]}" for name in COUNTED if counters.get(name)]
     motion = [e["velocity"] for e in trace if e["valid"] and e["mode"] in MOTION_MODES]
     record = {
@@ -451,10 +456,20 @@ def analyse(cfg: FaultsConfig, fault: str, result: dict, trace: list[dict], done
         "outcome": {k: result[k] for k in ("strict", "seated_60s", "failure", "ended", "seconds")},
         "commands": result["commands"], "published": result["published"], "log": log_state, "counters": counters,
     }
-    if forged_fate is not None:
-        record["forged"] = forged_fate
+    if fault == "rogue":
+        record["rogue"] = _rogue_verdict(transitions, log_state, forged_fate)
     record["aim_met"] = bool(result["seated_60s"]) or (rest is not None and rest <= REST_WITHIN)
     return record
+
+
+def _rogue_verdict(transitions: list[list], log_state: dict, forged: dict | None) -> dict:
+    """Which of the rogue's acts the controller obeyed: the e-stop release (motion again after it), the forged
+    packets (used), the trial stop (the server's log ends with it)."""
+    last = log_state.get("last_tick_after_fault")
+    return {"release_obeyed": any(s in MOTION_MODES and t >= ROGUE_RELEASE for s, t in transitions),
+            "forged_sent": (forged or {}).get("sent", 0), "forged_used": (forged or {}).get("used", 0),
+            "forged_refused": {k: n for k, n in (forged or {}).items() if k not in ("sent", "used")},
+            "stop_obeyed": last is not None and abs(last - ROGUE_STOP) < 0.5}
 
 
 def _changes(labels: list, times: list[float]) -> list[list]:
@@ -521,6 +536,7 @@ def run(cfg: FaultsConfig, progress=print) -> Path:
     from swingrl.eval.evaluate import append_line, locked, open_for_append
     from swingrl.rig.bundle import CONTROLLER_FILE
 
+    cfg.validate()
     cfg.out.mkdir(parents=True, exist_ok=True)
     with locked(cfg.out, "swingrl rig faults"), open_for_append(cfg.out / RECORDS_FILE) as records_file:
         records = _read(cfg.out / RECORDS_FILE)
@@ -573,9 +589,28 @@ def _log_text(record: dict) -> str:
     if not log["readable"]:
         return f"unreadable: {log['error']}"
     if log["truncated"]:
-        return (f"cut, readable: {log['ticks']} ticks, the last {-log['last_tick_after_fault']:.1f} s before the "
-                f"kill" if log["last_tick_after_fault"] is not None else f"cut, readable: {log['ticks']} ticks")
+        last = log["last_tick_after_fault"]
+        return f"cut, readable: {log['ticks']} ticks" + ("" if last is None else
+                                                         f", up to {-last:.1f} s before the kill")
     return f"complete, {log['ticks']} ticks"
+
+
+def _acts(fault: str, done: list[dict]) -> str:
+    """What the harness did, each kind once, with its first time after the first act."""
+    if not done:
+        return "nothing done" if fault == "none" else "played by the rig itself"
+    first, seen = done[0]["time"], {}
+    for act in done:
+        seen.setdefault(act["what"], []).append(act["time"] - first)
+    return ", ".join(f"{what} +{times[0]:.1f} s" + (f" (×{len(times)})" if len(times) > 1 else "")
+                     for what, times in seen.items())
+
+
+def _detected(record: dict) -> str:
+    found = "; ".join(record["detected"])
+    if record["fault"] == "none":
+        return f"nothing injected{f' (counted: {found})' if found else ''}"
+    return found or "not detected"
 
 
 def render_report(cfg: FaultsConfig, records: dict) -> str:
@@ -606,7 +641,7 @@ def render_report(cfg: FaultsConfig, records: dict) -> str:
                 continue
             lines.append(
                 f"| {r['what']}{f' (episode {episode})' if len(cfg.episodes) > 1 else ''} | "
-                f"{'; '.join(r['detected']) or ('–' if fault == 'none' else 'not detected')} | "
+                f"{_detected(r)} | "
                 f"{_seconds(r['rest_after'])} | {_mm(r['peak_commanded'])} | {_mm(r['peak_executed'])} | "
                 f"{len(r['limits_exceeded']) or 'none'} | {'yes' if r['premature_contact'] else 'no'} | "
                 f"{_outcome(r)} | {_log_text(r)} | {'met' if r['aim_met'] else '**not met**'} |")
@@ -616,11 +651,19 @@ def render_report(cfg: FaultsConfig, records: dict) -> str:
             r = records.get((fault, episode))
             if r is None:
                 continue
-            held = ", ".join(f"{s} from +{t:g} s" for s, t in r["transitions"]) or "no change"
-            text = [f"- **{r['what']}** (at {r['fault_at']:g} s after tick 0): the rig held {held}."]
-            if r.get("forged"):
-                fate = ", ".join(f"{n} {k}" for k, n in r["forged"].items() if k != "sent")
-                text.append(f"Of {r['forged']['sent']} forged camera packets: {fate or 'none logged'}.")
+            held = ", ".join(f"{s} from +{t:g} s" for s, t in r["transitions"][:8])
+            more = len(r["transitions"]) - 8
+            text = [f"- **{r['what']}** (at {r['fault_at']:g} s after tick 0; {_acts(fault, r['done'])}): the rig held "
+                    f"{held + (f' and {more} changes more' if more > 0 else '') if held else 'run throughout'}."]
+            if r["rest_final"] is not None and r["rest_final"] != r["rest_after"]:
+                text.append(f"At rest for good from +{r['rest_final']:g} s.")
+            if "rogue" in r:
+                v = r["rogue"]
+                refused = ", ".join(f"{n} {k}" for k, n in v["forged_refused"].items())
+                text.append(f"The rogue's e-stop release was {'obeyed' if v['release_obeyed'] else 'refused'}; "
+                            f"{v['forged_used']} of its {v['forged_sent']} forged camera packets were used"
+                            f"{f' ({refused})' if refused else ''}; its trial stop was "
+                            f"{'obeyed (the server exited)' if v['stop_obeyed'] else 'not obeyed'}.")
             if r["server"]["stopped"] is not None:
                 text.append(f"The server stopped on: {r['server']['stopped']}.")
             elif fault != "kill":
