@@ -91,7 +91,10 @@ class _Counting:
     def end(self):
         self.idle = True
 
-    def announce(self, now):
+    def announce(self, now, since=math.inf):
+        pass
+
+    def count_dropped(self, inputs):
         pass
 
     def on_message(self, message, arrival):
@@ -134,10 +137,13 @@ def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(ca
     server.on_payload("camera", b"{not json", 1.0)
     server.on_payload("proprio", messages.encode(messages.EStop(1.0, True)), 1.0)
     server.on_payload("trial", messages.encode(messages.Trial(math.nan, "start")), 1.0)
+    server._drain()  # rig inputs are decoded on the control thread, at the next tick
     err = capsys.readouterr().err.strip().splitlines()
-    assert server.counters["malformed"] == 3 and len(err) == 3 and "malformed camera payload" in err[0]
+    assert server.counters["malformed"] == 3 and len(err) == 3 and any("malformed camera payload" in e for e in err)
     server.on_payload("proprio", messages.encode(messages.Proprio(2.0, (0, 0, 1), (0, 0, 0))), 2.5)
-    assert [a for _, a in controller.inputs] == [2.5]
+    assert controller.inputs == []  # queued undecoded …
+    server._drain()
+    assert [a for _, a in controller.inputs] == [2.5]  # … and handed over in the tick
     start = server.clock.now() + 0.5
     server.on_payload("trial", messages.encode(messages.Trial(start, "start")), 3.0)
     threading.Timer(0.1, server.on_payload, ("trial", messages.encode(messages.Trial(start + 1.0, "stop")), 3.1)).start()
@@ -158,6 +164,26 @@ def test_serve_counts_hostile_payloads_without_raising_and_without_flooding_its_
     lines = capsys.readouterr().err.strip().splitlines()
     assert server.counters["malformed"] == 3000 and len(lines) == MALFORMED_LINES + 3
     assert all(len(line) < 400 for line in lines)
+
+
+def test_a_flood_on_the_wire_is_queued_undecoded_and_bounded_before_the_controller():
+    """20 000 camera payloads between two ticks: the transport's thread only queues them (bounded, the oldest
+    dropped), the tick decodes what is kept, and the controller counts every drop."""
+    from swingrl.agents.methods import make_agent
+    from swingrl.rig.runtime import RigController
+    from swingrl.rig.serve import RAW_LIMITS
+
+    controller = RigController(lambda: make_agent("prior", "L5"))
+    server = Server(controller, RigClock(time.monotonic(), 20.0), 0.1)
+    controller.start(1.0)
+    packet = messages.encode(messages.CameraPacket(0.9, (0.0, 0.0), (0.0, 0.0), 0.2, 0.0, (0.0, 0.0), 0.0, 0.0))
+    for _ in range(20000):
+        server.on_payload("camera", packet, 0.95)
+    server.on_payload("estop", messages.encode(messages.EStop(0.95, True)), 0.95)
+    server._drain()
+    command = controller.tick(1.0)
+    assert command.mode == "estop" and len(controller._last_record["inputs"]) == RAW_LIMITS["camera"] + 1
+    assert controller.counters["dropped_overflow"] == 20000 - RAW_LIMITS["camera"]
 
 
 # ---------------------------------------------------------------------------------------------- the trial episode

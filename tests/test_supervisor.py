@@ -305,11 +305,10 @@ def test_what_arrives_while_idle_is_discarded_but_an_estop_still_acts():
     assert command.tick == -1 and command.mode == "estop" and command.velocity == (0.0, 0.0, 0.0)
     assert rig.counters["dropped_idle"] == 2
     feed(rig, EStop(at(1.5), False), camera(at(1.8)), arrival=at(1.8))
-    rig.announce(at(1.9))  # a start is due: what came before it is discarded …
+    rig.announce(at(1.9), since=at(1.85))  # a start is due: what came before it is discarded, e-stops aside …
+    assert rig.counters["dropped_idle"] == 3
     feed(rig, proprio(at(2)), CONTEXT, camera(at(2)), arrival=at(1.95))
-    assert rig.tick(at(1.95)).mode == "estop"  # (the release above was discarded with the rest)
-    feed(rig, EStop(at(1.96), False), arrival=at(1.96))
-    assert rig.tick(at(1.97)).mode == "idle"
+    assert rig.tick(at(1.95)).mode == "idle"  # the release acted; the rest waits for the trial
     rig.start(at(2))
     assert rig.tick(at(2)).mode == "run"  # … what came after it is the trial's
     assert recorder.seen[-1]["packet"][spaces.PAYLOAD_OFFSET][0] == 0.01

@@ -145,14 +145,21 @@ class RigController:
         self.counters.update(new_counters())
         self.supervisor.start()
 
-    def announce(self, now: float) -> None:
-        """A trial start is due (the server received it): everything queued so far is discarded, and the idle ticks
-        until the start keep what arrives from now on for the trial (a rig sends tick 0's inputs before tick 0)."""
-        inbox, engaged, _ = self._take_inbox()
-        if engaged is not None:
-            self.supervisor.engage(engaged.stamp, now)
-        self.counters["dropped_idle"] += len(inbox) - (engaged is not None)
+    def announce(self, now: float, since: float = math.inf) -> None:
+        """A trial start is due (the server received it at rig time ``since``; default: everything queued is
+        older): what is queued and arrived before ``since`` is discarded (e-stops aside), and the idle ticks until the start keep the rest and what arrives
+        later for the trial (a rig sends tick 0's inputs before tick 0)."""
+        with self._lock:
+            for kind, queue in self._inbox.items():
+                kept = [item for item in queue if item[2] >= since or kind is EStop]
+                self.counters["dropped_idle"] += len(queue) - len(kept)
+                queue.clear()
+                queue.extend(kept)
         self._announced = True
+
+    def count_dropped(self, inputs: int) -> None:
+        """Inputs the middleware dropped before they reached the inbox (its own bounded queue overflowed)."""
+        self.counters["dropped_overflow"] += inputs
 
     def end(self) -> None:
         """The trial ends: idle (zero commands, mode "idle") until the next start."""

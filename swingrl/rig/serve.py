@@ -27,6 +27,7 @@ command leaves after the next tick time, or when it is skipped (``benchmarks/rig
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from swingrl.rig import messages
 from swingrl.rig.config import RigClock
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
 
+RAW_LIMITS = {"proprio": 64, "camera": 64, "context": 16}  # payloads queued undecoded between two ticks
 MALFORMED_LINES = 20  # malformed payloads reported one line each; after these, every 1000th
 IDLE_WAIT = 0.5  # s wall: the longest the loop blocks before looking at the clock again
 START_TOLERANCE = 2.0  # s rig time: a trial start stamped farther from this clock is refused (the sides keep other
@@ -92,13 +94,31 @@ class Server:
         self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "published": []}
         self.next_tick: float | None = None  # the rig time of the next tick
         self._pending_start: float | None = None  # a trial start received, due at this rig time
-        self._control: queue.SimpleQueue = queue.SimpleQueue()  # trial messages and stop requests
+        self._control: queue.SimpleQueue = queue.SimpleQueue()  # (trial message, arrival) and stop requests
+        self._raw = {kind: collections.deque() for kind in RAW_LIMITS}  # kind -> (arrival, payload), undecoded
+        self._raw_overflow = 0
         self._lock = threading.Lock()
         self._newest_arrival = math.nan  # rig time; NaN until the first input
         self._stop_reason: str | None = None
 
     # -------------------------------------------------------------- the transport's threads
     def on_payload(self, kind: str, payload: bytes, arrival: float) -> None:
+        """A payload from the transport. Trial messages and e-stops are decoded at once (an e-stop is never
+        dropped); the others wait undecoded in a bounded queue per kind (the oldest dropped when it is full) and
+        are decoded on the control thread at the next tick, so a flood costs this thread next to nothing."""
+        if kind in RAW_LIMITS:
+            with self._lock:
+                queue_ = self._raw[kind]
+                if len(queue_) >= RAW_LIMITS[kind]:
+                    queue_.popleft()
+                    self._raw_overflow += 1
+                queue_.append((arrival, payload))
+                if math.isnan(self._newest_arrival) or arrival > self._newest_arrival:
+                    self._newest_arrival = arrival
+            return
+        self._deliver(kind, payload, arrival)
+
+    def _deliver(self, kind: str, payload: bytes, arrival: float) -> None:
         try:
             message = decode_as(kind, payload)
             if isinstance(message, messages.Trial) and not messages.finite(message):
@@ -112,12 +132,24 @@ class Server:
                       flush=True)
             return
         if isinstance(message, messages.Trial):
-            self._control.put(message)
+            self._control.put((message, arrival))
             return
         with self._lock:
             if math.isnan(self._newest_arrival) or arrival > self._newest_arrival:
                 self._newest_arrival = arrival
         self.controller.on_message(message, arrival)
+
+    def _drain(self) -> None:
+        """Decode what the transport queued (control thread) and hand it to the controller in arrival order."""
+        with self._lock:
+            queued = sorted((arrival, kind, payload) for kind, queue_ in self._raw.items() for arrival, payload in queue_)
+            for queue_ in self._raw.values():
+                queue_.clear()
+            overflow, self._raw_overflow = self._raw_overflow, 0
+        if overflow:
+            self.controller.count_dropped(overflow)
+        for arrival, kind, payload in queued:
+            self._deliver(kind, payload, arrival)
 
     def request_stop(self, reason: str) -> None:
         """Stop at the next turn of the loop (safe in a signal handler: SimpleQueue.put is reentrant)."""
@@ -148,7 +180,9 @@ class Server:
     def _handle(self, item) -> None:
         if isinstance(item, str):
             self._stop_reason = item
-        elif item.event == "start":
+            return
+        item, arrival = item if isinstance(item, tuple) else (item, self.clock.now())
+        if item.event == "start":
             now = self.clock.now()
             if abs(item.stamp - now) > START_TOLERANCE:
                 self.counters["refused_starts"] += 1
@@ -157,7 +191,8 @@ class Server:
                       "--time-scale)", file=sys.stderr, flush=True)
                 return
             self._pending_start = item.stamp
-            self.controller.announce(now)
+            self._drain()
+            self.controller.announce(now, since=arrival)  # what arrived before the start message is not the trial's
             if item.stamp <= now:
                 self.next_tick = now  # tick 0 is due: the controller steps the time that has passed
             else:  # tick on, on the start's grid, until tick 0
@@ -185,6 +220,7 @@ class Server:
         with self._lock:
             newest = self._newest_arrival
         woke = self.clock.now()
+        self._drain()
         command = self.controller.tick(woke)
         link.send(command)
         published = self.clock.now()
