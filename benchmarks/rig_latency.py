@@ -4,6 +4,7 @@
                                      [--bundle DIR] [--no-busy] [--priority 0 [50 …]] [--transport tcp [tls]]
                                      [--tls] [--out FILE]
     python benchmarks/rig_latency.py --quick          # ~20 s smoke run (150 ticks at x10), writes nothing
+    python benchmarks/rig_latency.py --profile 2000   # where a tick's time goes: cProfile, in process, no wire
 
 The server runs an exported bundle (default: the shipped swingrl policy, exported here) exactly as on a rig. This
 process plays the rig: it replays the messages a simulated L5 trial sends at each step (recorded in process with
@@ -32,15 +33,25 @@ at ×10. So the ×10 count bounds the 10 Hz count over the same ticks from above
 10 Hz itself, over fewer ticks. Target: p99 latency ≤ 5 ms and no missed deadline in 10 000 ticks, with TLS on as
 with it off. Ticks whose step's inputs the feeding process delivered after the tick (it was late itself) are
 counted and shown apart.
+
+``--profile N`` measures no server: it replays the same recorded trials into a ``RigController`` in this process,
+N ticks on the exact step grid, each tick doing what the server's does (decode the step's payloads, as
+``Server._drain`` does at the tick; ``RigController.tick``; encode the command), under cProfile, and prints the
+tick's time unprofiled, the top functions by their own time, and the cyclic garbage collections that ran inside
+ticks (with the bundle's agent and torch loaded, a full collection scans ~200 000 objects: ~0.1 s).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
+import gc
+import io
 import json
 import math
 import os
+import pstats
 import subprocess
 import sys
 import tempfile
@@ -89,6 +100,70 @@ def feed(link: Link, clock: RigClock, streams: list[list[list]], ticks: int, dt:
         done += len(stream)
     link.send_until_unsubscribed(messages.Trial(clock.now(), "stop"), timeout=60)
     return windows
+
+
+def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25) -> list[str]:
+    """``--profile``: the replay path in process (module docstring), timed, then under cProfile; the report lines."""
+    from swingrl.rig.runtime import RigController
+    from swingrl.rig.transport import decode_as
+
+    loaded = load_bundle(bundle)
+    controller = RigController(loaded.make_agent, supervisor=loaded.supervisor, runtime=loaded.runtime)
+    dt = loaded.runtime.control_dt
+    collections_ms: list[tuple[int, float]] = []
+    began: dict[str, float] = {}
+
+    def on_gc(phase: str, info: dict) -> None:
+        if phase == "start":
+            began["t"] = time.perf_counter()
+        else:
+            collections_ms.append((info["generation"], 1e3 * (time.perf_counter() - began["t"])))
+
+    def trials(n: int) -> list:  # the rig's side, encoded before any timing: (tick 0, [(tick time, payloads)])
+        played, done, k, clock = [], 0, 0, 1000.0
+        while done < n:
+            stream = streams[k % len(streams)][: n - done]
+            k, start = k + 1, clock + 1.0
+            played.append((start, [(start + step * dt, [(messages.KIND[type(m)], messages.encode(shifted(m, start)))
+                                                        for m in sent]) for step, sent in enumerate(stream)]))
+            clock, done = start + len(stream) * dt, done + len(stream)
+        return played
+
+    def replay(played: list) -> np.ndarray:
+        spent = []
+        for start, steps in played:
+            controller.start(start)
+            for now, payloads in steps:
+                t0 = time.perf_counter()
+                for kind, payload in payloads:
+                    controller.on_message(decode_as(kind, payload), now - 0.5 * dt)
+                messages.encode(controller.tick(now))
+                spent.append(time.perf_counter() - t0)
+            controller.end()
+        return 1e3 * np.array(spent)
+
+    replay(trials(min(ticks, 200)))  # warm-up
+    played = trials(ticks)
+    gc.callbacks.append(on_gc)
+    try:
+        plain = replay(played)
+    finally:
+        gc.callbacks.remove(on_gc)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    profiled = replay(played)
+    profiler.disable()
+    text = io.StringIO()
+    pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(top)
+    full = [ms for generation, ms in collections_ms if generation == 2]
+    lines = [f"{ticks} ticks replayed in process (decode the step's payloads, RigController.tick, encode the command):",
+             f"unprofiled p50 {np.percentile(plain, 50):.3f} ms, p99 {np.percentile(plain, 99):.3f} ms, max "
+             f"{plain.max():.3f} ms; under cProfile p50 {np.percentile(profiled, 50):.3f} ms",
+             f"cyclic GC during those ticks: {len(collections_ms)} collections, {len(full)} of them full (generation "
+             "2)" + (f", {max(full):.1f} ms the longest" if full else "")
+             + f"; {len(gc.get_objects())} objects tracked",
+             "", "cProfile, by own time (the profiled run):", "```"]
+    return lines + [line.rstrip() for line in text.getvalue().strip().splitlines() if line.strip()] + ["```"]
 
 
 def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale: float, priority: int,
@@ -197,6 +272,8 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None, help=f"write the report here (default: {RESULTS}, "
                         "except with --quick)")
     parser.add_argument("--quick", action="store_true", help="a small configuration (~20 s), to check the script")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="instead: profile N ticks of the replay path in process (no server, no wire)")
     args = parser.parse_args()
     if args.quick:
         args.ticks, args.real_time_ticks, args.episodes = min(args.ticks, 150), 0, 1
@@ -210,6 +287,9 @@ def main() -> int:
         make_agent = load_bundle(bundle).make_agent
         streams = [trial_messages(make_agent(), LEVEL, episode, injected_loss=args.injected_loss)
                    for episode in TUNING.indices(args.episodes)]
+        if args.profile:
+            print("\n".join(lines + ["", *profile_ticks(bundle, streams, args.profile)]))
+            return 0
         runs = [(args.ticks, args.time_scale)] + ([(args.real_time_ticks, 1.0)] if args.real_time_ticks else [])
         tls = write_recipe(Path(tmp) / "tls")["ca.pem"].parent if "tls" in args.transport else None
         for transport in dict.fromkeys(args.transport):

@@ -131,6 +131,24 @@ def test_serve_ticks_on_the_grid_and_skips_what_a_slow_tick_missed_without_a_bur
     assert np.all(times - grid * dt >= -1e-9)  # never early
 
 
+def test_a_tick_that_outlasts_its_commands_lifetime_publishes_a_fresh_zero_not_an_expired_command():
+    dt, scale = 0.1, 5.0
+    controller = _Counting(slow_tick=3, slow=0.4 / scale)  # 0.4 rig s: past the command's 0.3 s lifetime
+    server = Server(controller, RigClock(time.monotonic(), scale), dt)
+    sent = []
+
+    class _Timed:
+        def send(self, message):
+            sent.append((server.clock.now(), message))
+
+    server.run(_Timed(), ticks=5)
+    assert all(command.valid_until > at for at, command in sent)  # nothing already expired when it left
+    at, third = sent[2]
+    assert third.tick == 3 and third.velocity == (0.0, 0.0, 0.0) and third.mode == "stop"
+    assert third.valid_until - third.stamp == pytest.approx(0.3) and server.counters["expired_commands"] == 1
+    assert [c.mode for _, c in sent[:2] + sent[3:5]] == ["run"] * 4
+
+
 def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(capsys):
     controller = _Counting()
     server = Server(controller, RigClock(time.monotonic(), 20.0), 0.1)
@@ -261,18 +279,70 @@ def test_serve_shuts_down_cleanly_on_sigterm_with_its_log_closed(bundle, tmp_pat
 
 
 def first_disturbed_step(trace: list[dict], ticks: list[dict], dt: float, ages: list[int] | None = None) -> int | None:
-    """The first step the wire disturbed, or None: its command missed the rig's latch, or its tick did not run
-    once, on time, on that step's own measurements (then the observation was not the env's): its proprioception
-    late, or (given the in-process ``ages``) a camera packet late, so that the tick saw another observation age."""
-    logged = {record["tick"]: record for record in ticks}
+    """The first step the wire disturbed, or None. A step is kept when the rig executed the command of that step's
+    own tick, and that tick ran once, on time, on exactly the step's measurements, all of which had arrived by the
+    step's time: the proprioception *and the context* stamped at the step (the context carries the wind, which
+    changes every step; the rig's streams travel on separate keys, whose callbacks run on separate threads, so the
+    step's context can reach the controller after its proprioception, or be lost, and the tick then uses the
+    previous step's wind), and (given the in-process ``ages``) the camera packet the env delivered at the step,
+    seen at the env's observation age. An input that arrived after its step's time means the rig (or the wire)
+    did not keep time, even where the tick, late too, still used it."""
+    records: dict[int, list[dict]] = {}
+    for record in ticks:
+        records.setdefault(record["tick"], []).append(record)
     for entry in trace:
-        record = logged.get(entry["step"])
-        kept_time = (record is not None and record["skipped_steps"] == 0 and not record["early"]
-                     and record["proprio_age"] is not None and record["proprio_age"] < 0.5 * dt)
-        same_packet = ages is None or (record is not None and record["observation_age"] == ages[entry["step"]])
-        if entry["tick"] != entry["step"] or not kept_time or not same_packet:
-            return entry["step"]
+        step = entry["step"]
+        logged = records.get(step, [])
+        if entry["tick"] != step or len(logged) != 1:
+            return step
+        record = logged[0]
+        due = record["start"] + step * dt
+        if (record["skipped_steps"] or record["early"] or record["proprio_age"] is None
+                or record["proprio_age"] >= 0.5 * dt):
+            return step
+        wanted = {("proprio", step), ("context", step)}
+        if ages is not None:
+            if record["observation_age"] != ages[step]:
+                return step
+            if step == 0 or ages[step] != ages[step - 1] + 1:  # a new packet was delivered at this step
+                wanted.add(("camera", step - ages[step]))
+        arrived = {}
+        for i in record["inputs"]:
+            if i["outcome"] == "used":
+                stamp = i["message"]["capture_stamp" if i["kind"] == "camera" else "stamp"]
+                arrived[i["kind"], round((stamp - record["start"]) / dt)] = i["arrival"]
+        if any(arrived.get(k, math.inf) > due + 1e-9 for k in wanted):
+            return step
     return None
+
+
+def test_a_step_whose_context_reached_its_tick_late_is_disturbed():
+    """The proprioception in time and the packet's age right are not enough: a tick that ran before its step's
+    context arrived used the previous step's wind (the failure the wire test once hid)."""
+    dt, start = 0.1, 10.0
+
+    def inputs(step: int, late: tuple[str, ...] = ()) -> list[dict]:
+        stamp = start + step * dt
+        return [{"kind": kind, "outcome": "used", "arrival": stamp + (0.01 if kind in late else -0.05),
+                 "message": {"capture_stamp" if kind == "camera" else "stamp": stamp}}
+                for kind in ("context", "camera", "proprio")]
+
+    def record(step: int, **changes) -> dict:
+        return {"tick": step, "start": start, "skipped_steps": 0, "early": False, "proprio_age": 0.0004,
+                "observation_age": 0, "inputs": inputs(step), **changes}
+
+    trace = [{"step": s, "tick": s} for s in range(4)]
+    ages = [0, 0, 0, 0]
+    assert first_disturbed_step(trace, [record(s) for s in range(4)], dt, ages) is None
+    late_context = [record(s) for s in range(4)]
+    late_context[2]["inputs"] = [i for i in inputs(2) if i["kind"] != "context"]  # came at the next tick
+    late_context[3]["inputs"] += [i for i in inputs(2) if i["kind"] == "context"]
+    assert first_disturbed_step(trace, late_context, dt, ages) == 2
+    rig_late = [record(s) for s in range(4)]  # the tick, late as well, still used it: the rig did not keep time
+    rig_late[1]["inputs"] = inputs(1, late=("proprio",))
+    assert first_disturbed_step(trace, rig_late, dt, ages) == 1
+    assert first_disturbed_step(trace, [record(s) for s in range(4)] + [record(3, early=True)], dt, ages) == 3
+    assert first_disturbed_step(trace[:2] + [{"step": 2, "tick": 1}], [record(s) for s in range(4)], dt, ages) == 2
 
 
 @pytest.mark.slow
@@ -388,3 +458,22 @@ def test_rig_trials_resumes_from_its_records_after_a_kill_mid_line(tmp_path):
     assert (tmp_path / TRIALS_FILE).read_text() == json.dumps(wire) + "\n"  # nothing played, the cut line gone
     row = next(line for line in report.read_text().splitlines() if line.startswith("| 0 | swingrl"))
     assert "0/1" in row and "1/1" in row and "1: 0 (2 late commands, 3 late inputs)" in row
+    # 2 of 42 steps with a late command, 3 ticks before their inputs: this machine did not keep the ×10 clock
+    first = report.read_text().splitlines()
+    assert first[0] == "# Not Table IV: this machine did not keep the ×10 rig clock"
+    assert "4.8 % of the steps had a late command and 7.1 % of the ticks ran before" in first[2]
+    assert "--time-scale 2.5" in first[2] and row.endswith("| 4.8 %, 7.1 % |")
+
+
+def test_rig_trials_titles_its_report_table_iv_only_on_a_machine_that_kept_the_clock():
+    from swingrl.rig.trials import TrialsConfig, clock_fractions, clock_verdict
+
+    kept = {"late_inputs": 0, "commands": {"on_time": 399, "late": 1, "missing": 0}}  # 0.25 % late
+    late = {"late_inputs": 30, "commands": {"on_time": 90, "late": 5, "missing": 5}}  # 10 % and 30 %
+    assert clock_fractions(late) == {"late_command_fraction": 0.1, "late_input_fraction": 0.3}
+    cfg = TrialsConfig(trials=2, time_scale=10.0)
+    assert clock_verdict(cfg, [kept, kept])[0] == "# Table IV through the wire"
+    verdict = clock_verdict(cfg, [kept, late])  # over the run's 500 steps: 2.2 % and 6 %
+    assert verdict[0].startswith("# Not Table IV") and "2.2 % of the steps" in verdict[2] and "6.0 %" in verdict[2]
+    real_time = clock_verdict(TrialsConfig(time_scale=1.0), [late])[2]
+    assert "--priority" in real_time and "not Table IV through the wire" in real_time

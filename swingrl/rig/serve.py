@@ -43,6 +43,7 @@ import numpy as np
 
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
+from swingrl.rig.supervisor import ZERO_MODES
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
 
 RAW_LIMITS = {"proprio": 64, "camera": 64, "context": 16}  # payloads queued undecoded between two ticks
@@ -89,7 +90,8 @@ class Server:
 
     def __init__(self, controller, clock: RigClock, control_dt: float):
         self.controller, self.clock, self.dt = controller, clock, control_dt
-        self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0, "refused_starts": 0}
+        self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0, "refused_starts": 0,
+                         "expired_commands": 0}
         self.trials: list[dict] = []  # per trial: the controller's counters and status at its end
         self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "published": []}
         self.next_tick: float | None = None  # the rig time of the next tick
@@ -222,6 +224,12 @@ class Server:
         woke = self.clock.now()
         self._drain()
         command = self.controller.tick(woke)
+        now = self.clock.now()
+        if now >= command.valid_until:  # the tick outlasted its command's lifetime: never publish an expired one,
+            self.counters["expired_commands"] += 1  # but a fresh zero, so the rig still holds a valid command
+            mode = command.mode if command.mode in ZERO_MODES else "stop"
+            command = messages.Command(now, command.tick, (0.0, 0.0, 0.0), mode,
+                                       now + (command.valid_until - command.stamp))
         link.send(command)
         published = self.clock.now()
         for name, value in zip(self.timing, (scheduled, woke, newest, published)):

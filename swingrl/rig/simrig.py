@@ -25,9 +25,9 @@ Where the delay comes from, so that the loop through the wire has the in-process
   ``commands``, with the step in the trace).
 
 Commands expire, and without a valid one the rig stops. ``lead`` before T_t the rig latches the newest command (by
-stamp) that had *arrived* by then (its arrival on the rig clock, so a simulator that itself runs late latches what
-a punctual one would have) and executes it during the period T_t → T_{t+1} only if it is *valid* for that whole
-period:
+stamp) that had *arrived* by then, computed for a tick no later than the step (its arrival on the rig clock, so a
+simulator that itself runs late latches what a punctual one would have) and executes it during the period
+T_t → T_{t+1} only if it is *valid* for that whole period:
 
 * stamped in this trial (not before tick 0 − dt/2) and not after the latch (no command from the future);
 * finite, with a lifetime ``valid_until − stamp`` of at most ``MAX_COMMAND_LIFETIME_PERIODS`` control periods;
@@ -270,12 +270,16 @@ class _CommandInbox:
             if self.newest is None or command.stamp > self.newest.stamp:
                 self.newest = command
 
-    def latest(self, arrived_by: float = math.inf) -> messages.Command | None:
-        """The newest command (by stamp) of those that arrived by rig time ``arrived_by``."""
+    def latest(self, arrived_by: float = math.inf, max_tick: float = math.inf) -> messages.Command | None:
+        """The newest command (by stamp) of those that arrived by rig time ``arrived_by`` and were computed for a
+        tick no later than ``max_tick``: what a rig keeping time holds at its latch for step ``max_tick``, even
+        when this process wakes late to it (a command that arrived after the latch, or one from a later tick, is
+        never what a punctual rig would have executed)."""
         with self._lock:
             best = None
             for arrival, command in self._arrived:
-                if arrival <= arrived_by and (best is None or command.stamp > best.stamp):
+                if (arrival <= arrived_by and command.tick <= max_tick
+                        and (best is None or command.stamp > best.stamp)):
                     best = command
             return best
 
@@ -360,7 +364,7 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
             t += 1
             latch = stamp_of(t) - lead * dt
             clock.sleep_until(latch)
-            command = inbox.latest(arrived_by=latch)
+            command = inbox.latest(arrived_by=latch, max_tick=t - 1)  # the command a punctual rig latches
             ours = command is not None and command.stamp >= start - 0.5 * dt  # sent in this trial
             valid = (ours and command.stamp <= latch + skew(t) and command.valid_until - command.stamp <= lifetime
                      and command.valid_until >= stamp_of(t + 1) + skew(t))  # valid to the end of its period
