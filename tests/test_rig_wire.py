@@ -97,6 +97,9 @@ class _Counting:
     def count_dropped(self, inputs):
         pass
 
+    def supersede(self, command):
+        self.superseded = command
+
     def on_message(self, message, arrival):
         self.inputs.append((message, arrival))
 

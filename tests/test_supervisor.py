@@ -12,7 +12,7 @@ from rig_helpers import CONTEXT, DT, at, camera, feed, proprio, ready, scripted
 
 from swingrl import spaces
 from swingrl.rig.config import SupervisorConfig
-from swingrl.rig.messages import CameraPacket, Context, EStop
+from swingrl.rig.messages import CameraPacket, Command, Context, EStop
 from swingrl.rig.supervisor import COUNTERS, Supervisor, new_counters
 
 NAN, INF = float("nan"), float("inf")
@@ -323,3 +323,15 @@ def test_what_arrives_while_idle_is_discarded_but_an_estop_still_acts():
 def test_no_setting_can_switch_a_rule_off(field, value):
     with pytest.raises(ValueError, match=field.split("_")[0]):
         SupervisorConfig(**{field: value})
+
+
+def test_a_superseded_command_is_where_the_next_ramp_starts():
+    """The middleware replaced an expired command by zero: the rig executes zero, so the next command ramps from
+    zero, not from the command that never left."""
+    rig, _, _ = scripted((0.3, 0.0, 0.0))
+    ready(rig, 0)
+    feed(rig, proprio(at(1)), camera(at(1)), arrival=at(1))
+    assert rig.tick(at(1)).velocity[0] == pytest.approx(0.2)
+    rig.supersede(Command(at(1.5), 1, (0.0, 0.0, 0.0), "stop", at(1.8)))
+    feed(rig, proprio(at(2)), camera(at(2)), arrival=at(2))
+    assert rig.tick(at(2)).velocity[0] == pytest.approx(0.1)

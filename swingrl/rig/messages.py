@@ -212,6 +212,8 @@ def _nesting(payload: bytes | str) -> int:
     """The deepest bracket nesting of a JSON text, counted without parsing it (brackets inside strings too, which
     only overcounts: no field of a message holds a bracket)."""
     text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
+    if text.count("[") + text.count("{") <= MAX_NESTING:
+        return MAX_NESTING  # too few brackets to nest deeper: no need to walk the text
     depth = deepest = 0
     for ch in text:
         if ch in "[{":

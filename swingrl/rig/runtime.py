@@ -60,7 +60,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -260,6 +260,13 @@ class RigController:
         self._sent.append((command.stamp, np.array(command.velocity), command.valid_until))
         return command
 
+    def supersede(self, command: Command) -> None:
+        """The middleware sent ``command`` instead of the last one (it had expired before it could leave): what
+        the rig executes from now on, for the supervisor's next acceleration limit and dead reckoning."""
+        self.supervisor.previous = np.array(command.velocity, dtype=float)
+        self._last_command = command
+        self._sent.append((command.stamp, np.array(command.velocity), command.valid_until))
+
     def _idle_tick(self, now: float, inbox: list, engaged: EStop | None, began: float) -> Command:
         """No trial: e-stops act (engage, release), every other input is discarded and counted; a zero command."""
         inputs = []
@@ -375,7 +382,10 @@ class RigController:
         newest = self._proprio[-1]
         position, t = np.array(newest.ee_position, dtype=float), newest.stamp
         sent = list(self._sent)
-        for k, (stamp, velocity, valid_until) in enumerate(sent):
+        first = len(sent) - 1  # the command executing when the proprio was measured, and those after it
+        while first > 0 and sent[first][0] > t:
+            first -= 1
+        for k, (stamp, velocity, valid_until) in enumerate(sent[first:], start=first):
             following = sent[k + 1][0] if k + 1 < len(sent) else now
             begin, end = max(stamp, t), min(following, valid_until, now)
             if end > begin:
@@ -488,7 +498,8 @@ class RigController:
 
 
 def _input_record(message, arrival: float, outcome: str) -> dict:
-    return {"kind": KIND[type(message)], "arrival": arrival, "outcome": outcome, "message": asdict(message)}
+    fields_ = {f.name: getattr(message, f.name) for f in fields(message)}  # frozen, of floats and tuples: no copy
+    return {"kind": KIND[type(message)], "arrival": arrival, "outcome": outcome, "message": fields_}
 
 
 def _proprio_vector(message: Proprio) -> np.ndarray:

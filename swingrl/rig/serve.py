@@ -28,6 +28,7 @@ command leaves after the next tick time, or when it is skipped (``benchmarks/rig
 from __future__ import annotations
 
 import collections
+import gc
 import json
 import math
 import os
@@ -230,6 +231,7 @@ class Server:
             mode = command.mode if command.mode in ZERO_MODES else "stop"
             command = messages.Command(now, command.tick, (0.0, 0.0, 0.0), mode,
                                        now + (command.valid_until - command.stamp))
+            self.controller.supersede(command)  # the rig executes zero: the next command's ramp starts there
         link.send(command)
         published = self.clock.now()
         for name, value in zip(self.timing, (scheduled, woke, newest, published)):
@@ -301,6 +303,8 @@ def main(cfg: ServeConfig) -> int:
     try:
         controller = RigController(bundle.make_agent, supervisor=bundle.supervisor, runtime=bundle.runtime, log=log,
                                    clock_scale=clock.scale)
+        gc.collect()  # the agent, ONNX Runtime and the imports made ~10^5 objects: a full collection of them
+        gc.freeze()  # inside a tick stalls it by up to 0.1 s, so they are moved out of the collector's reach
         server = Server(controller, clock, bundle.runtime.control_dt)
         for signum in (signal.SIGTERM, signal.SIGINT):
             signal.signal(signum, lambda num, _frame: server.request_stop(signal.Signals(num).name))

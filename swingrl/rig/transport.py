@@ -33,6 +33,11 @@ DEFAULT_RIG = "sim"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RIG_INPUTS = ("proprio", "camera", "context", "estop", "trial")  # rig → controller
 CONTROLLER_OUTPUTS = ("command",)  # controller → rig
+# Zenoh drops an express sample when its queue is congested by default. A dropped rig input silently changes what
+# the controller estimates (the step's proprio or wind is missing), so rig inputs wait for the queue; a command
+# never waits: the next tick's supersedes it, and it expires anyway
+CONGESTION = {kind: zenoh.CongestionControl.BLOCK for kind in RIG_INPUTS} | {
+    kind: zenoh.CongestionControl.DROP for kind in CONTROLLER_OUTPUTS}
 _RIG_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # one key chunk: no "/", and none of Zenoh's wildcards "*", "$", "?", "#"
 ENCRYPTED_PROTOCOLS = ("tls", "quic")  # links that carry TLS: encrypted, and authenticated with certificates
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")  # links with no network address: this machine only
@@ -142,7 +147,9 @@ class Link:
             self.session = zenoh.open(config)
         except zenoh.ZError as err:
             raise ValueError(f"cannot open the Zenoh session: {_first_line(err)}") from None
-        self._publishers = {kind: self.session.declare_publisher(keys[kind], express=True) for kind in sends}
+        self._publishers = {kind: self.session.declare_publisher(keys[kind], express=True,
+                                                                 congestion_control=CONGESTION[kind])
+                            for kind in sends}
         self._subscribers = []
         for kind in receives:
             def deliver(sample, kind=kind):
