@@ -183,7 +183,8 @@ def test_on_message_is_safe_from_another_thread_while_ticking():
     handled += len(rig._last_record["inputs"])
     assert handled + rig.counters["dropped_overflow"] == n  # each handled once or dropped by the bounded inbox, counted
     duplicates = rig.counters["duplicates"]  # the stamp of ready()'s proprio, unless the flood dropped it
-    assert duplicates <= 1 and len(rig._proprio_stamps) == handled - duplicates + 1 and rig._proprio_stamps == sorted(rig._proprio_stamps)
+    assert duplicates <= 1 and len(rig._proprio_stamps) == handled - duplicates + 1
+    assert rig._proprio_stamps == sorted(rig._proprio_stamps)
 
 
 def test_on_message_refuses_what_a_rig_does_not_send_and_an_idle_controller_commands_zero():

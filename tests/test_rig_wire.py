@@ -167,7 +167,8 @@ def test_serve_counts_a_malformed_payload_in_one_line_and_restarts_on_a_trial(ca
     assert [a for _, a in controller.inputs] == [2.5]  # … and handed over in the tick
     start = server.clock.now() + 0.5
     server.on_payload("trial", messages.encode(messages.Trial(start, "start")), 3.0)
-    threading.Timer(0.1, server.on_payload, ("trial", messages.encode(messages.Trial(start + 1.0, "stop")), 3.1)).start()
+    stop = messages.encode(messages.Trial(start + 1.0, "stop"))
+    threading.Timer(0.1, server.on_payload, ("trial", stop, 3.1)).start()
     sent = _Sent()
     assert server.run(sent) == "stop message"  # 2 rig s at ×20: the trial started at its stamp, on its grid
     assert controller.starts == [start] and controller.idle and len(sent.commands) == len(controller.ticks)

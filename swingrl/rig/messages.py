@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import asdict, dataclass, fields
 
 from swingrl import spaces
@@ -212,14 +213,12 @@ def _nesting(payload: bytes | str) -> int:
     """The deepest bracket nesting of a JSON text, counted without parsing it (brackets inside strings too, which
     only overcounts: no field of a message holds a bracket)."""
     text = payload.decode("utf-8", "replace") if isinstance(payload, bytes) else payload
-    if text.count("[") + text.count("{") <= MAX_NESTING:
-        return MAX_NESTING  # too few brackets to nest deeper: no need to walk the text
     depth = deepest = 0
-    for ch in text:
+    for ch in _BRACKETS.findall(text):  # the brackets only, picked out in C: a message has a handful
         if ch in "[{":
             depth += 1
             deepest = max(deepest, depth)
-        elif ch in "]}":
+        else:
             depth -= 1
     return deepest
 
@@ -230,10 +229,22 @@ def _short(value, limit: int = 80) -> str:
     return text if len(text) <= limit else text[:limit] + "…"
 
 
+def field_names(message) -> tuple[str, ...]:
+    """The field names of a message's class, looked up once per class (``dataclasses.fields`` is slow per call)."""
+    names = _FIELD_NAMES.get(type(message))
+    if names is None:
+        names = _FIELD_NAMES[type(message)] = tuple(f.name for f in fields(message))
+    return names
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+_BRACKETS = re.compile(r"[\[\]{}]")
+
+
 def finite(message) -> bool:
     """Whether every number of a message is finite (the supervisor refuses the others)."""
-    for f in fields(message):
-        value = getattr(message, f.name)
+    for name in field_names(message):
+        value = getattr(message, name)
         for v in value if isinstance(value, tuple) else (value,):
             if isinstance(v, float) and not math.isfinite(v):
                 return False

@@ -147,7 +147,8 @@ class RigController:
 
     def announce(self, now: float, since: float = math.inf) -> None:
         """A trial start is due (the server received it at rig time ``since``; default: everything queued is
-        older): what is queued and arrived before ``since`` is discarded (e-stops aside), and the idle ticks until the start keep the rest and what arrives
+        older): what is queued and arrived before ``since`` is discarded (e-stops aside), and the idle ticks until
+        the start keep the rest and what arrives
         later for the trial (a rig sends tick 0's inputs before tick 0)."""
         with self._lock:
             for kind, queue in self._inbox.items():

@@ -145,7 +145,8 @@ class Server:
     def _drain(self) -> None:
         """Decode what the transport queued (control thread) and hand it to the controller in arrival order."""
         with self._lock:
-            queued = sorted((arrival, kind, payload) for kind, queue_ in self._raw.items() for arrival, payload in queue_)
+            queued = sorted((arrival, kind, payload)
+                            for kind, queue_ in self._raw.items() for arrival, payload in queue_)
             for queue_ in self._raw.values():
                 queue_.clear()
             overflow, self._raw_overflow = self._raw_overflow, 0

@@ -54,7 +54,6 @@ within the rig's default limits, so with default settings a normal simulated epi
 from __future__ import annotations
 
 import math
-from dataclasses import fields
 
 import numpy as np
 
@@ -119,10 +118,10 @@ def _payload_position(packet: CameraPacket) -> tuple[float, float, float]:
 
 def absurd(message, stamps=("stamp", "capture_stamp")) -> bool:
     """Whether a number of the message other than its stamp lies beyond ``MAX_MAGNITUDE``."""
-    for f in fields(message):
-        if f.name in stamps:
+    for name in messages.field_names(message):
+        if name in stamps:
             continue
-        value = getattr(message, f.name)
+        value = getattr(message, name)
         for v in value if isinstance(value, tuple) else (value,):
             if isinstance(v, float) and abs(v) > MAX_MAGNITUDE:
                 return True
@@ -177,13 +176,14 @@ def proprio_refusal(cfg: SupervisorConfig, message: Proprio, now: float, newest:
         return "rejected_absurd"
     if message.stamp > now + STAMP_TOLERANCE:
         return "dropped_future"
-    position, top = np.asarray(message.ee_position), 2 * np.asarray(cfg.max_speed) + SPEED_MARGIN
-    low, high = np.asarray(cfg.workspace_min) - PROPRIO_MARGIN, np.asarray(cfg.workspace_max) + PROPRIO_MARGIN
-    if np.any(position < low) or np.any(position > high) or np.any(np.abs(message.ee_velocity) > top):
-        return "rejected_implausible"
-    if newest is not None:
-        moved = np.abs(position - np.asarray(newest.ee_position))
-        if np.any(moved > top * abs(message.stamp - newest.stamp) + POSE_MARGIN):
+    for axis in range(3):  # plain floats: this runs for every proprio message, numpy's overhead would dominate
+        top = 2 * cfg.max_speed[axis] + SPEED_MARGIN
+        x = message.ee_position[axis]
+        if not (cfg.workspace_min[axis] - PROPRIO_MARGIN <= x <= cfg.workspace_max[axis] + PROPRIO_MARGIN
+                and abs(message.ee_velocity[axis]) <= top):
+            return "rejected_implausible"
+        moved = abs(x - newest.ee_position[axis]) if newest is not None else 0.0
+        if newest is not None and moved > top * abs(message.stamp - newest.stamp) + POSE_MARGIN:
             return "rejected_implausible"
     return None
 
