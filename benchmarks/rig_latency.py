@@ -178,7 +178,7 @@ def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale:
     server = ServerProcess(bundle, endpoint, epoch, scale, out=out, priority=priority,
                            zenoh_config=None if tls is None else tls / "controller.json5")
     try:
-        with Link(connect=[endpoint], sends=("proprio", "camera", "context", "trial"),
+        with Link(connect=[endpoint], sends=("proprio", "camera", "camera_alive", "context", "trial"),
                   zenoh_config=None if tls is None else tls / "rig.json5") as link:
             set_priority(priority)  # the feeding rig keeps time as the server does
             for kind in ("trial", "proprio"):

@@ -189,7 +189,7 @@ def test_on_message_is_safe_from_another_thread_while_ticking():
 
 def test_on_message_refuses_what_a_rig_does_not_send_and_an_idle_controller_commands_zero():
     rig, _, _ = scripted()
-    with pytest.raises(ValueError, match="takes proprio, camera, context, estop"):
+    with pytest.raises(ValueError, match="takes proprio, camera, camera_alive, context, estop"):
         rig.on_message(Command(0.0, 0, (0.0, 0.0, 0.0), "run", 0.3), 0.0)
     fresh, _, _ = scripted()
     fresh.end()

@@ -12,7 +12,7 @@ from rig_helpers import CONTEXT, DT, at, camera, feed, proprio, ready, scripted
 
 from swingrl import spaces
 from swingrl.rig.config import SupervisorConfig
-from swingrl.rig.messages import CameraPacket, Command, Context, EStop
+from swingrl.rig.messages import CameraAlive, CameraPacket, Command, Context, EStop
 from swingrl.rig.supervisor import COUNTERS, Supervisor, new_counters
 
 NAN, INF = float("nan"), float("inf")
@@ -335,3 +335,20 @@ def test_a_superseded_command_is_where_the_next_ramp_starts():
     rig.supersede(Command(at(1.5), 1, (0.0, 0.0, 0.0), "stop", at(1.8)))
     feed(rig, proprio(at(2)), camera(at(2)), arrival=at(2))
     assert rig.tick(at(2)).velocity[0] == pytest.approx(0.1)
+
+
+def test_a_dead_camera_pipeline_stops_at_once_while_its_lost_frames_are_bridged():
+    """Frames lost while the pipeline still beats are bridged on the estimate (run, then hold at hold_after); a
+    pipeline that stops beating stops the command within proprio_stale_after."""
+    rig, _, _ = scripted()
+    feed(rig, proprio(at(0)), CONTEXT, camera(at(0)), CameraAlive(at(0)), arrival=at(0))
+    assert rig.tick(at(0)).mode == "run"
+    for step in range(1, 6):  # frames lost, the cameras alive
+        feed(rig, proprio(at(step)), CameraAlive(at(step)), arrival=at(step))
+        assert rig.tick(at(step)).mode == "run"
+    modes = []
+    for step in range(6, 10):  # no heartbeat any more
+        feed(rig, proprio(at(step)), arrival=at(step))
+        modes.append(rig.tick(at(step)).mode)
+    assert modes[:2] == ["run", "run"] and modes[-1] == "stop"  # stopped by 0.4 s after the last beat
+    assert rig.tick(at(10)).velocity == (0.0, 0.0, 0.0)

@@ -40,7 +40,7 @@ from pathlib import Path
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.rig.messages import MESSAGES
 
-INPUT_TOPICS = {kind: f"/{kind}" for kind in ("proprio", "camera", "context", "estop")}
+INPUT_TOPICS = {kind: f"/{kind}" for kind in ("proprio", "camera", "camera_alive", "context", "estop")}
 COMMAND_TOPIC, TICK_TOPIC = "/command", "/tick"
 CONTROLLER_METADATA, AGENT_METADATA = "swingrl.controller", "swingrl.agent"
 BUNDLE_METADATA = "swingrl.bundle_sha256"

@@ -11,6 +11,7 @@ key         message                      content
 =========== ============================ ==================================================================
 proprio     :class:`Proprio`             end-effector position (target frame) and velocity, at ``stamp``
 camera      :class:`CameraPacket`        the payload entries of the 15-D task state at ``capture_stamp``
+camera_alive :class:`CameraAlive`        the camera pipeline processed a frame captured at ``stamp`` (seen or not)
 context     :class:`Context`             ξ = [L_eff, m, w_x, w_y] (cable length, payload mass, wind), measured
 estop       :class:`EStop`               engaged=True latches a zero command; engaged=False is the explicit reset
 command     :class:`Command`             the velocity command of one controller tick, valid until a stated time
@@ -89,6 +90,15 @@ class CameraPacket:
 
 
 @dataclass(frozen=True)
+class CameraAlive:
+    """The camera pipeline's heartbeat, one per processed frame whether or not it saw the payload (rig →
+    controller): a lost frame (occlusion, a failed detection) still beats, a dead pipeline does not, so the
+    supervisor can stop at once on a dead camera while it bridges lost frames on the world model."""
+
+    stamp: float  # s, rig clock: when the processed frame was captured
+
+
+@dataclass(frozen=True)
 class Context:
     """The physical context ξ, measured on the rig (rig → controller)."""
 
@@ -136,8 +146,8 @@ class Trial:
 
 
 TRIAL_EVENTS = ("start", "end", "stop")  # restart the controller at ``stamp``; idle it; shut the server down
-MESSAGES = {"proprio": Proprio, "camera": CameraPacket, "context": Context, "estop": EStop, "command": Command,
-            "trial": Trial}
+MESSAGES = {"proprio": Proprio, "camera": CameraPacket, "camera_alive": CameraAlive, "context": Context,
+            "estop": EStop, "command": Command, "trial": Trial}
 KIND = {cls: kind for kind, cls in MESSAGES.items()}
 
 

@@ -68,14 +68,14 @@ from swingrl import spaces
 from swingrl.agents.base import Agent
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.rig.log import TickLog
-from swingrl.rig.messages import KIND, CameraPacket, Command, Context, EStop, Proprio
-from swingrl.rig.supervisor import (STAMP_TOLERANCE, Supervisor, camera_refusal, context_refusal, new_counters,
-                                    proprio_refusal)
+from swingrl.rig.messages import KIND, CameraAlive, CameraPacket, Command, Context, EStop, Proprio
+from swingrl.rig.supervisor import (STAMP_TOLERANCE, Supervisor, camera_alive_refusal, camera_refusal,
+                                    context_refusal, new_counters, proprio_refusal)
 
-INPUTS = (Proprio, CameraPacket, Context, EStop)  # what on_message takes
+INPUTS = (Proprio, CameraPacket, CameraAlive, Context, EStop)  # what on_message takes
 # messages of a kind the inbox holds between two ticks (a rig sends one of each per period): a flood drops the oldest
-INBOX_LIMITS = {Proprio: 64, CameraPacket: 64, Context: 16, EStop: 64}
-HANDLING_ORDER = (EStop, Proprio, Context, CameraPacket)  # a tick's inputs by kind: a packet is checked against
+INBOX_LIMITS = {Proprio: 64, CameraPacket: 64, CameraAlive: 16, Context: 16, EStop: 64}
+HANDLING_ORDER = (EStop, Proprio, Context, CameraAlive, CameraPacket)  # a tick's inputs by kind: a packet is checked against
 # the proprioception and context of the same tick
 MAX_PACKETS = 64  # accepted camera packets kept while the agent has not started (it keeps only what it needs)
 
@@ -142,6 +142,7 @@ class RigController:
         self._origin = 0  # the step the agent was reset at
         self._packets: list[_Packet] = []  # accepted, in capture order; the first is the one the agent used last
         self._proposal: np.ndarray | None = None  # the agent's command at its last step
+        self._camera_alive: float | None = None  # the newest heartbeat's stamp this trial (None: the rig sends none)
         self.counters.update(new_counters())
         self.supervisor.start()
 
@@ -237,7 +238,8 @@ class RigController:
                 skipped, self._step = step - self._step - 1, step
                 c["skipped_steps"] += skipped
             ready = self._agent_step is not None or (not early and self._startable(step))
-            mode = sup.mode_of(ready, self._camera_age(now), self._proprio_age(now))
+            alive = None if self._camera_alive is None else now - self._camera_alive
+            mode = sup.mode_of(ready, self._camera_age(now), self._proprio_age(now), alive)
             if ready and not early:
                 proposal = self._step_agent(step, now, mode)
             else:
@@ -337,6 +339,10 @@ class RigController:
                 if self._agent_step is None and len(self._packets) > MAX_PACKETS:
                     del self._packets[:-MAX_PACKETS]
                 self.counters["packets_used"] += 1
+        elif isinstance(message, CameraAlive):
+            outcome = camera_alive_refusal(message, now) or "used"
+            if outcome == "used":
+                self._camera_alive = max(message.stamp, self._camera_alive or -math.inf)
         elif isinstance(message, Proprio):
             newest = self._proprio[-1] if self._proprio else None
             outcome = proprio_refusal(self.supervisor_config, message, now, newest) or self._add_proprio(message)

@@ -8,8 +8,8 @@ an e-stop, end a trial or inject camera packets. With them (``--zenoh-config``, 
   checks the listener's certificate names the host it dialled (``verify_name_on_connect``; the endpoint's host and
   the loopback names are in both certificates' subject alternative names);
 * each side's ``access_control`` denies by default and allows, per peer certificate common name, only its role:
-  the rig's certificate (``swingrl-rig``) may put ``proprio``, ``camera``, ``context``, ``estop`` and ``trial``
-  of its rig and subscribe to its ``command``; the controller's (``swingrl-controller``) may put ``command`` and
+  the rig's certificate (``swingrl-rig``) may put ``proprio``, ``camera``, ``camera_alive``, ``context``, ``estop``
+  and ``trial`` of its rig and subscribe to its ``command``; the controller's (``swingrl-controller``) may put ``command`` and
   subscribe to the rig inputs. A peer without a certificate of this CA never gets a link; one with the other
   role's certificate gets a link whose every other message is dropped.
 

@@ -47,7 +47,7 @@ from swingrl.rig.config import RigClock
 from swingrl.rig.supervisor import ZERO_MODES
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
 
-RAW_LIMITS = {"proprio": 64, "camera": 64, "context": 16}  # payloads queued undecoded between two ticks
+RAW_LIMITS = {"proprio": 64, "camera": 64, "camera_alive": 16, "context": 16}  # payloads queued undecoded between two ticks
 MALFORMED_LINES = 20  # malformed payloads reported one line each; after these, every 1000th
 IDLE_WAIT = 0.5  # s wall: the longest the loop blocks before looking at the clock again
 START_TOLERANCE = 2.0  # s rig time: a trial start stamped farther from this clock is refused (the sides keep other

@@ -2,8 +2,9 @@
 
 The simulated rig plays one episode of a level (default L5, the rig's proxy, with optional injected loss) on the
 shared rig clock (``RigClock``: real time, or accelerated ×k when both sides are told the same epoch and k). It is
-robot and cameras: at every control boundary it publishes ``Proprio`` and ``Context`` of the true state, and the
-camera packet the level's channel delivers at that step, and it executes the newest ``Command`` it has received.
+robot and cameras: at every control boundary it publishes ``Proprio`` and ``Context`` of the true state, the
+camera packet the level's channel delivers at that step, and the cameras' heartbeat (``CameraAlive``: the frame was
+processed, delivered or lost), and it executes the newest valid ``Command`` it has received.
 
 Where the delay comes from, so that the loop through the wire has the in-process loop's total delay:
 
@@ -295,6 +296,7 @@ def step_messages(env: HoistEnv, obs: dict, info: dict, stamp_of, t: int, last_c
     capture = int(obs["capture_step"][0])
     if capture != last_capture:
         sent.append(messages.CameraPacket.from_state(stamp_of(capture), obs["packet"]))
+    sent.append(messages.CameraAlive(stamp_of(t)))  # the cameras processed step t's frame, delivered or lost
     x, y = (float(v) for v in state[spaces.EE_OFFSET])
     sent.append(messages.Proprio(stamp_of(t), (x, y, float(height)),
                                  tuple(float(v) for v in state[spaces.EE_VELOCITY])))
@@ -328,7 +330,7 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
     env = trial_env(level, config)
     obs, info = env.reset(options={"scenario": trial_scenario(level, episode, seed, config)})
     start = math.ceil(clock.now() / dt + START_PERIODS) * dt  # the controller's tick 0, on the 10 Hz grid
-    published = {"proprio": 0, "context": 0, "camera": 0, "flood": 0}
+    published = {"proprio": 0, "context": 0, "camera": 0, "camera_alive": 0, "flood": 0}
     fault_step = math.ceil(round(faults.at / dt, 9))  # the first step the rig's own faults apply to
     lifetime = MAX_COMMAND_LIFETIME_PERIODS * dt + 1e-9
     flood: _Flood | None = None
@@ -344,8 +346,8 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
         sent, capture = step_messages(env, obs, info, lambda step: stamp_of(step) + skew(step), t, last_capture)
         for message in sent:
             kind = messages.KIND[type(message)]
-            if t >= fault_step and kind in faults.cut:
-                continue
+            if t >= fault_step and (kind in faults.cut or kind == "camera_alive" and "camera" in faults.cut):
+                continue  # a cut camera neither delivers packets nor beats
             link.send(message)
             published[kind] += 1
             if kind == "camera" and faults.flood and flood is None and t >= fault_step:
@@ -452,7 +454,8 @@ def main(cfg: SimRigConfig) -> int:
     faults = cfg.faults()
     clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
     inbox = _CommandInbox()
-    with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect, sends=("proprio", "camera", "context", "trial"),
+    with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect,
+              sends=("proprio", "camera", "camera_alive", "context", "trial"),
               receives=("command",), on_payload=inbox.on_payload, clock=clock.now, zenoh_config=cfg.zenoh_config,
               insecure=cfg.insecure) as link:
         try:

@@ -27,7 +27,8 @@ estop   an :class:`~swingrl.rig.messages.EStop` engaged: zero, latched until an 
         after the engagement
 idle    no trial: between trials, before the first, after a refused start: zero
 stop    the newest camera packet older than ``stop_after`` (or none since the trial start for that long), or the
-        newest proprioception older than ``proprio_stale_after``: zero
+        newest proprioception older than ``proprio_stale_after``, or — once the rig has sent a camera heartbeat
+        (:class:`~swingrl.rig.messages.CameraAlive`) this trial — the newest heartbeat older than that: zero
 wait    the controller has not started: no camera packet, proprioception or context yet this trial: zero
 hold    the newest camera packet older than ``hold_after``: the descent stops (no downward velocity, position held
         vertically); horizontal control continues on the estimate — bridging camera gaps is what the world model
@@ -168,6 +169,15 @@ def camera_refusal(cfg: SupervisorConfig, packet: CameraPacket, now: float, tria
     return None
 
 
+def camera_alive_refusal(message, now: float) -> str | None:
+    """The counter refusing a camera heartbeat, or None: a non-finite stamp, or one from the future."""
+    if not messages.finite(message):
+        return "rejected_nonfinite"
+    if message.stamp > now + STAMP_TOLERANCE:
+        return "dropped_future"
+    return None
+
+
 def proprio_refusal(cfg: SupervisorConfig, message: Proprio, now: float, newest: Proprio | None) -> str | None:
     """The counter refusing a proprioception message, or None (out-of-order ones join the history in order)."""
     if not messages.finite(message):
@@ -254,15 +264,17 @@ class Supervisor:
     def latch_fault(self, reason: str) -> None:
         self.fault = self.fault or reason
 
-    def mode_of(self, started: bool, camera_age: float, proprio_age: float) -> str:
+    def mode_of(self, started: bool, camera_age: float, proprio_age: float, alive_age: float | None = None) -> str:
         """The mode from the latches and the ages (s) of the newest camera packet and proprioception (since the
-        trial start where there is none yet)."""
+        trial start where there is none yet), and of the camera's newest heartbeat (None: the rig sends none)."""
         cfg = self.config
         if self.fault is not None:
             return "fault"
         if self.estop:
             return "estop"
         if camera_age > cfg.stop_after or proprio_age > cfg.proprio_stale_after:
+            return "stop"
+        if alive_age is not None and alive_age > cfg.proprio_stale_after:  # the camera pipeline is dead, not lossy
             return "stop"
         if not started:
             return "wait"

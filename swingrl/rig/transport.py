@@ -31,7 +31,7 @@ from swingrl.rig import messages
 
 DEFAULT_RIG = "sim"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-RIG_INPUTS = ("proprio", "camera", "context", "estop", "trial")  # rig → controller
+RIG_INPUTS = ("proprio", "camera", "camera_alive", "context", "estop", "trial")  # rig → controller
 CONTROLLER_OUTPUTS = ("command",)  # controller → rig
 # Zenoh drops an express sample when its queue is congested by default. A dropped rig input silently changes what
 # the controller estimates (the step's proprio or wind is missing), so rig inputs wait for the queue; a command
