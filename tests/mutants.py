@@ -1,4 +1,4 @@
-"""Realistic one-line bugs and the tests that must catch them (issue #9). From the repository root:
+"""Realistic one-line bugs and the tests that must catch them. From the repository root:
 
     python tests/mutants.py            # every mutation
     python tests/mutants.py --quick    # one mutation of every group, a few minutes on 2 cores (.ci/run)
