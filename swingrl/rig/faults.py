@@ -51,7 +51,6 @@ import selectors
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -64,7 +63,7 @@ import numpy as np
 from swingrl.episodes import BENCHMARK_SEED, TUNING
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
-from swingrl.rig.simrig import RigFaults, ServerProcess, bundle_of, free_endpoint, rig_level
+from swingrl.rig.simrig import RigFaults, ServerProcess, bundle_of, free_endpoint, rig_command, rig_level
 from swingrl.rig.transport import Link
 from swingrl.sim.config import ActuationLimits, EnvConfig
 
@@ -243,8 +242,8 @@ class _SimProcess:
 
     def __init__(self, args: list):
         self._stderr = tempfile.TemporaryFile(mode="w+")
-        command = [sys.executable, "-m", "swingrl.cli", "rig", "sim", *(str(a) for a in args)]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=self._stderr, text=True)
+        self.process = subprocess.Popen(rig_command("sim", *args), stdout=subprocess.PIPE, stderr=self._stderr,
+                                        text=True)
         self._lines: queue.SimpleQueue = queue.SimpleQueue()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()

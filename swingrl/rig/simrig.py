@@ -483,7 +483,8 @@ def free_endpoint(protocol: str = "tcp") -> str:
         return f"{protocol}/127.0.0.1:{s.getsockname()[1]}"
 
 
-def _rig_command(name: str, *args) -> list[str]:
+def rig_command(name: str, *args) -> list[str]:
+    """The argument list that runs `swingrl rig NAME ARGS…` with this interpreter."""
     return [sys.executable, "-m", "swingrl.cli", "rig", name, *(str(a) for a in args)]
 
 
@@ -500,7 +501,7 @@ class ServerProcess:
             if value is not None:
                 args += [flag, value]
         self._stderr = tempfile.TemporaryFile(mode="w+")
-        self.process = subprocess.Popen(_rig_command("serve", *args), stdout=subprocess.PIPE, stderr=self._stderr,
+        self.process = subprocess.Popen(rig_command("serve", *args), stdout=subprocess.PIPE, stderr=self._stderr,
                                         text=True)
 
     def finish(self, timeout: float = 60.0) -> dict:
@@ -537,7 +538,7 @@ def run_sim(endpoint: str, epoch: float, time_scale: float, level: str, episode:
     for flag, value in (("--out", out), ("--zenoh-config", zenoh_config)):
         if value is not None:
             args += [flag, value]
-    done = subprocess.run(_rig_command("sim", *args), capture_output=True, text=True, timeout=timeout)
+    done = subprocess.run(rig_command("sim", *args), capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0:
         raise RuntimeError(f"swingrl rig sim failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
