@@ -208,6 +208,8 @@ def measure(args, bundle: Path, workdir: Path, streams: list, ticks: int, scale:
         "trials": len(windows),
         "ticks": int(in_trial.sum()), "latency": (t["published"] - t["newest_arrival"]) * wall, "wait": wait,
         "work": (t["published"] - t["woke"]) * wall, "wake": (t["woke"] - t["scheduled"]) * wall,
+        "decode": (t["drained"] - t["woke"]) * wall, "control": (t["computed"] - t["drained"]) * wall,
+        "publish": (t["published"] - t["computed"]) * wall,
         # the step's inputs (sent input-lead before the tick) had not come: the newest is the step before's
         "stale": t["scheduled"] - t["newest_arrival"] > 0.5 * dt,
         "late": int(np.sum(t["published"] > t["scheduled"] + dt)), "skipped": summary["skipped"],
@@ -233,6 +235,9 @@ def section(args, m: dict) -> list[str]:
             ("  ... ticks whose step's inputs came in time", m["latency"][on_time], TARGET_P99_MS),
             ("input arrival -> tick wake-up (the rig's lead)", m["wait"], None),
             ("tick wake-up -> command out (work)", m["work"], TARGET_P99_MS),
+            ("  ... decode the queued inputs", m["decode"], None),
+            ("  ... the controller (estimator, prior, residual, supervisor)", m["control"], None),
+            ("  ... encode and publish the command", m["publish"], None),
             ("tick time -> wake-up (timer)", m["wake"], None)]
     for name, values, target in rows:
         v = values[np.isfinite(values)]

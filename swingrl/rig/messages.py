@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 
 from swingrl import spaces
 
@@ -153,8 +153,8 @@ KIND = {cls: kind for kind, cls in MESSAGES.items()}
 
 def encode(message) -> bytes:
     """JSON bytes of a message, with its ``kind`` and the schema ``version``."""
-    return json.dumps({"kind": KIND[type(message)], "version": SCHEMA_VERSION, **asdict(message)},
-                      allow_nan=True).encode()
+    fields_ = {name: getattr(message, name) for name in field_names(message)}  # flat: tuples go out as arrays
+    return json.dumps({"kind": KIND[type(message)], "version": SCHEMA_VERSION, **fields_}, allow_nan=True).encode()
 
 
 def decode(payload: bytes | str):
@@ -179,31 +179,31 @@ def decode(payload: bytes | str):
         raise MessageError(f"{kind} message of schema version {_short(version)}; this controller reads "
                            f"{SCHEMA_VERSION}")
     cls = MESSAGES[kind]
-    names = {f.name for f in fields(cls)}
-    if set(obj) != names:
-        raise MessageError(f"{kind} message needs fields {sorted(names)}, got {_short(sorted(map(str, obj)))}")
-    values = {}
-    for f in fields(cls):
-        values[f.name] = _typed(kind, f.name, str(f.type), obj[f.name])
-    return cls(**values)
+    schema = _SCHEMA[cls]
+    if obj.keys() != schema.keys():
+        raise MessageError(f"{kind} message needs fields {sorted(schema)}, got {_short(sorted(map(str, obj)))}")
+    return cls(**{name: _typed(kind, name, annotation, obj[name]) for name, annotation in schema.items()})
+
+
+def _number(kind: str, name: str, v) -> float:
+    if v.__class__ is float:  # the common case, first
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise MessageError(f"{kind}.{name} must be a number, got {_short(v)}")
+    try:
+        return float(v)
+    except OverflowError:  # an integer literal beyond a float's range
+        raise MessageError(f"{kind}.{name} is an integer too large for a float") from None
 
 
 def _typed(kind: str, name: str, annotation: str, value):
-    def number(v):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise MessageError(f"{kind}.{name} must be a number, got {_short(v)}")
-        try:
-            return float(v)
-        except OverflowError:  # an integer literal beyond a float's range
-            raise MessageError(f"{kind}.{name} is an integer too large for a float") from None
-
+    if annotation == "float":
+        return _number(kind, name, value)
     if annotation in ("Vector2", "Vector3"):
         size = 2 if annotation == "Vector2" else 3
         if not isinstance(value, list) or len(value) != size:
             raise MessageError(f"{kind}.{name} must be a list of {size} numbers, got {_short(value)}")
-        return tuple(number(v) for v in value)
-    if annotation == "float":
-        return number(value)
+        return tuple([_number(kind, name, v) for v in value])
     if annotation == "int":
         if isinstance(value, bool) or not isinstance(value, int) or abs(value) > 2**53:
             raise MessageError(f"{kind}.{name} must be an integer of at most 2**53, got {_short(value)}")
@@ -248,6 +248,7 @@ def field_names(message) -> tuple[str, ...]:
 
 
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+_SCHEMA = {cls: {f.name: str(f.type) for f in fields(cls)} for cls in MESSAGES.values()}  # field -> annotation
 _BRACKETS = re.compile(r"[\[\]{}]")
 
 

@@ -94,7 +94,8 @@ class Server:
         self.counters = {"ticks": 0, "skipped": 0, "late": 0, "malformed": 0, "refused_starts": 0,
                          "expired_commands": 0}
         self.trials: list[dict] = []  # per trial: the controller's counters and status at its end
-        self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "published": []}
+        self.timing: dict[str, list[float]] = {"scheduled": [], "woke": [], "newest_arrival": [], "drained": [],
+                                               "computed": [], "published": []}
         self.next_tick: float | None = None  # the rig time of the next tick
         self._pending_start: float | None = None  # a trial start received, due at this rig time
         self._control: queue.SimpleQueue = queue.SimpleQueue()  # (trial message, arrival) and stop requests
@@ -225,6 +226,7 @@ class Server:
             newest = self._newest_arrival
         woke = self.clock.now()
         self._drain()
+        drained = self.clock.now()
         command = self.controller.tick(woke)
         now = self.clock.now()
         if now >= command.valid_until:  # the tick outlasted its command's lifetime: never publish an expired one,
@@ -235,7 +237,7 @@ class Server:
             self.controller.supersede(command)  # the rig executes zero: the next command's ramp starts there
         link.send(command)
         published = self.clock.now()
-        for name, value in zip(self.timing, (scheduled, woke, newest, published)):
+        for name, value in zip(self.timing, (scheduled, woke, newest, drained, now, published)):
             self.timing[name].append(value)
         self.counters["ticks"] += 1
         following = scheduled + self.dt
