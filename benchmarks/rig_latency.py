@@ -5,6 +5,7 @@
                                      [--tls] [--out FILE]
     python benchmarks/rig_latency.py --quick          # ~20 s smoke run (150 ticks at x10), writes nothing
     python benchmarks/rig_latency.py --profile 2000   # where a tick's time goes: cProfile, in process, no wire
+    python benchmarks/rig_latency.py --profile 2000 --gap-ms 8   # … with the process asleep before every tick
 
 The server runs an exported bundle (default: the shipped swingrl policy, exported here) exactly as on a rig. This
 process plays the rig: it replays the messages a simulated L5 trial sends at each step (recorded in process with
@@ -102,7 +103,7 @@ def feed(link: Link, clock: RigClock, streams: list[list[list]], ticks: int, dt:
     return windows
 
 
-def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25) -> list[str]:
+def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25, gap_ms: float = 0.0) -> list[str]:
     """``--profile``: the replay path in process (module docstring), timed, then under cProfile; the report lines."""
     from swingrl.rig.runtime import RigController
     from swingrl.rig.transport import decode_as
@@ -129,11 +130,13 @@ def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25) -> lis
             clock, done = start + len(stream) * dt, done + len(stream)
         return played
 
-    def replay(played: list) -> np.ndarray:
+    def replay(played: list, gap: float = 0.0) -> np.ndarray:
         spent = []
         for start, steps in played:
             controller.start(start)
             for now, payloads in steps:
+                if gap:  # asleep until the tick, as the server is between ticks: its caches go cold
+                    time.sleep(gap)
                 t0 = time.perf_counter()
                 for kind, payload in payloads:
                     controller.on_message(decode_as(kind, payload), now - 0.5 * dt)
@@ -147,6 +150,7 @@ def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25) -> lis
     gc.callbacks.append(on_gc)
     try:
         plain = replay(played)
+        asleep = replay(played, 1e-3 * gap_ms) if gap_ms else None
     finally:
         gc.callbacks.remove(on_gc)
     profiler = cProfile.Profile()
@@ -159,6 +163,9 @@ def profile_ticks(bundle: Path, streams: list, ticks: int, top: int = 25) -> lis
     lines = [f"{ticks} ticks replayed in process (decode the step's payloads, RigController.tick, encode the command):",
              f"unprofiled p50 {np.percentile(plain, 50):.3f} ms, p99 {np.percentile(plain, 99):.3f} ms, max "
              f"{plain.max():.3f} ms; under cProfile p50 {np.percentile(profiled, 50):.3f} ms",
+             *([f"asleep {gap_ms:g} ms before every tick (caches cold, as between the server's ticks): p50 "
+                f"{np.percentile(asleep, 50):.3f} ms, p99 {np.percentile(asleep, 99):.3f} ms, max {asleep.max():.3f} ms"]
+               if asleep is not None else []),
              f"cyclic GC during those ticks: {len(collections_ms)} collections, {len(full)} of them full (generation "
              "2)" + (f", {max(full):.1f} ms the longest" if full else "")
              + f"; {len(gc.get_objects())} objects tracked",
@@ -277,6 +284,8 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None, help=f"write the report here (default: {RESULTS}, "
                         "except with --quick)")
     parser.add_argument("--quick", action="store_true", help="a small configuration (~20 s), to check the script")
+    parser.add_argument("--gap-ms", type=float, default=0.0,
+                        help="--profile: also time the ticks with the process asleep this long before each one")
     parser.add_argument("--profile", type=int, default=0, metavar="N",
                         help="instead: profile N ticks of the replay path in process (no server, no wire)")
     args = parser.parse_args()
@@ -293,7 +302,7 @@ def main() -> int:
         streams = [trial_messages(make_agent(), LEVEL, episode, injected_loss=args.injected_loss)
                    for episode in TUNING.indices(args.episodes)]
         if args.profile:
-            print("\n".join(lines + ["", *profile_ticks(bundle, streams, args.profile)]))
+            print("\n".join(lines + ["", *profile_ticks(bundle, streams, args.profile, gap_ms=args.gap_ms)]))
             return 0
         runs = [(args.ticks, args.time_scale)] + ([(args.real_time_ticks, 1.0)] if args.real_time_ticks else [])
         tls = write_recipe(Path(tmp) / "tls")["ca.pem"].parent if "tls" in args.transport else None
