@@ -54,6 +54,7 @@ nav:
   - Benchmark: benchmark.md
   - The simulated rig: simulation.md
   - Training: training.md
+  - A new method: new_method.md
   - Reproduce the paper: reproduce.md
   - Results: results.md
   - "Beyond the paper: L6 Storm": storm.md

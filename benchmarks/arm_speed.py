@@ -6,7 +6,7 @@ Both end-effectors play the same episodes (the same scenario draws) under the sc
 ``sim_speed.py``, one HoistEnv each. They alternate in chunks of ``--chunk`` control steps, and every env.step is
 timed on its own, so a slow phase of a noisy machine (other tenants slow single runs by 2x and more here) hits
 both sides and shows up as outliers rather than as a slower side. Rates are 1 / (per-step time) at the median
-and at the 10th percentile (the least disturbed steps); the issue's target is arm >= 0.8 x gantry. The time the
+and at the 10th percentile (the least disturbed steps); the target is arm >= 0.8 x gantry. The time the
 arm adds is its seven joints in the physics (a deeper kinematic tree above the cables, drag on its links) and the
 Python work per control step: differential IK (one DLS solve) and the forward kinematics of the plate for the
 task state. ``--vector-envs N`` adds the same comparison for N simulations stepped together in one

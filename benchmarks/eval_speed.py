@@ -22,7 +22,7 @@ import tyro
 from rich.console import Console
 from rich.table import Table
 
-from swingrl.agents.methods import make_agent
+from swingrl.agents.methods import METHODS, make_agent
 from swingrl.eval.evaluate import EvalConfig, evaluate, run_episode
 from swingrl.eval.metrics import RECORDS_FILE, load_records
 from swingrl.sim.env import HoistEnv
@@ -86,7 +86,7 @@ def main(cfg: SpeedConfig) -> None:
     total_min = work_min + np.median(startups) / 60.0
     console.print(f"projected {'+'.join(cfg.methods)} × {cfg.full_levels} levels × {cfg.full_episodes} episodes: "
                   f"{total_min:.1f} min on {cfg.workers} workers (target ≤ 20 min on 2 cores)")
-    if "mpc" in cfg.methods:
+    if any(METHODS[m].controller == "mpc" for m in cfg.methods):
         times = 1e3 * mpc_solve_times(cfg)
         console.print(f"MPC solve per control step ({len(times)} steps, {cfg.level} episode {cfg.mpc_episode}): "
                       f"median {np.median(times):.2f} ms, p95 {np.percentile(times, 95):.2f} ms, "

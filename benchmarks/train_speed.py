@@ -58,8 +58,9 @@ from gymnasium import spaces as gym_spaces  # noqa: E402
 
 from swingrl import spaces  # noqa: E402
 from swingrl.agents.methods import assemble  # noqa: E402
-from swingrl.agents.residual import PolicyConfig, ResidualActor, normalise_actor  # noqa: E402
-from swingrl.agents.world_model import WorldModel, load_artifact  # noqa: E402
+from swingrl.agents.residual import PolicyConfig  # noqa: E402
+from swingrl.rl.actor import ResidualActor, normalise_actor, numpy_actor  # noqa: E402
+from swingrl.rl.world_model_network import WorldModel, load_artifact  # noqa: E402
 from swingrl.rl.batched_agent import BatchedAgent  # noqa: E402
 from swingrl.rl.curriculum import SCHEDULES  # noqa: E402
 from swingrl.rl.train import SHIPPED_WORLD_MODEL, OnlineWorldModelConfig, TrainConfig, Trainer  # noqa: E402
@@ -284,7 +285,7 @@ def latency(steps: int, level: str = "L4") -> dict[str, np.ndarray]:
     model = load_artifact(SHIPPED_WORLD_MODEL)[0] if SHIPPED_WORLD_MODEL.is_dir() else WorldModel()
     env = HoistEnv(level)
     agents = {
-        "SwingRL (world model + prior + residual)": assemble(env.config, model, ResidualActor(PolicyConfig())),
+        "SwingRL (world model + prior + residual)": assemble(env.config, model, numpy_actor(ResidualActor(PolicyConfig()))),
         "prior + world model": assemble(env.config, model),
         "prior alone (hold-last)": assemble(env.config),
     }

@@ -25,7 +25,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from swingrl import spaces  # noqa: E402
-from swingrl.agents.world_model import WorldModel, WorldModelEstimator, load_artifact  # noqa: E402
+from swingrl.agents.world_model import WorldModelEstimator  # noqa: E402
+from swingrl.rl.world_model_network import WorldModel, load_artifact  # noqa: E402
 from swingrl.sim.config import EnvConfig  # noqa: E402
 
 CONTROL_DT = EnvConfig().control_dt

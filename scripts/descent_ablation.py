@@ -25,10 +25,11 @@ import numpy as np
 
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import SHIPPED_CHECKPOINTS, assemble
-from swingrl.agents.residual import ResidualPolicy, load_policy, with_descent_command
+from swingrl.agents.residual import ResidualPolicy, load_policy
 from swingrl.episodes import TUNING, VALIDATION
 from swingrl.eval.metrics import EpisodeRecord
 from swingrl.levels import get_level
+from swingrl.rl.actor import load_trained_policy, numpy_actor, with_descent_command
 from swingrl.rollout import play
 from swingrl.sim.config import EnvConfig
 from swingrl.sim.env import HoistEnv
@@ -62,9 +63,11 @@ def make(name: str, env: EnvConfig) -> Agent:
         residual = ResidualPolicy(actor)
         return assemble(env, world_model, WithoutCommand(residual) if name.endswith("c = 0") else residual,
                         kinematic_height=True)
+    if name.endswith("envelope"):  # the shipped swingrl actor widened as stage 3 starts it (a torch operation)
+        actor, world_model, _ = load_trained_policy(SHIPPED_CHECKPOINTS / "swingrl")
+        return assemble(env, world_model.numpy_snapshot(), numpy_actor(with_descent_command(actor)),
+                        kinematic_height=True)
     actor, world_model, _ = load_policy(SHIPPED_CHECKPOINTS / "swingrl")
-    if name.endswith("envelope"):
-        return assemble(env, world_model, with_descent_command(actor), kinematic_height=True)
     return assemble(env, world_model, actor)
 
 

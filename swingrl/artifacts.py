@@ -5,8 +5,10 @@ A directory holds
 * ``artifact.json`` — ``{"format": "swingrl-artifact", "version": 1, "kind": KIND, "config": {...},
   "weights": {NAME: {"file": "NAME.pt", "sha256": HEX}}}``: what it is, how to rebuild it, and the checksum of
   every weights file;
-* ``NAME.pt`` per network — a torch state dict, read back with ``torch.load(weights_only=True)`` (no pickled
-  code runs) and only after its SHA-256 matched, so a damaged or swapped file is an error, not a wrong model;
+* ``NAME.pt`` per network — a torch state dict (``torch.save``), read back only after its SHA-256 matched, so a
+  damaged or swapped file is an error, not a wrong model, and never by running pickled code: as NumPy arrays by
+  ``swingrl.state_dicts`` (no torch needed: the deployed controller) or, for training, as tensors by
+  ``torch.load(weights_only=True)``;
 * ``normalisation.json`` — the fixed input/output scales the networks were trained with (optional);
 * ``metadata.json`` — provenance: the command line, the git commit, the library versions
   (``swingrl.versions.environment()``), the creation time, plus what the trainer adds (seed, steps, losses).
@@ -27,6 +29,9 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
+
+from swingrl import state_dicts
 
 FORMAT = "swingrl-artifact"
 VERSION = 1
@@ -40,7 +45,7 @@ SHIPPED_CHECKPOINTS = REPOSITORY_ROOT / "checkpoints"  # the trained artifacts t
 
 @dataclass(frozen=True)
 class Artifact:
-    weights: dict[str, dict]  # network name -> torch state dict
+    weights: dict[str, dict]  # network name -> state dict (NumPy arrays, or torch tensors: ``load``'s ``tensors``)
     config: dict  # as given to save()
     metadata: dict
     normalisation: dict | None
@@ -101,10 +106,11 @@ def save(directory: str | Path, kind: str, weights: dict[str, dict], config: dic
     return out
 
 
-def load(directory: str | Path, kind: str) -> Artifact:
-    """Read an artifact of ``kind``; anything foreign, damaged or of another kind is a clear error."""
-    import torch
-
+def load(directory: str | Path, kind: str, tensors: Literal["numpy", "torch"] = "numpy") -> Artifact:
+    """Read an artifact of ``kind``, its weights as NumPy arrays (no torch needed) or as torch tensors; anything
+    foreign, damaged or of another kind is a clear error."""
+    if tensors not in ("numpy", "torch"):
+        raise ValueError(f"tensors must be 'numpy' or 'torch', got {tensors!r}")
     path = Path(directory)
     if not path.is_dir():
         raise FileNotFoundError(f"artifact {path} is not a directory")
@@ -125,13 +131,25 @@ def load(directory: str | Path, kind: str) -> Artifact:
         if sha256(file) != entry.get("sha256"):  # also catches damage a torch.load would not notice
             raise ValueError(f"{file} does not match the SHA-256 recorded in {INDEX_FILE}: the file is damaged "
                              f"or was replaced")
-        try:
-            weights[name] = torch.load(file, map_location="cpu", weights_only=True)
-        except (pickle.UnpicklingError, RuntimeError, EOFError) as err:
-            raise ValueError(f"{file} is not a readable torch state dict ({type(err).__name__})") from None
+        weights[name] = _read_weights(file, tensors)
     normalisation = read_json(path / NORMALISATION_FILE) if (path / NORMALISATION_FILE).exists() else None
     metadata = read_json(path / METADATA_FILE) if (path / METADATA_FILE).exists() else {}
     return Artifact(weights, index["config"], metadata, normalisation, kind)
+
+
+def _read_weights(file: Path, tensors: str):
+    if tensors == "numpy":
+        weights = state_dicts.read(file)  # a StateDictError is a ValueError that names the file
+    else:
+        import torch
+
+        try:
+            weights = torch.load(file, map_location="cpu", weights_only=True)
+        except (pickle.UnpicklingError, RuntimeError, EOFError) as err:
+            raise ValueError(f"{file} is not a readable torch state dict ({type(err).__name__})") from None
+    if not isinstance(weights, dict):
+        raise ValueError(f"{file} holds a {type(weights).__name__}, not a state dict")
+    return weights
 
 
 def sha256(path: Path) -> str:

@@ -82,6 +82,19 @@ def check_out(out: str | Path, kind: OutKind) -> None:
         raise ValueError(f"--out {path} lies in the read-only folder {folder}")
 
 
+EXTRAS = {"torch": "train", "tensorboard": "train", "onnx": "train", "onnxruntime": "rig", "zenoh": "rig",
+          "mcap": "rig", "cryptography": "rig"}  # top-level module -> the extra of pyproject.toml that installs it
+
+
+def missing_extra(err: ModuleNotFoundError) -> str | None:
+    """The line for a command that needs an extra this install lacks (None: not one of the extras' modules)."""
+    module = (err.name or "").split(".")[0]
+    if module not in EXTRAS:
+        return None
+    return (f"this command needs {module}, which the {EXTRAS[module]!r} extra installs: "
+            f"pip install 'swingrl[{EXTRAS[module]}]' (or the README's install, which has every extra)")
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
@@ -105,17 +118,42 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swingrl: unknown command {name!r}; valid commands: {', '.join(_COMMANDS)}", file=sys.stderr)
         return 2
     module_name, config_name, func_name, doc, out_kind = _COMMANDS[name]
-    module = importlib.import_module(module_name)
-    config_cls, func = getattr(module, config_name), getattr(module, func_name)
-    cfg = tyro.cli(config_cls, args=args, prog=f"swingrl {name}", description=doc)
+    cfg = None
     try:
+        module = importlib.import_module(module_name)
+        config_cls, func = getattr(module, config_name), getattr(module, func_name)
+        cfg = tyro.cli(config_cls, args=args, prog=f"swingrl {name}", description=doc)
         if out_kind is not None and cfg.out is not None:
             check_out(cfg.out, out_kind)
         result = func(cfg)
-    except (ValueError, FileNotFoundError) as err:  # user errors: one clear line, no traceback
+    except ModuleNotFoundError as err:  # an extra this install lacks: say which, in one line
+        line = missing_extra(err)
+        if line is None:
+            raise
+        print(f"swingrl {name}: error: {line}", file=sys.stderr)
+        return 2
+    except ValueError as err:  # user errors: one clear line, no traceback
         print(f"swingrl {name}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        out = getattr(cfg, "out", None) if out_kind is not None and cfg is not None else None
+        if out is not None and _under(err.filename, Path(out)):  # --out passed the checks, the kernel refused it
+            print(f"swingrl {name}: error: --out {out}: cannot write {err.filename}: {err.strerror}",
+                  file=sys.stderr)
+            return 2
+        if isinstance(err, FileNotFoundError):  # a missing input (a checkpoint, a log): one line too
+            print(f"swingrl {name}: error: {err}", file=sys.stderr)
+            return 2
+        raise
     return int(result or 0)
+
+
+def _under(filename, folder: Path) -> bool:
+    """Whether ``filename`` (an OSError's, maybe None) is ``folder`` or lies in it."""
+    if not filename:
+        return False
+    path = Path(filename).absolute()
+    return path == folder.absolute() or folder.absolute() in path.parents
 
 
 if __name__ == "__main__":

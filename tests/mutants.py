@@ -106,7 +106,7 @@ MUTATIONS = [
              "tests/test_reward.py tests/test_outcome.py"),
     # controllers and the agent
     Mutation("controllers", "PID control period default", "swingrl/agents/methods.py",
-             "return Agent(HoldLast(), PID(env=env))", "return Agent(HoldLast(), PID())",
+             '"pid": lambda env: PID(env=env),', '"pid": lambda env: PID(),',
              CONTROL_PERIOD),
     Mutation("controllers", "swing mean frozen", "swingrl/agents/prior.py",
              "self.swing_mean = np.array([mx + k * ((px - rx) - mx), my + k * ((py - ry) - my)])", "pass",
@@ -140,7 +140,7 @@ MUTATIONS = [
              "tests/test_height.py::test_a_frame_far_above_the_kinematics_means_slack_cables_and_hands_the_height_to"
              "_the_camera"),
     # the world model
-    Mutation("world model", "WM ignores age (torch)", "swingrl/agents/world_model.py",
+    Mutation("world model", "WM ignores age (torch)", "swingrl/rl/world_model_network.py",
              "            steps / self.normalisation.steps_scale,\n            (steps == 0).to(state.dtype),",
              "            0 * steps / self.normalisation.steps_scale,\n            0 * (steps == 0).to(state.dtype),",
              "tests/test_world_model.py::test_the_age_input_changes_the_prediction_in_torch_and_numpy", quick=True),

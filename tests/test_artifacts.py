@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -19,10 +20,13 @@ def small_weights() -> dict[str, dict]:
 def test_round_trip_keeps_weights_config_normalisation_and_provenance(tmp_path):
     weights = small_weights()
     artifacts.save(tmp_path / "a", "policy", weights, {"hidden": 8}, {"seed": 3}, {"scale": [1.0, 2.0]})
-    art = artifacts.load(tmp_path / "a", "policy")
+    art = artifacts.load(tmp_path / "a", "policy")  # NumPy arrays, read without torch
+    tensors = artifacts.load(tmp_path / "a", "policy", tensors="torch").weights
     assert set(art.weights) == {"actor", "critic"}
     for name, sd in weights.items():
-        assert all(torch.equal(sd[k], art.weights[name][k]) for k in sd)
+        assert all(np.array_equal(sd[k].numpy(), art.weights[name][k]) for k in sd)
+        assert all(sd[k].numpy().dtype == art.weights[name][k].dtype for k in sd)
+        assert all(torch.equal(sd[k], tensors[name][k]) for k in sd)
     assert art.config == {"hidden": 8} and art.normalisation == {"scale": [1.0, 2.0]}
     assert art.metadata["seed"] == 3
     for key in ("command", "git_commit", "versions", "created"):
@@ -51,11 +55,40 @@ def test_damaged_swapped_foreign_or_unsafe_files_are_refused(tmp_path):
     (path / "artifact.json").write_text(json.dumps(index))
     with pytest.raises(ValueError, match="not a readable torch state dict"):
         artifacts.load(path, "policy")
+    with pytest.raises(ValueError, match="not a readable torch state dict"):
+        artifacts.load(path, "policy", tensors="torch")
     (path / "artifact.json").unlink()
     with pytest.raises(FileNotFoundError):
         artifacts.load(path, "policy")
     with pytest.raises(ValueError, match="names a file"):
         artifacts.save(tmp_path / "c", "policy", {"../x": {}}, {}, {})
+
+
+def test_the_torch_free_reader_gives_torch_load_s_values_for_every_dtype_and_layout(tmp_path):
+    """swingrl.state_dicts reads what torch.save wrote: every dtype a state dict holds, 0-d tensors, views at an
+    offset into a shared storage and transposed (non-contiguous) ones, nested containers and plain values."""
+    from swingrl import state_dicts
+
+    base = torch.arange(24, dtype=torch.float64).reshape(4, 6)
+    obj = {"f32": torch.randn(3, 5, generator=torch.Generator().manual_seed(0)), "f64": base,
+           "f16": torch.tensor([1.5, -2.25], dtype=torch.float16), "i64": torch.tensor([[1, -2], [3, 2**40]]),
+           "i32": torch.tensor([7], dtype=torch.int32), "u8": torch.tensor([0, 255], dtype=torch.uint8),
+           "bool": torch.tensor([True, False]), "scalar": torch.tensor(3.0), "view": base[1:3, 2:],
+           "transposed": base.t(), "empty": torch.zeros(0, 4),
+           "nested": {"steps": [torch.tensor(5), 2, 0.5, None, "x", (1, 2)]}}
+    torch.save(obj, tmp_path / "w.pt")
+    read = state_dicts.read(tmp_path / "w.pt")
+    loaded = torch.load(tmp_path / "w.pt", weights_only=True)
+    for key in ("f32", "f64", "f16", "i64", "i32", "u8", "bool", "scalar", "view", "transposed", "empty"):
+        assert read[key].dtype == loaded[key].numpy().dtype and np.array_equal(read[key], loaded[key].numpy()), key
+    assert read["nested"]["steps"][0] == 5 and read["nested"]["steps"][1:] == [2, 0.5, None, "x", (1, 2)]
+    for bad in (b"not a zip", (tmp_path / "w.pt").read_bytes()[:200]):
+        (tmp_path / "bad.pt").write_bytes(bad)
+        with pytest.raises(state_dicts.StateDictError, match="not a readable torch state dict"):
+            state_dicts.read(tmp_path / "bad.pt")
+    torch.save({"w": torch.zeros(2, dtype=torch.bfloat16)}, tmp_path / "bf16.pt")  # NumPy has no bfloat16
+    with pytest.raises(state_dicts.StateDictError, match="BFloat16Storage"):
+        state_dicts.read(tmp_path / "bf16.pt")
 
 
 def test_the_shipped_world_model_is_an_artifact():

@@ -25,6 +25,7 @@ SMALL = {
     "train_speed.py": (["--quick", "--repeats", "1", "--num-steps", "16", "--latency-steps", "30",
                         "--probe-steps", "20"], "Projection"),
     "rig_latency.py": (["--quick"], "latency"),
+    "install_size.py": (["--quick"], "first command"),
 }
 
 

@@ -19,7 +19,8 @@ import torch
 
 from swingrl import artifacts, cli
 from swingrl.agents.methods import assemble
-from swingrl.agents.world_model import WorldModel, WorldModelConfig
+from swingrl.agents.world_model import WorldModelConfig
+from swingrl.rl.world_model_network import WorldModel
 from swingrl.levels import LEVELS, Level
 from swingrl.rl import checkpoint
 from swingrl.rl.curriculum import STAGE2, stage_level
@@ -207,14 +208,15 @@ def test_init_from_a_file_or_a_missing_path_is_one_line(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------------------------- one run per --out
 def test_a_second_run_into_the_same_out_is_refused_while_the_first_holds_it(tmp_path, capsys):
-    from swingrl.eval.evaluate import locked
+    from swingrl.runfiles import locked
 
     out = tmp_path / "out"
     out.mkdir()
     with locked(out, "swingrl train"):  # as a running `swingrl train` holds it
         assert cli.main(["train", "--out", str(out), *SMALL_CLI, "--max-iterations", "1"]) == 2
         assert "another `swingrl train` is writing to" in _one_line(capsys)
-    assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing was written
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # nothing was written: only the holder's lock
+    assert not any(out.iterdir())  # and the lock went with its holder
 
 
 # ------------------------------------------------------------------------------------------------- a kill mid-write

@@ -148,3 +148,29 @@ def test_eval_wm_finds_the_shipped_checkpoint_from_anywhere_and_shows_progress(t
     tasks = {t.description: (t.completed, t.total) for t in progress.tasks}
     assert tasks == {"collect L4": (1, 1), "replay world model": (1, 1), "replay hold-last": (1, 1),
                      "replay const. velocity": (1, 1)}
+
+
+def test_an_out_the_kernel_refuses_late_names_out_in_one_line(tmp_path, capsys):
+    """/proc passes the permission check (root writes anywhere) and fails at the first write: one line naming --out."""
+    assert cli.main(["eval", "--methods", "pid", "--levels", "L0", "--episodes", "1", "--out", "/proc/swingrl"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("swingrl eval: error: --out /proc/swingrl: cannot write /proc/"), err
+
+
+def test_a_command_whose_extra_is_missing_says_which(capsys, monkeypatch):
+    real = importlib.import_module
+
+    def without_torch(name, *args, **kwargs):
+        if name == "swingrl.rl.train":
+            raise ModuleNotFoundError("No module named 'torch'", name="torch")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(importlib, "import_module", without_torch)
+    assert cli.main(["train", "--out", "runs/x"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "swingrl train: error: this command needs torch, which the 'train' extra installs: pip install "
+        "'swingrl[train]' (or the README's install, which has every extra)")
+    monkeypatch.setattr(importlib, "import_module", lambda name, *a, **k: (_ for _ in ()).throw(
+        ModuleNotFoundError("No module named 'numpyy'", name="numpyy")))
+    with pytest.raises(ModuleNotFoundError):  # not an extra's module: a real bug, shown as one
+        cli.main(["train", "--out", "runs/x"])

@@ -353,7 +353,8 @@ def mpc_model(dt):
 def test_a_non_default_control_period_reaches_the_world_model(tmp_path):
     import torch
 
-    from swingrl.agents.world_model import WorldModel, WorldModelConfig, save_artifact
+    from swingrl.agents.world_model import WorldModelConfig
+    from swingrl.rl.world_model_network import WorldModel, save_artifact
 
     with pytest.raises(ValueError, match="control period of 0.1 s"):  # the shipped model is a 10 Hz model
         make_agent("prior-wm", "L4", env_config=FAST)

@@ -17,8 +17,8 @@ from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import SHIPPED_CHECKPOINTS, make_agent, reported_as
 from swingrl.agents.prior import (AntiSwingPrior, DescentEnvelope, DescentPhase, Gate, GateConfig, PriorConfig,
                                   descent_factor)
-from swingrl.agents.residual import (NumpyActor, PolicyConfig, ResidualActor, ResidualPolicy, export_actor,
-                                     load_policy, normalise_actor, with_descent_command)
+from swingrl.agents.residual import PolicyConfig, ResidualPolicy
+from swingrl.rl.actor import ResidualActor, load_trained_policy, normalise_actor, numpy_actor, with_descent_command
 from swingrl.levels import LEVELS
 from swingrl.rl.curriculum import SCHEDULES, STAGE2, STAGE3, Curriculum, PromotionGate, stage_level
 from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, train
@@ -207,7 +207,7 @@ def test_the_widened_actor_keeps_the_velocity_residual_and_starts_near_full_comm
     with pytest.raises(ValueError, match="already"):
         with_descent_command(wide)
     # the deployed NumPy twin gives the same four entries (the command's ½ + ½ tanh included)
-    np.testing.assert_allclose(NumpyActor(export_actor(wide)).deterministic(window.numpy()), widened.numpy(),
+    np.testing.assert_allclose(numpy_actor(wide).deterministic(window.numpy()), widened.numpy(),
                                atol=1e-6)
 
 
@@ -254,7 +254,7 @@ def _tiny(out, **changes) -> TrainConfig:
 
 def test_stage3_starts_from_the_swingrl_artifact_and_continues_its_schedule(tmp_path):
     trainer = Trainer(_tiny(tmp_path / "run"))
-    shipped, world_model, art = load_policy(SHIPPED_CHECKPOINTS / "swingrl")
+    shipped, world_model, art = load_trained_policy(SHIPPED_CHECKPOINTS / "swingrl")
     assert trainer.curriculum.stage == dataclasses.replace(STAGE3, steps=64) and trainer.curriculum.stage_index == 2
     assert trainer.total_steps == art.metadata["steps"] and trainer.actor.cfg.descent_command
     window = normalise_actor(torch.zeros(1, 8, spaces.OBS_DIM))

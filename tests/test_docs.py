@@ -44,7 +44,11 @@ def test_the_pages_hold_python_blocks():
 @pytest.mark.parametrize("page,line,block", BLOCKS,
                          ids=[f"{p.relative_to(ROOT)}:{line}" for p, line, _ in BLOCKS])
 def test_every_python_block_runs(page: Path, line: int, block: str, monkeypatch):
+    from swingrl.agents import methods
+
     monkeypatch.chdir(ROOT)  # paths in the examples (checkpoints/…) are relative to the repository root
+    for registry in ("METHODS", "CONTROLLERS"):  # a page that registers a method (new_method.md) leaves no trace
+        monkeypatch.setattr(methods, registry, dict(getattr(methods, registry)))
     # Line numbers in a traceback are the page's own: pad the block to where it starts.
     code = compile("\n" * (line - 1) + block, str(page), "exec")
     with contextlib.redirect_stdout(io.StringIO()):
@@ -52,6 +56,10 @@ def test_every_python_block_runs(page: Path, line: int, block: str, monkeypatch)
 
 
 HISTORY = re.compile(r"\b(earlier|previously|this session|previous session|we changed|no longer)\b", re.I)
+# Work items and their history live in the tracker and CHANGELOG.md, not in code, tests, benchmarks or pages.
+TRACKER = re.compile(r"\b(the|this|that|an|its) issue(s|'s)?\b|\bissue ?#\d+|\b(this|previous|last) session\b", re.I)
+SOURCES = [p for folder in ("swingrl", "tests", "benchmarks", "scripts") for p in sorted((ROOT / folder).rglob("*"))
+           if p.suffix in (".py", ".sh") and p != Path(__file__).resolve()] + PAGES  # this file spells the patterns
 
 
 @pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
@@ -59,6 +67,13 @@ def test_no_page_narrates_its_history(page: Path):
     hits = [f"{page.relative_to(ROOT)}:{i}: {line.strip()}"
             for i, line in enumerate(page.read_text(encoding="utf-8").splitlines(), 1) if HISTORY.search(line)]
     assert not hits, "history belongs in CHANGELOG.md:\n" + "\n".join(hits)
+
+
+def test_no_code_test_benchmark_or_page_speaks_of_the_tracker_or_of_sessions():
+    hits = [f"{path.relative_to(ROOT)}:{i}: {line.strip()}" for path in SOURCES
+            for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if TRACKER.search(line)]
+    assert not hits, "work items and history belong in the tracker and CHANGELOG.md:\n" + "\n".join(hits)
+    assert TRACKER.search("as the issue asks") and TRACKER.search("see issue #27") and not TRACKER.search("a Zenoh session")
 
 
 def test_the_site_builds_strictly(tmp_path):

@@ -22,7 +22,8 @@ import tyro
 from swingrl import cli, versions
 from swingrl.eval import evaluate as evaluate_module
 from swingrl.episodes import paired_episodes
-from swingrl.eval.evaluate import LOCK_FILE, EpisodeError, EvalConfig, RunLocked, evaluate, run_episode
+from swingrl.eval.evaluate import EpisodeError, EvalConfig, evaluate, run_episode
+from swingrl.runfiles import LOCK_FILE, RunLocked
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, load_records, load_traces, summarize,
                                   wilson_interval)
 from swingrl.eval.report import PlotConfig, energy_figure, plot_main
@@ -405,7 +406,7 @@ def test_the_lock_goes_with_a_killed_process(reference, tmp_path):
     out, summaries = reference
     shutil.copy(out / RECORDS_FILE, tmp_path / RECORDS_FILE)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from pathlib import Path; from swingrl.eval.evaluate import locked\n"
+        [sys.executable, "-c", "import sys; from pathlib import Path; from swingrl.runfiles import locked\n"
          f"with locked(Path({str(tmp_path)!r})):\n    print('held', flush=True); sys.stdin.read()"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
@@ -417,3 +418,25 @@ def test_the_lock_goes_with_a_killed_process(reference, tmp_path):
         holder.kill()
         holder.wait()
     assert evaluate(_config(tmp_path), factory=broken_factory) == summaries
+    assert not (tmp_path / LOCK_FILE).exists()  # a run that ends leaves only its results
+
+
+def test_sigterm_stops_an_eval_like_ctrl_c_and_keeps_its_records(tmp_path):
+    """`kill PID` of a running `swingrl eval`: exit 130, the finished records kept, no traceback and no leaked
+    semaphore warning from the worker pool, and the rerun resumes."""
+    import signal
+    import time
+
+    command = [sys.executable, "-m", "swingrl.cli", "eval", "--methods", "prior", "--levels", "L1", "--episodes", "24",
+               "--workers", "2", "--out", str(tmp_path)]
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / RECORDS_FILE).exists() or not (tmp_path / RECORDS_FILE).read_text().strip():
+        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+        time.sleep(0.2)
+    run.send_signal(signal.SIGTERM)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 130, err
+    assert "interrupted; records so far are kept" in err and "Traceback" not in err and "leaked" not in err, err
+    kept = (tmp_path / RECORDS_FILE).read_text().splitlines()
+    assert 1 <= len(kept) and not (tmp_path / LOCK_FILE).exists()

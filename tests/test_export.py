@@ -23,6 +23,7 @@ from swingrl.rig.bundle import BundleError, load_bundle
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.rig.onnx_export import read_metadata
 from swingrl.rig.onnx_models import WM_INPUTS, OnnxWorldModel, session
+from swingrl.rl.actor import load_trained_policy
 from swingrl.rollout import play
 from swingrl.sim.env import HoistEnv
 
@@ -127,8 +128,8 @@ def test_onnx_networks_match_the_numpy_twins_on_recorded_inputs(exported, env):
     """40 steps of the shipped agent: every actor window and world-model step it computed, again on ONNX
     Runtime, one by one and as one batch."""
     agent = make_agent("swingrl", "L4")
-    model = agent.estimator.model
-    recorder = RecordingStep(model.numpy_snapshot())
+    recorder = RecordingStep(agent.estimator.model)  # the NumPy step model the agent runs
+    model = load_trained_policy(METHODS["swingrl"].default_checkpoint)[1]  # the torch network: log σ
     agent.estimator = WorldModelEstimator(recorder, control_dt=0.1)
     log = play(env, agent, EPISODE, 0, max_steps=40)
     assert len(recorder.calls) >= log.length - 1  # a step per control step after the first, more after losses

@@ -9,7 +9,7 @@ import pytest
 from swingrl import spaces
 from swingrl.agents.height import SLACK_LIMIT, KinematicHeight, hanging_depth
 from swingrl.agents.methods import SHIPPED_CHECKPOINTS, assemble
-from swingrl.agents.world_model import load_artifact
+from swingrl.rl.world_model_network import load_artifact
 from swingrl.levels import get_level
 from swingrl.rollout import play
 from swingrl.sim.env import HoistEnv

@@ -14,7 +14,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "swingrl"
 
 # The floors, lowest first: the one place the layer order is written.
 FLOORS = (
-    ("swingrl.spaces", "swingrl.levels", "swingrl.episodes", "swingrl.artifacts", "swingrl.versions"),
+    ("swingrl.spaces", "swingrl.levels", "swingrl.episodes", "swingrl.artifacts", "swingrl.state_dicts",
+     "swingrl.runfiles", "swingrl.versions"),
     ("swingrl.sim",),
     ("swingrl.agents",),
     ("swingrl.rollout", "swingrl.wm_data"),
@@ -115,3 +116,30 @@ def test_the_checker_sees_a_cycle(tmp_path):
     (fake / "sim" / "model.py").write_text("from swingrl.sim import iiwa14\n")
     (fake / "sim" / "iiwa14.py").write_text("def f():\n    from swingrl.sim.model import G\n")
     assert import_cycles(package_imports(fake)) == ["swingrl.sim.iiwa14 -> swingrl.sim.model -> swingrl.sim.iiwa14"]
+
+
+# Where each optional extra's modules may be imported (pyproject.toml): the base install is everything else.
+TRAIN_ONLY = {"torch": ("swingrl.rl", "swingrl.rig.onnx_export", "swingrl.artifacts"),  # artifacts: save, torch loads
+              "tensorboard": ("swingrl.rl",), "onnx": ("swingrl.rig.onnx_export",)}
+
+
+def _external_imports(path: Path) -> set[tuple[str, int]]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found |= {(a.name.split(".")[0], node.lineno) for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.add((node.module.split(".")[0], node.lineno))
+    return found
+
+
+def test_torch_and_the_other_training_modules_stay_where_training_and_export_need_them():
+    """The base and the rig install run without torch (tests/test_install_rig.py runs the rig one)."""
+    wrong = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        module = module_name(path)
+        for name, line in sorted(_external_imports(path)):
+            allowed = TRAIN_ONLY.get(name)
+            if allowed and not any(module == a or module.startswith(a + ".") for a in allowed):
+                wrong.append(f"{module}:{line} imports {name}")
+    assert not wrong, "a training-only module imported outside training and export:\n" + "\n".join(wrong)

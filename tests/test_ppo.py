@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.agents import residual
+from swingrl.rl import actor as residual
 from swingrl.agents.prior import GateConfig, apply_gate
-from swingrl.agents.residual import PolicyConfig, ResidualActor, normalise_actor, validate_residual_bound
+from swingrl.agents.residual import PolicyConfig, validate_residual_bound
+from swingrl.rl.actor import ResidualActor, normalise_actor
 from swingrl.rl import policy as P
 from swingrl.rl.policy import (
     CRITIC_AGE,
@@ -288,15 +289,21 @@ def test_target_kl_stops_the_epochs():
     assert stats["early_stopped"] == 1.0 and stats["minibatch_updates"] < 20 * 4
 
 
-def test_export_round_trip():
+def test_the_numpy_actor_is_the_torch_actor_and_survives_an_artifact_without_torch(tmp_path):
+    from swingrl import artifacts
+    from swingrl.agents.residual import NumpyActor
+
     actor = ResidualActor(PolicyConfig(window=4), generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         actor.mean_head.bias.fill_(0.3)
     window = torch.randn(3, 4, spaces.OBS_DIM, generator=torch.Generator().manual_seed(1))
-    exported = residual.export_actor(actor)
-    loaded = residual.load_actor(exported)
-    assert torch.equal(loaded.deterministic(window), actor.deterministic(window))
-    numpy_actor = residual.NumpyActor(exported)
+    numpy_actor = residual.numpy_actor(actor)
+    artifacts.save(tmp_path / "a", "policy", {"actor": actor.state_dict()}, {}, {})
+    stored = artifacts.load(tmp_path / "a", "policy")  # NumPy arrays, read without torch
+    reloaded = NumpyActor(actor.cfg, stored.weights["actor"])
+    assert np.array_equal(reloaded.deterministic(window.numpy()), numpy_actor.deterministic(window.numpy()))
+    with pytest.raises(ValueError, match="do not fit its config"):
+        NumpyActor(PolicyConfig(window=4, hidden_size=32), stored.weights["actor"])
     np.testing.assert_allclose(numpy_actor.deterministic(window.numpy()), actor.deterministic(window).numpy(),
                                rtol=0, atol=1e-6)
     np.testing.assert_allclose(numpy_actor.deterministic(window[1].numpy()), actor.deterministic(window)[1].numpy(),

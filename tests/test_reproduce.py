@@ -128,7 +128,7 @@ def test_rerun_resumes_and_render_only_rewrites_the_same_report(run, tmp_path):
         if name != "table3b":
             assert (out / name / RECORDS_FILE).read_bytes() == records[name]  # untouched
     assert load_records(out / "table3b" / RECORDS_FILE) == load_records(cfg.out / "table3b" / RECORDS_FILE)
-    assert "over 2 session(s)" in report
+    assert "over 2 run(s)" in report
 
     before = {name: (out / name / RECORDS_FILE).read_bytes() for name in FOLDERS}
     run_file = (out / rep.RUN_FILE).read_text()

@@ -14,7 +14,8 @@ from swingrl.agents.base import Agent
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.prior import AntiSwingPrior, apply_gate
 from swingrl.agents.prior import GateConfig as PriorGate
-from swingrl.agents.residual import PolicyConfig, ResidualActor, ResidualPolicy, validate_residual_bound
+from swingrl.agents.residual import PolicyConfig, ResidualPolicy, validate_residual_bound
+from swingrl.rl.actor import ResidualActor, numpy_actor
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import STAGE1, STAGE2, Curriculum, PromotionGate, stage_level
 from swingrl.rl.train import OnlineWorldModelConfig, TrainConfig, Trainer, TrainingError, stage_start_dir, train
@@ -74,7 +75,7 @@ def test_batched_policy_equals_the_deployed_per_simulation_policy():
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(12, 3, 25)) * 0.1
     batched = BatchedAgent(lambda: Agent(HoldLast(), AntiSwingPrior()), 3, window=8)
-    singles = [ResidualPolicy(actor) for _ in range(3)]
+    singles = [ResidualPolicy(numpy_actor(actor)) for _ in range(3)]
     for s in singles:
         s.reset()
     batched.window.restart([0, 1, 2])

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from swingrl.agents.residual import PolicyConfig, ResidualActor
+from swingrl.agents.residual import PolicyConfig
+from swingrl.rl.actor import ResidualActor
 from swingrl.episodes import BENCHMARK, VALIDATION
 from swingrl.rl import policy as P
 from swingrl.rl import validation

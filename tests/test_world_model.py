@@ -10,16 +10,8 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.agents.world_model import (
-    NumpyWorldModel,
-    WorldModel,
-    WorldModelConfig,
-    WorldModelEstimator,
-    complete_with_proprio_torch,
-    estimate_batch,
-    load_artifact,
-    save_artifact,
-)
+from swingrl.agents.world_model import NumpyWorldModel, WorldModelConfig, WorldModelEstimator, estimate_batch
+from swingrl.rl.world_model_network import WorldModel, complete_with_proprio_torch, load_artifact, save_artifact
 from swingrl.eval.wm_eval import replay
 from swingrl.rl.wm_train import (
     UpdateConfig,
@@ -271,7 +263,7 @@ def test_save_load_round_trip_gives_identical_predictions(tmp_path):
                                   replay(WorldModelEstimator(loaded), episode))
     for key, value in model.state_dict().items():
         assert torch.equal(value, loaded.state_dict()[key])
-    assert NumpyWorldModel(loaded).hidden_size == SMALL.hidden_size
+    assert loaded.numpy_snapshot().hidden_size == SMALL.hidden_size
 
 
 def test_foreign_or_corrupt_artifacts_give_clear_errors(tmp_path):
@@ -367,7 +359,7 @@ def test_the_age_input_changes_the_prediction_in_torch_and_numpy():
                             torch.tensor([0, 3]))
     np.testing.assert_allclose(x[:, -2].numpy(), [0.0, 3 / model.normalisation.steps_scale])  # steps input
     np.testing.assert_array_equal(x[:, -1].numpy(), [1.0, 0.0])  # measured flag
-    net = NumpyWorldModel(model)
+    net = model.numpy_snapshot()
     torch_out, numpy_out = [], []
     for age in (0, 1, 4):
         with torch.no_grad():

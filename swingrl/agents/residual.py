@@ -1,9 +1,10 @@
 """The residual policy at deployment: the LSTM actor over the latest W actor observations o_t (paper Sec. III-D).
 
-Everything a deployment needs is here, below training: :class:`PolicyConfig`, the network
-(:class:`ResidualActor`), its float64 NumPy twin (:class:`NumpyActor`), the squash a_res = bound · tanh(μ), the
-actor's observation group (:func:`normalise_actor`: o_t ÷ ``spaces.OBS_SCALE``, windows (B, W, 25), oldest
-first), export / load, and the policy artifact. ``swingrl.rl.policy`` adds the critic and the sampling.
+Everything a deployment needs is here, and none of it needs torch: :class:`PolicyConfig`, the deployed actor
+(:class:`NumpyActor`: the trained LSTM in float64 NumPy, its squashed mean a_res = bound · tanh(μ)), the actor's
+observation window (o_t ÷ ``spaces.OBS_SCALE``, windows (B, W, 25), oldest first) and the policy artifact's
+loader. The torch network that training differentiates is ``swingrl.rl.actor.ResidualActor``;
+``swingrl.rl.policy`` adds the critic and the sampling.
 
 :class:`ObservationWindow` keeps the latest W normalised o_t of N simulations; a new episode fills its window
 with its first o_t, so the actor never reads across episodes. The trainer's batched agent and the deployed
@@ -13,31 +14,16 @@ reads the whole window from a zero recurrent state at every step, so no recurren
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
-import torch
-from torch import nn
 
-from swingrl import spaces
+from swingrl import artifacts, spaces
 
 ACTION_DIM = 3  # the velocity residual a_res; swingrl-descent's actor adds its descent command (PolicyConfig)
 ACTOR_DIM = spaces.OBS_DIM
-_OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
-OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)  # the same scales for NumPy's float32 division
-
-
-def _tensor(x) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x, dtype=torch.float32)
-
-
-def normalise_actor(obs_si) -> torch.Tensor:
-    """o_t (SI units, (..., 25), NumPy or torch) → the actor's normalised input (float32 tensor)."""
-    obs = _tensor(obs_si)
-    if obs.shape[-1] != spaces.OBS_DIM:
-        raise ValueError(f"actor observation must end in {spaces.OBS_DIM} entries, got shape {tuple(obs.shape)}")
-    return obs / _OBS_SCALE.to(obs.device)
+OBS_SCALE_F32 = np.asarray(spaces.OBS_SCALE, dtype=np.float32)  # the actor's input scales, divided in float32
 
 
 # --- configuration -------------------------------------------------------------------------------------
@@ -90,54 +76,6 @@ def validate_residual_bound(cfg: PolicyConfig, descent_speed: float) -> None:
                          " m/s): a larger one could reverse the descent")
 
 
-# --- the network ------------------------------------------------------------------------------------------
-class ResidualActor(nn.Module):
-    """LSTM over the window of normalised o_t → linear → pre-tanh mean (B, A); state-independent log σ (A,).
-
-    A = 3 (the velocity residual), or 4 with the descent command; the action is ``center + bound · tanh(u)``, with
-    bound (residual_bound, ½) and center (0, 0, 0, ½) for the 4th.
-
-    Initialisation: the LSTM uniformly in ±1/√hidden (PyTorch's rule), the output layer orthogonal with gain
-    0.01 and zero bias, so a_res ≈ 0 at the start and learning starts from the prior. ``generator`` makes the
-    initialisation reproducible without the global RNG.
-    """
-
-    def __init__(self, cfg: PolicyConfig = PolicyConfig(), generator: torch.Generator | None = None):
-        super().__init__()
-        self.cfg = cfg
-        self.lstm = nn.LSTM(ACTOR_DIM, cfg.hidden_size, batch_first=True)
-        self.mean_head = nn.Linear(cfg.hidden_size, cfg.action_dim)
-        self.log_std = nn.Parameter(torch.full((cfg.action_dim,), float(cfg.init_log_std)))
-        bound, center = action_affine(cfg)
-        self.register_buffer("bound", torch.tensor(bound, dtype=torch.float32))
-        self.register_buffer("center", torch.tensor(center, dtype=torch.float32), persistent=False)
-        k = 1.0 / math.sqrt(cfg.hidden_size)
-        with torch.no_grad():
-            for p in self.lstm.parameters():
-                nn.init.uniform_(p, -k, k, generator=generator)
-            nn.init.orthogonal_(self.mean_head.weight, gain=0.01, generator=generator)
-            self.mean_head.bias.zero_()
-
-    def forward(self, window: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, W, 25) normalised → (pre-tanh mean (B, A), clamped log σ broadcast to (B, A))."""
-        if window.dim() != 3 or window.shape[-1] != ACTOR_DIM:
-            raise ValueError(f"actor input must be (B, W, {ACTOR_DIM}), got {tuple(window.shape)}")
-        features, _ = self.lstm(window)
-        mean = self.mean_head(features[:, -1])
-        log_std = self.log_std.clamp(self.cfg.min_log_std, self.cfg.max_log_std).expand_as(mean)
-        return mean, log_std
-
-    @torch.no_grad()
-    def deterministic(self, window: torch.Tensor) -> torch.Tensor:
-        """The deployed residual a_res = bound · tanh(mean) (B, 3), m/s (and the descent command: (B, 4))."""
-        mean, _ = self(window)
-        return self.squash(mean)
-
-    def squash(self, raw: torch.Tensor) -> torch.Tensor:
-        """a = center + bound · tanh(u), per entry."""
-        return squash(raw, self.bound) + self.center
-
-
 def action_affine(cfg: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(bound, center) of a = center + bound · tanh(u): the residual's speeds, then the descent command's (½, ½)."""
     bound, center = tuple(cfg.residual_bound), (0.0,) * ACTION_DIM
@@ -146,59 +84,26 @@ def action_affine(cfg: PolicyConfig) -> tuple[tuple[float, ...], tuple[float, ..
     return bound, center
 
 
-def squash(raw: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
-    """bound · tanh(u), per axis."""
-    return bound * torch.tanh(raw)
-
-
-DESCENT_COMMAND_INIT = 1.5  # pre-tanh bias of a widened actor's descent command: c = ½ (1 + tanh 1.5) ≈ 0.95
-DESCENT_COMMAND_LOG_STD = -1.0  # its pre-tanh log σ at the start: c explores ≈ 0.87–0.98 (±1σ)
-
-
-def with_descent_command(actor: ResidualActor, generator: torch.Generator | None = None) -> ResidualActor:
-    """swingrl-descent's starting actor: ``actor``'s LSTM, velocity head and log σ, and a new descent-command
-    output of zero weights, bias ``DESCENT_COMMAND_INIT`` and log σ ``DESCENT_COMMAND_LOG_STD`` (c ≈ 1: at the
-    start it requests nearly every descent the envelope allows, and learning decides when to hold back). The
-    velocity residual is ``actor``'s (to float rounding: a 4-row head sums in another order)."""
-    if actor.cfg.descent_command:
-        raise ValueError("this actor already has a descent command")
-    wide = ResidualActor(PolicyConfig.from_dict({**actor.cfg.to_dict(), "descent_command": True}), generator)
-    with torch.no_grad():
-        wide.lstm.load_state_dict(actor.lstm.state_dict())
-        wide.mean_head.weight.zero_()
-        wide.mean_head.weight[:ACTION_DIM] = actor.mean_head.weight
-        wide.mean_head.bias[:ACTION_DIM] = actor.mean_head.bias
-        wide.mean_head.bias[ACTION_DIM] = DESCENT_COMMAND_INIT
-        wide.log_std[:ACTION_DIM] = actor.log_std
-        wide.log_std[ACTION_DIM] = DESCENT_COMMAND_LOG_STD
-    return wide
-
-
-
-# --- export ----------------------------------------------------------------------------------------------
-def export_actor(actor: ResidualActor) -> dict:
-    """A plain, CPU, deployment state: the policy config and the actor weights (rebuild with :func:`load_actor`)."""
-    return {"policy_config": actor.cfg.to_dict(),
-            "actor": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}}
-
-
-def load_actor(exported: dict) -> ResidualActor:
-    actor = ResidualActor(PolicyConfig.from_dict(exported["policy_config"]))
-    actor.load_state_dict(exported["actor"])
-    return actor.eval()
-
-
 class NumpyActor:
-    """The deployed residual bound · tanh(mean) in NumPy, from an exported actor (tens of µs per step).
+    """The deployed residual bound · tanh(mean) in NumPy (tens of µs per step), from the actor's config and state
+    dict (``lstm.*``, ``mean_head.*``, ``bound``: arrays, widened to float64 here).
 
-    Same input as :meth:`ResidualActor.deterministic` — a normalised window (B, W, 25) or (W, 25) — and the
+    Same input as ``rl.actor.ResidualActor.deterministic`` — a normalised window (B, W, 25) or (W, 25) — and the
     same LSTM (PyTorch's gate order i, f, g, o, zero initial state) in float64. The sigmoid gates use
     σ(x) = ½ (1 + tanh(x / 2)) with the ½ folded into their weights, so one tanh per step serves all four gates.
     """
 
-    def __init__(self, exported: dict):
-        w = {k: v.detach().cpu().double().numpy() for k, v in exported["actor"].items()}
-        hidden = w["lstm.weight_hh_l0"].shape[1]
+    def __init__(self, cfg: PolicyConfig, weights: dict):
+        w = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
+        hidden, out = cfg.hidden_size, cfg.action_dim
+        shapes = {"lstm.weight_ih_l0": (4 * hidden, ACTOR_DIM), "lstm.weight_hh_l0": (4 * hidden, hidden),
+                  "lstm.bias_ih_l0": (4 * hidden,), "lstm.bias_hh_l0": (4 * hidden,),
+                  "mean_head.weight": (out, hidden), "mean_head.bias": (out,), "bound": (out,)}
+        wrong = sorted(k for k, shape in shapes.items() if k not in w or w[k].shape != shape)
+        if wrong:
+            raise ValueError(f"the actor's weights do not fit its config (hidden size {hidden}, {out} outputs): "
+                             f"{', '.join(wrong)}")
+        self.cfg = cfg
         scale = np.full(4 * hidden, 0.5)
         scale[2 * hidden:3 * hidden] = 1.0  # the cell candidate g is a plain tanh
         self.w_ih = (w["lstm.weight_ih_l0"] * scale[:, None]).T.copy()
@@ -206,7 +111,7 @@ class NumpyActor:
         self.b = (w["lstm.bias_ih_l0"] + w["lstm.bias_hh_l0"]) * scale
         self.w_out, self.b_out = w["mean_head.weight"].T.copy(), w["mean_head.bias"]
         self.bound = w["bound"]
-        self.center = np.asarray(action_affine(PolicyConfig.from_dict(exported["policy_config"]))[1])
+        self.center = np.asarray(action_affine(cfg)[1])
         self.hidden = hidden
 
     def deterministic(self, window: np.ndarray) -> np.ndarray:
@@ -261,14 +166,13 @@ class ObservationWindow:
 
 
 class ResidualPolicy:
-    """Residual protocol (agents.base): a_res from o_t with the trained actor's squashed mean.
+    """Residual protocol (agents.base): a_res from o_t with the trained actor's squashed mean, in NumPy
+    (:class:`NumpyActor`: a per-step batch of one would be dominated by torch's call overhead, and evaluation
+    workers stay free of torch threads)."""
 
-    The network runs as a NumPy copy of the actor (:class:`NumpyActor`): a per-step batch of one is
-    dominated by torch's call overhead, and the copy keeps evaluation workers free of torch threads."""
-
-    def __init__(self, actor: ResidualActor):
-        self.network = NumpyActor(export_actor(actor))
-        self.window = ObservationWindow(1, actor.cfg.window)
+    def __init__(self, network: NumpyActor):
+        self.network = network
+        self.window = ObservationWindow(1, network.cfg.window)
 
     def reset(self) -> None:
         self.window.restart(0)
@@ -288,23 +192,27 @@ class ResidualPolicy:
 POLICY_ARTIFACT = "swingrl-policy"  # the artifact kind `swingrl train` writes (rl.train.Trainer.save_policy)
 
 
-def load_policy(directory):
-    """(actor, world model or None, artifact) from a policy artifact directory; damaged or foreign: ValueError."""
-    from swingrl import artifacts
-    from swingrl.agents.world_model import WorldModel
+def load_policy(directory: str | Path):
+    """(deployed actor, world-model step model or None, artifact) from a policy artifact directory, without torch;
+    damaged or foreign: ValueError. Training resumes from the torch networks: ``rl.actor.load_trained_policy``."""
+    from swingrl.agents.world_model import step_model
 
     art = artifacts.load(directory, POLICY_ARTIFACT)
+    check_observation_scale(directory, art)
+    try:
+        actor = NumpyActor(PolicyConfig.from_dict(art.config["policy"]), art.weights["actor"])
+        world_model = None
+        if art.config.get("world_model") is not None:
+            world_model = step_model(art.config["world_model"], (art.normalisation or {}).get("world_model"),
+                                     art.weights["world_model"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
+    return actor, world_model, art
+
+
+def check_observation_scale(directory, art: artifacts.Artifact) -> None:
+    """Refuse a policy trained on other actor observation scales than ``spaces.OBS_SCALE``."""
     scales = art.normalisation or {}
     if "observation_scale" in scales and [float(x) for x in scales["observation_scale"]] != list(spaces.OBS_SCALE):
         raise ValueError(f"{directory} was trained with other actor observation scales than this swingrl's "
                          "spaces.OBS_SCALE; retrain it, or use the swingrl version it was made with")
-    try:
-        actor = ResidualActor(PolicyConfig.from_dict(art.config["policy"]))
-        actor.load_state_dict(art.weights["actor"])
-        world_model = None
-        if art.config.get("world_model") is not None:
-            world_model = WorldModel.from_parts(art.config["world_model"], scales.get("world_model"),
-                                                art.weights["world_model"])
-    except (KeyError, TypeError, RuntimeError, ValueError) as err:
-        raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
-    return actor.eval(), world_model, art

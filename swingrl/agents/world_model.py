@@ -18,13 +18,11 @@ and a NumPy copy of its weights serves the per-step estimate (a few tens of micr
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-import torch
-from torch import nn
 
 from swingrl import artifacts, spaces
 from swingrl.agents.height import KinematicHeight
@@ -67,94 +65,6 @@ class Normalisation:
             raise ValueError(f"normalisation steps_scale must be positive, got {self.steps_scale}")
 
 
-def complete_with_proprio_torch(state: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-    """``spaces.complete_with_proprio`` on tensors, differentiable (the training twin of the NumPy one)."""
-    out = state.clone()
-    payload_vel_xy = state[..., spaces.SWING_RATE] + state[..., spaces.EE_VELOCITY][..., :2]
-    out[..., spaces.PROPRIO] = proprio
-    out[..., spaces.SWING_OFFSET] = state[..., spaces.PAYLOAD_OFFSET] - proprio[..., spaces.PROPRIO_EE_OFFSET]
-    out[..., spaces.SWING_RATE] = payload_vel_xy - proprio[..., spaces.PROPRIO_EE_VELOCITY][..., :2]
-    return out
-
-
-class WorldModel(nn.Module):
-    """Δθ(s̃_k, a_k): an LSTM cell and a linear head → (mean increment, log σ) of the camera entries."""
-
-    def __init__(self, config: WorldModelConfig = WorldModelConfig(), normalisation: Normalisation = Normalisation()):
-        super().__init__()
-        normalisation.validate()
-        self.config, self.normalisation = config, normalisation
-        self.cell = nn.LSTMCell(INPUT_DIM, config.hidden_size)
-        self.head = nn.Linear(config.hidden_size, 2 * PREDICTED_DIM)
-        with torch.no_grad():  # start near the kinematic prior: small learned increments, σ ≈ 1
-            self.head.weight.mul_(0.1)
-            self.head.bias.zero_()
-        n = normalisation
-        self.register_buffer("state_scale", torch.tensor(n.state_scale, dtype=torch.float32), persistent=False)
-        self.register_buffer("command_scale", torch.tensor(n.command_scale, dtype=torch.float32), persistent=False)
-        self.register_buffer("context_scale", torch.tensor(n.context_scale, dtype=torch.float32), persistent=False)
-        self.register_buffer("kinematics", torch.tensor(spaces.kinematic_matrix(config.control_dt), dtype=torch.float32),
-                             persistent=False)
-        self.weights_version = 0  # bumped by every optimiser step so estimators know to refresh their copy
-        self._numpy: NumpyWorldModel | None = None
-
-    def numpy_snapshot(self) -> "NumpyWorldModel":
-        """The NumPy copy of the current weights, one per ``weights_version``: estimators that begin their episodes
-        at the same version share it, so their steps can run as one batch (``estimate_batch``)."""
-        if self._numpy is None or self._numpy.weights_version != self.weights_version:
-            self._numpy = NumpyWorldModel(self)
-        return self._numpy
-
-    def load_state_dict(self, state_dict, *args, **kwargs):
-        self._numpy = None  # other weights, whatever weights_version says
-        return super().load_state_dict(state_dict, *args, **kwargs)
-
-    @classmethod
-    def from_parts(cls, config: dict, normalisation: dict | None, state_dict: dict) -> "WorldModel":
-        """The model (in eval mode) an artifact or a snapshot describes: its config and normalisation as stored
-        (JSON: tuples as lists; no normalisation: the defaults) and its weights. Fields of another version or
-        weights that do not fit the config are a ValueError."""
-        try:
-            scales = {k: tuple(v) if isinstance(v, list) else v for k, v in (normalisation or {}).items()}
-            model = cls(WorldModelConfig(**config), Normalisation(**scales))
-        except TypeError as err:
-            raise ValueError(f"the world model's config or normalisation has unexpected fields: {err}") from None
-        try:
-            model.load_state_dict(state_dict)
-        except (RuntimeError, TypeError, AttributeError) as err:  # e.g. a config edited to another hidden size
-            raise ValueError(f"the weights do not fit the world model configured with them: {err}") from None
-        return model.eval()
-
-    def initial_recurrent_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        like = self.state_scale
-        zeros = torch.zeros(batch, self.config.hidden_size, dtype=like.dtype, device=like.device)
-        return zeros, zeros.clone()
-
-    def network_input(self, state, command, prev_command, context, steps_since_measurement) -> torch.Tensor:
-        """The normalised LSTM input; ``steps_since_measurement`` (...,) is 0 exactly for measured states."""
-        steps = steps_since_measurement.to(state.dtype).unsqueeze(-1)
-        limit = self.command_scale  # the actuator's velocity limits (spaces.ACTION_SCALE): clip as it does
-        return torch.cat([
-            state / self.state_scale,
-            torch.clamp(command, -limit, limit) / limit,
-            torch.clamp(prev_command, -limit, limit) / limit,
-            context / self.context_scale,
-            steps / self.normalisation.steps_scale,
-            (steps == 0).to(state.dtype),
-        ], dim=-1)
-
-    def forward(self, state, command, prev_command, context, steps_since_measurement, next_proprio, recurrent):
-        """One step: (s̃_{k+1} completed with proprioception at k+1, log σ of the camera entries, recurrent)."""
-        x = self.network_input(state, command, prev_command, context, steps_since_measurement)
-        h, c = self.cell(x, recurrent)
-        mean, log_sigma = self.head(h).split(PREDICTED_DIM, dim=-1)
-        log_sigma = torch.clamp(log_sigma, self.config.min_log_sigma, self.config.max_log_sigma)
-        learned = torch.zeros_like(state)
-        learned[..., PREDICTED] = mean * self.state_scale[PREDICTED]
-        next_state = state + state @ self.kinematics.T + learned
-        return complete_with_proprio_torch(next_state, next_proprio), log_sigma, (h, c)
-
-
 class NumpyWorldModel:
     """The same step in NumPy float64 on a snapshot of the weights: cheap enough for every control step."""
 
@@ -162,10 +72,21 @@ class NumpyWorldModel:
               "command_low", "context_scale", "steps_scale", "predicted_scale", "transition", "control_dt",
               "weights_version")
 
-    def __init__(self, model: WorldModel):
-        sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
-        n = model.normalisation
-        self.hidden_size = model.config.hidden_size
+    def __init__(self, config: WorldModelConfig, normalisation: Normalisation, weights: dict,
+                 weights_version: int = 0):
+        """From the network's state dict (``cell.*``, ``head.*``: arrays or tensors converted to float64 by the
+        caller or here); weights that do not fit ``config`` are a ValueError."""
+        sd = {k: np.asarray(v, dtype=np.float64) for k, v in weights.items()}
+        n, hidden = normalisation, config.hidden_size
+        shapes = {"cell.weight_ih": (4 * hidden, INPUT_DIM), "cell.weight_hh": (4 * hidden, hidden),
+                  "cell.bias_ih": (4 * hidden,), "cell.bias_hh": (4 * hidden,),
+                  "head.weight": (2 * PREDICTED_DIM, hidden), "head.bias": (2 * PREDICTED_DIM,)}
+        wrong = {k: sd[k].shape if k in sd else None for k, shape in shapes.items()
+                 if k not in sd or sd[k].shape != shape}
+        if wrong or set(sd) != set(shapes):
+            raise ValueError(f"the weights do not fit the world model configured with them (hidden size {hidden}): "
+                             f"{wrong or sorted(set(sd) - set(shapes))}")
+        self.hidden_size = hidden
         self.w_input, self.w_recurrent = sd["cell.weight_ih"], sd["cell.weight_hh"]
         self.bias = sd["cell.bias_ih"] + sd["cell.bias_hh"]
         self.w_mean = sd["head.weight"][:PREDICTED_DIM]
@@ -176,9 +97,9 @@ class NumpyWorldModel:
         self.context_scale = np.asarray(n.context_scale)
         self.steps_scale = n.steps_scale
         self.predicted_scale = self.state_scale[PREDICTED].copy()
-        self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(model.config.control_dt)
-        self.control_dt = model.config.control_dt
-        self.weights_version = model.weights_version
+        self.transition = np.eye(spaces.STATE_DIM) + spaces.kinematic_matrix(config.control_dt)
+        self.control_dt = config.control_dt
+        self.weights_version = weights_version
 
     def state_dict(self) -> dict:
         """The snapshot as arrays (the same arrays on every call, so a checkpoint stores a shared one once)."""
@@ -240,6 +161,47 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
+def model_config(config: dict, normalisation: dict | None) -> tuple[WorldModelConfig, Normalisation]:
+    """The config and normalisation of a world model as an artifact stores them (JSON: tuples as lists; no
+    normalisation: the defaults); fields of another version are a ValueError."""
+    try:
+        scales = {k: tuple(v) if isinstance(v, list) else v for k, v in (normalisation or {}).items()}
+        parsed = WorldModelConfig(**config), Normalisation(**scales)
+    except TypeError as err:
+        raise ValueError(f"the world model's config or normalisation has unexpected fields: {err}") from None
+    parsed[1].validate()
+    return parsed
+
+
+def step_model(config: dict, normalisation: dict | None, weights: dict) -> NumpyWorldModel:
+    """The NumPy step model of a stored world model: its config, normalisation and state dict (ValueError if they
+    do not fit)."""
+    return NumpyWorldModel(*model_config(config, normalisation), weights)
+
+
+def load_step_model(directory: str | Path) -> tuple[NumpyWorldModel, dict]:
+    """(NumPy step model, config dict with "model" and "training") from a world-model artifact directory, without
+    torch; anything foreign or damaged is a ValueError (a missing file: FileNotFoundError)."""
+    artifact = artifacts.load(directory, ARTIFACT_KIND)
+    if not isinstance(artifact.config.get("model"), dict) or WEIGHTS_NAME not in artifact.weights:
+        raise ValueError(f"{directory}: the world-model artifact has no model config or no {WEIGHTS_NAME} weights")
+    try:
+        model = step_model(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
+    except ValueError as err:
+        raise ValueError(f"{directory}: {err}") from None
+    return model, artifact.config
+
+
+class OnlineModel(Protocol):
+    """A network training while estimators run on it (``swingrl.rl.world_model_network.WorldModel``): they take
+    a NumPy snapshot of its current weights at every episode start."""
+
+    control_dt: float
+    weights_version: int  # bumped by every optimiser step
+
+    def numpy_snapshot(self) -> NumpyWorldModel: ...
+
+
 class StepModel(Protocol):
     """One world-model step as :class:`WorldModelEstimator` runs it: :class:`NumpyWorldModel`, or the same step
     exported (``swingrl.rig.onnx_models.OnnxWorldModel``, on ONNX Runtime), with the same shapes and meaning."""
@@ -267,12 +229,13 @@ class WorldModelEstimator:
     (:class:`swingrl.agents.height.KinematicHeight`) instead of the model's.
     """
 
-    def __init__(self, model: WorldModel | StepModel, control_dt: float | None = None,
+    def __init__(self, model: OnlineModel | StepModel, control_dt: float | None = None,
                  kinematic_height: bool = False):
-        """``model``: the torch model (its NumPy snapshot is refreshed at every reset: it may be training online) or
-        a fixed :class:`StepModel`; ``control_dt``: the period of the env it will run in; a model trained for another
-        one is refused."""
-        trained_dt = model.config.control_dt if isinstance(model, WorldModel) else model.control_dt
+        """``model``: a network training online (:class:`OnlineModel`: its NumPy snapshot is refreshed at every
+        reset) or a fixed :class:`StepModel`; ``control_dt``: the period of the env it will run in; a model trained
+        for another one is refused."""
+        trained_dt = model.control_dt
+        self._online = hasattr(model, "numpy_snapshot")
         if control_dt is not None and abs(control_dt - trained_dt) > 1e-12:
             raise ValueError(f"the world model was trained for a control period of {trained_dt} s, "
                              f"but the env steps every {control_dt} s; retrain it for that period")
@@ -295,14 +258,14 @@ class WorldModelEstimator:
             self.height.reset(obs)
 
     def _snapshot(self) -> StepModel:
-        return self.model.numpy_snapshot() if isinstance(self.model, WorldModel) else self.model
+        return self.model.numpy_snapshot() if self._online else self.model
 
     def state_dict(self) -> dict:
         """The episode so far as arrays, and the weights it began with: ``snapshot`` None when they are the model's
         current ones (taken from it again on load), else the snapshot's arrays (a model trained online has moved
         on since this episode began, and the old weights cannot be had from it)."""
-        if isinstance(self.model, WorldModel):  # the model's cached snapshot, if it is of its current weights
-            current = self.model._numpy if self._net.weights_version == self.model.weights_version else None
+        if self._online:  # the model's snapshot of its current weights (the one this episode began with, if no step since)
+            current = self.model.numpy_snapshot() if self._net.weights_version == self.model.weights_version else None
         else:
             current = self.model
         hidden = len(self._net.initial_recurrent_state()[0])
@@ -442,23 +405,3 @@ def _extend(requests: list[tuple[WorldModelEstimator, int]]) -> None:
         pending = [(e, stop) for e, stop in pending if e._needs_step(stop)]
 
 
-# ---------------------------------------------------------------------------------------------------- artifacts
-def save_artifact(directory: str | Path, model: WorldModel, training_config: dict, metadata: dict) -> Path:
-    """Write a ``"world-model"`` artifact (``swingrl.artifacts``): the weights, the model and training config,
-    the normalisation and the metadata (provenance added)."""
-    config = {"model": asdict(model.config), "training": training_config}
-    return artifacts.save(directory, ARTIFACT_KIND, {WEIGHTS_NAME: model.state_dict()}, config, metadata,
-                          asdict(model.normalisation))
-
-
-def load_artifact(directory: str | Path) -> tuple[WorldModel, dict]:
-    """(model in eval mode, config dict with "model" and "training") from a world-model artifact directory;
-    anything foreign or damaged is a ValueError (a missing file: FileNotFoundError)."""
-    artifact = artifacts.load(directory, ARTIFACT_KIND)
-    if not isinstance(artifact.config.get("model"), dict) or WEIGHTS_NAME not in artifact.weights:
-        raise ValueError(f"{directory}: the world-model artifact has no model config or no {WEIGHTS_NAME} weights")
-    try:
-        model = WorldModel.from_parts(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
-    except ValueError as err:
-        raise ValueError(f"{directory}: {err}") from None
-    return model, artifact.config

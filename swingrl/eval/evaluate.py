@@ -18,16 +18,17 @@ nor on the backend: the records are the same either way.
 
 from __future__ import annotations
 
-import fcntl
 import functools
 import itertools
 import json
 import os
+import signal
 import sys
-from contextlib import contextmanager, nullcontext
+import threading
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Callable, Iterable, Iterator, TextIO
+from typing import Annotated, Callable, Iterable
 
 import tyro
 from rich.console import Console
@@ -44,13 +45,13 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Reco
                                    load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
+from swingrl.runfiles import RunLocked, append_line, locked, open_for_append
 from swingrl.sim.config import EndEffectorName
 from swingrl.episodes import BENCHMARK_SEED, PAIRED_EPISODES
 
 __all__ = ["EvalConfig", "EpisodeError", "EpisodeTask", "RunLocked", "evaluate", "run_episode", "default_factory",
            "run_resumable"]
 
-LOCK_FILE = ".lock"  # in a results directory: held by the run writing to it
 SHIPPED_SUMMARY = REPOSITORY_ROOT / "docs" / "results" / "table2" / "summary.json"
 
 
@@ -92,10 +93,6 @@ class EvalConfig:
     carry it in their level digest, so one results directory never mixes the two."""
 
 
-class RunLocked(RuntimeError):
-    """Another process is writing to the results directory."""
-
-
 def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
     """The method registry (swingrl.agents.methods), with the checkpoints given per learned method."""
     return functools.partial(_registry_agent, dict(checkpoints or {}))
@@ -103,22 +100,6 @@ def default_factory(checkpoints: dict[str, Path] | None = None) -> AgentFactory:
 
 def _registry_agent(checkpoints: dict[str, Path], method: str, level: Level) -> Agent:
     return make_agent(method, level, checkpoints.get(method))
-
-
-# ---------------------------------------------------------------------------------------------- JSON Lines
-def open_for_append(path: Path) -> TextIO:
-    """Open for appending after cutting a partial last line, so the next record starts on a line of its own."""
-    if path.exists():
-        data = path.read_bytes()
-        complete = data.rfind(b"\n") + 1
-        if complete != len(data):
-            os.truncate(path, complete)
-    return open(path, "a", encoding="utf-8")
-
-
-def append_line(file: TextIO, obj: dict) -> None:
-    file.write(json.dumps(obj) + "\n")
-    file.flush()  # a kill -9 loses at most the line being written
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
@@ -138,18 +119,6 @@ def _check_numbers(cfg: EvalConfig) -> None:
                                ("--seed", cfg.seed, 0), ("--workers", cfg.workers, 1)):
         if value is not None and value < least:
             raise ValueError(f"{flag} must be >= {least}, got {value}")
-
-
-@contextmanager
-def locked(out: Path, command: str = "swingrl eval") -> Iterator[None]:
-    """Hold ``OUT/.lock`` (flock) for the run; the kernel releases it when the process ends, however it ends."""
-    with open(out / LOCK_FILE, "a") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RunLocked(f"another `{command}` is writing to {out} (it holds {out / LOCK_FILE}); "
-                            "wait for it to end or choose another --out") from None
-        yield
 
 
 def _stored(path: Path, load: Callable[[Path], dict], sets: list[EpisodeSet], robot: str = "gantry") -> dict:
@@ -318,7 +287,10 @@ def _caption(episode_set: EpisodeSet, robot: str = "gantry") -> str:
 
 def run_resumable(command: str, out: Path, run: Callable[[], object]) -> tuple[int, object]:
     """(exit code, result) of a command that appends records to ``out`` (``swingrl eval``, ``swingrl reproduce``):
-    a failed episode, a locked directory or Ctrl-C becomes one line saying the records are kept, not a traceback."""
+    a failed episode, a locked directory, Ctrl-C or SIGTERM becomes one line saying the records are kept, not a
+    traceback; SIGTERM stops the run as Ctrl-C does (the worker pool shut down, nothing leaked)."""
+    previous = signal.signal(signal.SIGTERM, _interrupt) if threading.current_thread() is threading.main_thread() \
+        else None
     try:
         return 0, run()
     except EpisodeError as err:
@@ -331,6 +303,13 @@ def run_resumable(command: str, out: Path, run: Callable[[], object]) -> tuple[i
         print(f"\nswingrl {command}: interrupted; records so far are kept in {out}. "
               "Rerun the same command to resume.", file=sys.stderr)
         return 130, None
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def main(cfg: EvalConfig) -> int:

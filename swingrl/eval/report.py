@@ -59,28 +59,28 @@ def write_summary_json(summaries: Iterable[Summary], comparisons: Iterable[Compa
     _write_atomically(path, json.dumps(document, indent=2) + "\n")
 
 
-def _percent(x: float) -> str:
+def percent(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
-def _interval(ci: tuple[float, float]) -> str:
-    return f"[{_percent(ci[0])}, {_percent(ci[1])}]"
+def percent_interval(ci: tuple[float, float]) -> str:
+    return f"[{percent(ci[0])}, {percent(ci[1])}]"
 
 
-def _seat_time(s: Summary) -> str:
+def seat_time(s: Summary) -> str:
     if s.time_to_seat is None:
         return "–"
     return f"{s.time_to_seat:.1f} [{s.time_to_seat_iqr[0]:.1f}, {s.time_to_seat_iqr[1]:.1f}]"
 
 
-def _readable(x: float, decimals: int) -> str:
+def readable(x: float, decimals: int) -> str:
     """Fixed decimals like the paper's table, but two significant digits where those would print as zero."""
     return f"{x:.{decimals}f}" if abs(x) >= 10**-decimals or x == 0 else f"{x:.2g}"
 
 
-def _millijoule(energy: float) -> str:
+def millijoule(energy: float) -> str:
     mj = 1e3 * energy
-    return _readable(mj, 1) if mj < 100 else f"{mj:.0f}"
+    return readable(mj, 1) if mj < 100 else f"{mj:.0f}"
 
 
 def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> str:
@@ -91,11 +91,11 @@ def markdown_table(summaries: Iterable[Summary], caption: str | None = None) -> 
     cell = {(s.method, s.level): s for s in summaries}
     titles = [level_title(lv) for lv in levels]
     rows = [
-        ("SR_s / SR_b (%)", lambda s: f"{_percent(s.sr_strict)} / {_percent(s.sr_broad)}"),
-        ("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"),
-        ("θ_s (°)", lambda s: _readable(math.degrees(s.swing_angle), 2)),
-        ("E (mJ)", lambda s: _millijoule(s.swing_energy)),
-        ("t_seat (s), median [IQR]", _seat_time),
+        ("SR_s / SR_b (%)", lambda s: f"{percent(s.sr_strict)} / {percent(s.sr_broad)}"),
+        ("95 % CI SR_s; SR_b (%)", lambda s: f"{percent_interval(s.sr_strict_ci)}; {percent_interval(s.sr_broad_ci)}"),
+        ("θ_s (°)", lambda s: readable(math.degrees(s.swing_angle), 2)),
+        ("E (mJ)", lambda s: millijoule(s.swing_energy)),
+        ("t_seat (s), median [IQR]", seat_time),
     ]
     lines = ["| Method | Metric | " + " | ".join(titles) + " |", "|---|---|" + "---|" * len(levels)]
     for method in methods:
@@ -116,7 +116,7 @@ def outcome_table(summaries: Iterable[Summary]) -> str:
     return "\n".join(lines) + "\n"
 
 
-_OUTCOME_CAPTION = ("How the episodes ended (counts): strict seating; broad_only, seated after touching a pin first; "
+OUTCOME_CAPTION = ("How the episodes ended (counts): strict seating; broad_only, seated after touching a pin first; "
                     "or the failure that ended the episode.")
 
 
@@ -125,7 +125,8 @@ def comparison_table(comparisons: Iterable[Comparison]) -> str:
     lines = ["| Level | A vs B | ΔSR_s = A − B (%) | 95 % CI (%) | only A / only B seats | McNemar p |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {c.level} | {c.method_a} vs {c.method_b} | {100 * c.sr_strict_diff:+.1f} | "
-              f"{_interval(c.sr_strict_diff_ci)} | {c.a_only} / {c.b_only} | {c.mcnemar_p:.3g} |" for c in comparisons]
+              f"{percent_interval(c.sr_strict_diff_ci)} | {c.a_only} / {c.b_only} | {c.mcnemar_p:.3g} |"
+              for c in comparisons]
     return "\n".join(lines) + "\n"
 
 
@@ -136,7 +137,7 @@ _COMPARISON_CAPTION = ("Paired comparisons by strict success on the same episode
 def write_summary_md(summaries: Iterable[Summary], comparisons: Iterable[Comparison], path: Path,
                      caption: str | None = None) -> None:
     comparisons, summaries = list(comparisons), list(summaries)
-    text = markdown_table(summaries, caption) + f"\n{_OUTCOME_CAPTION}\n\n{outcome_table(summaries)}"
+    text = markdown_table(summaries, caption) + f"\n{OUTCOME_CAPTION}\n\n{outcome_table(summaries)}"
     if comparisons:
         text += f"\n{_COMPARISON_CAPTION}\n\n{comparison_table(comparisons)}"
     _write_atomically(path, text)

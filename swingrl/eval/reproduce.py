@@ -28,9 +28,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
-import shlex
 import statistics
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -45,12 +43,13 @@ from swingrl import artifacts, versions
 from swingrl.agents.methods import METHODS, SHIPPED_CHECKPOINTS, make_agent
 from swingrl.eval import paper_numbers as paper
 from swingrl.eval.backends import Backend, BackendName, make_backend
-from swingrl.eval.evaluate import EvalConfig, adopt_records, evaluate, locked, run_resumable
+from swingrl.eval.evaluate import EvalConfig, adopt_records, evaluate, run_resumable
 from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, Comparison, EpisodeRecord, Summary, compare,
                                   load_records, load_traces, summarize)
-from swingrl.eval.report import (_OUTCOME_CAPTION, _interval, _millijoule, _percent, _readable, _seat_time,
-                                 energy_figure, outcome_table)
+from swingrl.eval.report import (OUTCOME_CAPTION, energy_figure, millijoule, outcome_table, percent,
+                                 percent_interval, readable, seat_time)
 from swingrl.levels import LEVELS, get_level, level_title
+from swingrl.runfiles import jsonable, locked
 from swingrl.sim.config import EnvConfig
 from swingrl.episodes import BENCHMARK_SEED
 
@@ -101,20 +100,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
                reference="swingrl-descent"),
 )
 EXTRA_STEPS = ("seeds", "fig4")  # selectable with --experiments besides the evaluations above
-SEED_METHODS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> artifact folder stem
-
-_TRAIN_HINTS = {  # how to make a missing checkpoint (what the report says instead of the row)
-    "swingrl-no-curriculum": "swingrl train --method swingrl --no-curriculum --out runs/swingrl_no_curriculum && "
-                             "cp -r runs/swingrl_no_curriculum/policy checkpoints/swingrl_no_curriculum",
-    "swingrl": "RETRAIN_POLICIES=1 scripts/reproduce.sh (or swingrl train --method swingrl --out runs/swingrl_s0)",
-    "swingrl-no-wm": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's policy with hold-last)",
-    "swingrl-no-residual": "RETRAIN_POLICIES=1 scripts/reproduce.sh (it is SwingRL's world model with the prior)",
-    "residual-rl": "RETRAIN_POLICIES=1 scripts/reproduce.sh",
-    "prior-wm": "RETRAIN_WM=1 scripts/reproduce.sh",
-    "swingrl-descent": "swingrl train --method swingrl-descent --out runs/swingrl_descent_s0 --validation-level L6 && "
-                       "cp -r runs/swingrl_descent_s0/policy checkpoints/swingrl_descent",
-}
-
+SEED_METHODS = tuple(name for name, s in METHODS.items() if s.seeds)  # trained with extra seeds (MethodSpec.seeds)
 
 @dataclass(frozen=True)
 class ReproduceConfig:
@@ -178,13 +164,13 @@ def unavailable_methods(methods: Iterable[str], checkpoints: dict[str, Path]) ->
 
 
 def _not_available(method: str) -> str:
-    return f"not available (no shipped checkpoint: train with `{_TRAIN_HINTS.get(method, 'swingrl train')}`)"
+    return f"not available (no shipped checkpoint: train with `{METHODS[method].train_command or 'swingrl train'}`)"
 
 
 # ---------------------------------------------------------------------------------------------- running
 def _seed_runs(cfg: ReproduceConfig) -> list[tuple[str, int, Path]]:
     """(method, seed, artifact folder) of every expected extra seed, found or not."""
-    return [(method, s, cfg.seeds_dir / f"{stem}_s{s}") for method, stem in SEED_METHODS.items()
+    return [(method, s, cfg.seeds_dir / f"{METHODS[method].artifact}_s{s}") for method in SEED_METHODS
             for s in cfg.extra_seeds]
 
 
@@ -351,7 +337,7 @@ def _p(value: float | None, decimals: int = 1) -> str:
 
 def _with_ci(s: Summary, strict: bool) -> str:
     rate, ci = (s.sr_strict, s.sr_strict_ci) if strict else (s.sr_broad, s.sr_broad_ci)
-    return f"{_percent(rate)} {_interval(ci)}"
+    return f"{percent(rate)} {percent_interval(ci)}"
 
 
 def _inside(s: Summary, paper_pct: float | None, strict: bool = True) -> str:
@@ -364,7 +350,7 @@ def _inside(s: Summary, paper_pct: float | None, strict: bool = True) -> str:
 def _comparison_text(c: Comparison | None) -> str:
     if c is None:
         return "–"
-    return (f"{100 * c.sr_strict_diff:+.1f} {_interval(c.sr_strict_diff_ci)}, {c.a_only}/{c.b_only}, "
+    return (f"{100 * c.sr_strict_diff:+.1f} {percent_interval(c.sr_strict_diff_ci)}, {c.a_only}/{c.b_only}, "
             f"p = {c.mcnemar_p:.3g}")
 
 
@@ -392,18 +378,18 @@ def _table2(res: _Results, experiment: Experiment, n: int) -> list[str]:
             return f"| {method if metric.startswith('SR_s / SR_b') else ''} | {metric} | " + " | ".join(values) + " |"
 
         paper_suffix = " · paper" if has_paper else ""
-        lines.append(row(f"SR_s / SR_b (%){paper_suffix}", lambda s: f"{_percent(s.sr_strict)} / {_percent(s.sr_broad)}",
+        lines.append(row(f"SR_s / SR_b (%){paper_suffix}", lambda s: f"{percent(s.sr_strict)} / {percent(s.sr_broad)}",
                          lambda pc: f"{_p(pc.sr_strict)} / {_p(pc.sr_broad)}"))
-        lines.append(row("95 % CI SR_s; SR_b (%)", lambda s: f"{_interval(s.sr_strict_ci)}; {_interval(s.sr_broad_ci)}"))
+        lines.append(row("95 % CI SR_s; SR_b (%)", lambda s: f"{percent_interval(s.sr_strict_ci)}; {percent_interval(s.sr_broad_ci)}"))
         if has_paper:
             lines.append(row("paper SR_s in our CI", lambda s: _inside(s, paper.TABLE_II.get((method, s.level)).sr_strict)
                              if paper.TABLE_II.get((method, s.level)) else "–"))
-        lines.append(row(f"θ_s (°){paper_suffix}", lambda s: _readable(math.degrees(s.swing_angle), 2),
+        lines.append(row(f"θ_s (°){paper_suffix}", lambda s: readable(math.degrees(s.swing_angle), 2),
                          lambda pc: _p(pc.swing_angle_deg, 2)))
-        lines.append(row(f"E (mJ){paper_suffix}", lambda s: _millijoule(s.swing_energy),
-                         lambda pc: _readable(pc.swing_energy_mj, 1) if pc.swing_energy_mj < 100
+        lines.append(row(f"E (mJ){paper_suffix}", lambda s: millijoule(s.swing_energy),
+                         lambda pc: readable(pc.swing_energy_mj, 1) if pc.swing_energy_mj < 100
                          else f"{pc.swing_energy_mj:.0f}"))
-        lines.append(row("t_seat (s)", _seat_time))
+        lines.append(row("t_seat (s)", seat_time))
     lines += ["", *_comparisons(res, experiment, n)]
     return lines
 
@@ -437,19 +423,15 @@ def _ablation(res: _Results, experiment: Experiment, n: int, rows: list[tuple[st
                       else _comparison_text(res.comparison(experiment.name, ref, method, level, n)))
         if isinstance(c, Summary):
             ours = [_with_ci(c, True), _p(pc and pc.sr_strict), _inside(c, pc and pc.sr_strict), _with_ci(c, False),
-                    _p(pc and pc.sr_broad), _readable(math.degrees(c.swing_angle), 2), _p(pc and pc.swing_angle_deg, 2)]
+                    _p(pc and pc.sr_broad), readable(math.degrees(c.swing_angle), 2), _p(pc and pc.swing_angle_deg, 2)]
         else:
             ours = [c, _p(pc and pc.sr_strict), "–", "–", _p(pc and pc.sr_broad), "–", _p(pc and pc.swing_angle_deg, 2)]
         lines.append(f"| {setting} | {variant} | " + " | ".join(ours) + f" | {comparison} |")
     return lines + [""]
 
 
-_VARIANT_NAMES = {"swingrl": "ours", "swingrl-no-residual": "w/o residual", "swingrl-no-curriculum": "w/o curriculum",
-                  "swingrl-no-wm": "w/o WM"}
-
-
 def _table3a(res, e, n):
-    rows = [(level_title(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    rows = [(level_title(lv), METHODS[m].label, m, lv) for lv in e.levels for m in e.methods]
     return _ablation(res, e, n, rows, paper.TABLE_IIIA, "w/o residual = SwingRL with its residual off: the prior on "
                      "SwingRL's own world model (swingrl-no-residual); "
                      "w/o curriculum = SwingRL trained with `--no-curriculum`.")
@@ -460,7 +442,7 @@ def _table3b(res, e, n):
         lv = get_level(level)
         return f"d = {100 * lv.channel.delays[0]:.0f} ms, p = {lv.channel.loss_rate[0]:g}"
 
-    rows = [(setting(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    rows = [(setting(lv), METHODS[m].label, m, lv) for lv in e.levels for m in e.methods]
     return _ablation(res, e, n, rows, paper.TABLE_IIIB, "L4 with the per-episode delay (control periods of 0.1 s) "
                      "and the bursty loss rate pinned; w/o WM holds the newest received frame (swingrl-no-wm).")
 
@@ -470,7 +452,7 @@ def _table3c(res, e, n):
         lo, hi = get_level(level).wind_speed
         return f"{lo:g}–{hi:g} m/s" + (" (**beyond the paper**)" if get_level(level).name in BEYOND_PAPER else "")
 
-    rows = [(setting(lv), _VARIANT_NAMES[m], m, lv) for lv in e.levels for m in e.methods]
+    rows = [(setting(lv), METHODS[m].label, m, lv) for lv in e.levels for m in e.methods]
     return _ablation(res, e, n, rows, paper.TABLE_IIIC, "L4 with only the mean-wind band changed (gusts on); the "
                      "8–10 m/s band is beyond the paper's table and has no paper numbers.")
 
@@ -493,8 +475,8 @@ def _table4(res: _Results, e: Experiment, n: int) -> list[str]:
             comparison = "–" if method == e.reference else _comparison_text(res.comparison(e.name, e.reference, method,
                                                                                           level, n))
             ours = ([_with_ci(c, False), _with_ci(c, True)] if isinstance(c, Summary) else [c, "–"])
-            theta = _readable(math.degrees(c.swing_angle), 2) if isinstance(c, Summary) else "–"
-            lines.append(f"| {setting} | {_VARIANT_NAMES[method]} | {' | '.join(ours)} | {theirs} | {theta} | "
+            theta = readable(math.degrees(c.swing_angle), 2) if isinstance(c, Summary) else "–"
+            lines.append(f"| {setting} | {METHODS[method].label} | {' | '.join(ours)} | {theirs} | {theta} | "
                          f"{comparison} |")
     return lines + [""]
 
@@ -513,12 +495,12 @@ def _cells_by_level(res: _Results, e: Experiment, n: int, intro: str) -> list[st
             if isinstance(c, Summary):
                 summaries.append(c)
                 lines.append(f"| {level_title(level)} | {method} | {_with_ci(c, True)} | {_with_ci(c, False)} | "
-                             f"{_readable(math.degrees(c.swing_angle), 2)} | {_millijoule(c.swing_energy)} | "
-                             f"{_seat_time(c)} |")
+                             f"{readable(math.degrees(c.swing_angle), 2)} | {millijoule(c.swing_energy)} | "
+                             f"{seat_time(c)} |")
             else:
                 lines.append(f"| {level_title(level)} | {method} | {c} | – | – | – | – |")
     if summaries:
-        lines += ["", _OUTCOME_CAPTION, "", outcome_table(summaries).rstrip("\n")]
+        lines += ["", OUTCOME_CAPTION, "", outcome_table(summaries).rstrip("\n")]
     return lines + ["", *_comparisons(res, e, n)]
 
 
@@ -605,7 +587,7 @@ def _seeds(res: _Results, n: int) -> list[str]:
              "mean over every control step; t_seat: median over strict successes).", "",
              "| Method | seed | SR_s (%) | SR_b (%) | θ_s (°) | E (mJ) | t_seat (s) |", "|---|---|---|---|---|---|---|"]
     commands, missing = [], []
-    for method, stem in SEED_METHODS.items():
+    for method in SEED_METHODS:
         found: list[tuple[str, Summary]] = []
         untrained = []  # seeds with no artifact yet: the sweep command below trains them
         shipped = res.cell("table2", method, "L4", n)
@@ -624,7 +606,8 @@ def _seeds(res: _Results, n: int) -> list[str]:
                 if not path.is_dir():
                     untrained.append(str(seed))
         if untrained:
-            init = (" --init-from 'runs/sweep/swingrl_s{seed}/checkpoint_at_stage2'" if method == "residual-rl" else "")
+            base = METHODS[method].starts_from  # its runs start from that method's stage-2 checkpoints
+            init = f" --init-from 'runs/sweep/{base}_s{{seed}}/checkpoint_at_stage2'" if base else ""
             commands.append(f"swingrl sweep --train.method {method} --seeds {' '.join(untrained)} --out runs/sweep{init} "
                             f"--publish {_show(cfg.seeds_dir)}")
         metrics = [(lambda s: 100 * s.sr_strict, 1), (lambda s: 100 * s.sr_broad, 1),
@@ -701,8 +684,8 @@ def _provenance(cfg: ReproduceConfig, experiments: tuple[Experiment, ...]) -> li
         return lines + ["No simulating session recorded in this folder.", ""]
     last = run["sessions"][-1]
     total = sum(s["wall_s"] for s in run["sessions"])
-    lines += [f"Command (last session): `{last['command']}`", "",
-              f"Wall time: {total / 60:.1f} min over {len(run['sessions'])} session(s) "
+    lines += [f"Command (the last run into this folder): `{last['command']}`", "",
+              f"Wall time: {total / 60:.1f} min over {len(run['sessions'])} run(s) "
               f"({', '.join(_minutes(s) for s in run['sessions'])} min), last on {last['cpu_count']} "
               f"CPUs ({last['versions'].get('cpu')}), backend {last['backend']}, workers {last['workers'] or 'all'}.",
               "", "| Experiment | episodes simulated | seconds |", "|---|---|---|"]
@@ -752,14 +735,11 @@ def _record_session(cfg: ReproduceConfig, seconds: float) -> None:
     for method in (m for m in METHODS if METHODS[m].needs_checkpoint):
         path = Path(cfg.checkpoints.get(method) or METHODS[method].default_checkpoint)
         checkpoints[method] = _show(path) + ("" if path.is_dir() else " (missing)")
-    command = provenance["command"]
-    if Path(sys.argv[0]).name in ("swingrl", "cli.py"):  # the console script, or python -m swingrl.cli
-        command = shlex.join(["swingrl", *sys.argv[1:]])
-    run["sessions"].append({"command": command, "git_commit": provenance["git_commit"],
+    run["sessions"].append({"command": provenance["command"], "git_commit": provenance["git_commit"],
                             "versions": versions.environment(), "created": provenance["created"],
                             "wall_s": round(seconds, 1), "cpu_count": multiprocessing.cpu_count(),
                             "backend": cfg.backend, "workers": cfg.workers, "checkpoints": checkpoints,
-                            "config": json.loads(json.dumps(asdict(cfg), default=str))})
+                            "config": jsonable(asdict(cfg))})
     (cfg.out / RUN_FILE).write_text(json.dumps(run, indent=2) + "\n", encoding="utf-8")
 
 

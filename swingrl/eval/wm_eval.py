@@ -28,7 +28,7 @@ from rich.progress import Progress
 from swingrl import spaces
 from swingrl.agents.estimators import ConstantVelocity, HoldLast
 from swingrl.agents.methods import METHODS
-from swingrl.agents.world_model import WorldModelEstimator, load_artifact
+from swingrl.agents.world_model import WorldModelEstimator, load_step_model
 from swingrl.eval.evaluate import progress_bars
 from swingrl.sim.config import EnvConfig
 from swingrl.wm_data import CollectConfig, RecordedEpisode, collect_episodes
@@ -116,16 +116,13 @@ class EvalWMConfig:
 def evaluate(cfg: EvalWMConfig, progress: Progress | None = None) -> dict:
     """The error table of ``cfg``; ``progress`` (default: none shown) shows a bar per level collected and per
     estimator replayed, started after the checks so that a bad argument is reported alone."""
-    import torch
-
     if cfg.collect.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {cfg.collect.episodes}")
     if not cfg.collect.levels:
         raise ValueError("no levels given (e.g. --levels L4)")
     shipped = METHODS["prior-wm"].default_checkpoint
     checkpoint = cfg.checkpoint or str(shipped)
-    torch.set_num_threads(1)
-    model, model_config = load_artifact(checkpoint)
+    model, model_config = load_step_model(checkpoint)
     train_first = model_config["training"]["collect"]["first_episode"]
     train_last = train_first + model_config["training"]["collect"]["episodes"] - 1
     if cfg.collect.first_episode <= train_last and train_first <= cfg.collect.first_episode + cfg.collect.episodes - 1:

@@ -41,9 +41,8 @@ import tyro
 
 from swingrl import artifacts, spaces, versions
 from swingrl.agents.base import Agent
-from swingrl.agents.estimators import HoldLast
-from swingrl.agents.methods import METHODS, assemble, make_agent, method_names
-from swingrl.agents.prior import AntiSwingPrior, DescentEnvelope, GateConfig, PriorConfig
+from swingrl.agents.methods import METHODS, PRIOR, assemble, make_agent
+from swingrl.agents.prior import DescentEnvelope, GateConfig, PriorConfig
 from swingrl.rig import signing
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.rig.signing import SIGNATURE_FILE
@@ -57,10 +56,10 @@ WORLD_MODEL_FILE = "world_model.onnx"
 MODEL_FILES = {"actor": ACTOR_FILE, "world_model": WORLD_MODEL_FILE}
 ESTIMATORS = ("world-model", "hold-last")
 HEIGHTS = ("camera", "kinematic")  # where ŝ_t's height comes from (kinematic: agents.height, swingrl-descent)
-CONTROLLER = "anti-swing-prior"  # the controller every learned method composes with
+CONTROLLER = PRIOR  # the controller every exportable method composes with
 KEYS = ("format", "version", "method", "composition", "models", "prior", "gate", "limits", "residual_bound",
         "window", "layout", "supervisor", "runtime", "source", "versions", "manifest")  # what load_bundle requires
-EXPORTABLE = tuple(name for name in method_names() if METHODS[name].needs_checkpoint)  # the learned methods
+EXPORTABLE = tuple(name for name, s in METHODS.items() if s.needs_checkpoint and s.controller == CONTROLLER)
 
 
 class BundleError(ValueError):
@@ -87,11 +86,11 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None, s
     """Write the bundle of ``method`` (its ``checkpoint``, default the shipped one) into ``out``; returns ``out``.
     ``sign``: an Ed25519 private key (:func:`swingrl.rig.signing.load_private_key`) to sign it with.
 
-    The composition is read off the agent ``make_agent`` assembles (methods.py is the one place that knows it),
-    so a bundle is that agent, and the artifact is refused there if it was trained as another method."""
-    from swingrl.agents.residual import load_policy
-    from swingrl.agents.world_model import WorldModelEstimator
-    from swingrl.rig import onnx_export
+    The composition is the method's spec (``agents.methods.MethodSpec``); ``make_agent`` refuses an artifact
+    trained as another method, and the bundle holds the networks of the agent it assembles."""
+    from swingrl.rig import onnx_export  # torch and onnx: exporting is a training-side job (the [train] extra)
+    from swingrl.rl.actor import load_trained_policy
+    from swingrl.rl.world_model_network import load_artifact
 
     if method not in METHODS:
         raise BundleError(f"unknown method {method!r}; exportable methods are {', '.join(EXPORTABLE)}")
@@ -105,17 +104,15 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None, s
         raise BundleError(f"--out {out} holds files that are not a bundle's ({', '.join(foreign[:3])}"
                           f"{', …' if len(foreign) > 3 else ''}); export into a new or empty directory, or over an "
                           "earlier bundle")
-    source = Path(checkpoint) if checkpoint is not None else METHODS[method].default_checkpoint
+    spec = METHODS[method]
+    source = Path(checkpoint) if checkpoint is not None else spec.default_checkpoint
     agent = make_agent(method, checkpoint=source)
-    parts = (type(agent.estimator), type(agent.controller))
-    if parts[0] not in (WorldModelEstimator, HoldLast) or parts[1] is not AntiSwingPrior:
-        raise BundleError(f"method {method!r} composes a {parts[0].__name__} with a {parts[1].__name__}; a bundle "
-                          f"holds an estimator ({' or '.join(ESTIMATORS)}) and the {CONTROLLER}")
-    world_model = agent.estimator.model if parts[0] is WorldModelEstimator else None
-    actor = load_policy(source)[0] if agent.residual is not None else None
+    index = artifacts.read_json(source / artifacts.INDEX_FILE)
+    trained = load_trained_policy(source) if spec.artifact_kind == "policy" else (None, load_artifact(source)[0])
+    world_model = trained[1] if spec.estimator == "world-model" else None  # the torch networks the agent runs
+    actor = trained[0] if spec.residual != "none" else None
     env = agent.controller.env_config
 
-    index = artifacts.read_json(source / artifacts.INDEX_FILE)
     origin = {"checkpoint": str(source), "kind": index.get("kind"),
               "artifact_sha256": artifacts.sha256(source / artifacts.INDEX_FILE),
               "weights": {name: entry.get("sha256") for name, entry in index.get("weights", {}).items()}}
@@ -136,10 +133,9 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None, s
 
     prior = agent.controller.config
     controller = {
-        "format": FORMAT, "version": VERSION, "method": method, "description": METHODS[method].description,
-        "composition": {"estimator": "world-model" if world_model is not None else "hold-last",
-                        "height": "kinematic" if getattr(agent.estimator, "height", None) is not None else "camera",
-                        "controller": CONTROLLER, "residual": actor is not None},
+        "format": FORMAT, "version": VERSION, "method": method, "description": spec.description,
+        "composition": {"estimator": spec.estimator, "height": spec.height, "controller": spec.controller,
+                        "residual": spec.residual != "none"},
         "models": models,
         "prior": {f.name: getattr(prior, f.name) for f in fields(prior) if f.name != "gate"},
         "gate": asdict(prior.gate),

@@ -532,7 +532,7 @@ def _from_log(log: Path, start: float, at: float, forged: list) -> tuple[dict, d
 
 # ---------------------------------------------------------------------------------------------- the run
 def run(cfg: FaultsConfig, progress=print) -> Path:
-    from swingrl.eval.evaluate import append_line, locked, open_for_append
+    from swingrl.runfiles import append_line, locked, open_for_append
     from swingrl.rig.bundle import CONTROLLER_FILE
 
     cfg.validate()

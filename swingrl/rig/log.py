@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
+from swingrl.runfiles import jsonable
 from swingrl.rig.messages import MESSAGES
 
 INPUT_TOPICS = {kind: f"/{kind}" for kind in ("proprio", "camera", "camera_alive", "context", "estop")}
@@ -82,17 +83,6 @@ _TICK_SCHEMA = {
         "compute_time": {"type": "number"}, "lateness": {"type": "number"},
     },
 }
-
-
-def _jsonable(value):
-    """``value`` with non-finite floats as strings (JSON has no NaN)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def _restored(value):
@@ -160,7 +150,7 @@ class TickLog:
 
     def _write(self, topic: str, message: dict, log_time: float, publish_time: float | None = None) -> None:
         self._sequence += 1
-        data = json.dumps(_jsonable(message), allow_nan=False).encode()
+        data = json.dumps(jsonable(message, nonfinite_as_strings=True), allow_nan=False).encode()
         stamp = _nanoseconds(log_time)
         self._writer.add_message(self._channels[topic], stamp, data,
                                  _nanoseconds(publish_time) if publish_time is not None else stamp, self._sequence)

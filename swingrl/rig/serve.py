@@ -46,6 +46,7 @@ from swingrl.rig import messages
 from swingrl.rig.config import RigClock
 from swingrl.rig.supervisor import ZERO_MODES
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, RIG_INPUTS, Link, decode_as, session_config
+from swingrl.runfiles import jsonable
 
 RAW_LIMITS = {"proprio": 64, "camera": 64, "camera_alive": 16, "context": 16}  # payloads queued undecoded between two ticks
 MALFORMED_LINES = 20  # malformed payloads reported one line each; after these, every 1000th
@@ -218,7 +219,7 @@ class Server:
             return
         if self.controller.status()["started"]:
             self.trials.append({"counters": dict(self.controller.counters),
-                                "status": _jsonable(self.controller.status())})
+                                "status": jsonable(self.controller.status())})
         self.controller.end()
 
     def _tick(self, link: Link, scheduled: float) -> None:
@@ -278,10 +279,6 @@ def _stats(seconds: np.ndarray) -> dict:
     ms = 1e3 * seconds
     return {"count": len(ms), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
             "max": float(ms.max())}
-
-
-def _jsonable(value):
-    return json.loads(json.dumps(value, default=str))
 
 
 def main(cfg: ServeConfig) -> int:

@@ -483,9 +483,9 @@ def free_endpoint(protocol: str = "tcp") -> str:
         return f"{protocol}/127.0.0.1:{s.getsockname()[1]}"
 
 
-def rig_command(name: str, *args) -> list[str]:
-    """The argument list that runs `swingrl rig NAME ARGS…` with this interpreter."""
-    return [sys.executable, "-m", "swingrl.cli", "rig", name, *(str(a) for a in args)]
+def rig_command(name: str, *args, python: str | Path = sys.executable) -> list[str]:
+    """The argument list that runs `swingrl rig NAME ARGS…` with ``python`` (default: this interpreter)."""
+    return [str(python), "-m", "swingrl.cli", "rig", name, *(str(a) for a in args)]
 
 
 class ServerProcess:
@@ -494,15 +494,16 @@ class ServerProcess:
 
     def __init__(self, bundle: str | Path, endpoint: str, epoch: float, time_scale: float, log_path=None,
                  out=None, ticks: int | None = None, rig: str = DEFAULT_RIG, priority: int = 0,
-                 zenoh_config: str | Path | None = None, insecure: bool = False):
+                 zenoh_config: str | Path | None = None, insecure: bool = False, python: str | Path = sys.executable):
+        """``python``: the interpreter to run it with (another install's, e.g. the rig extra's alone)."""
         args = ["--bundle", bundle, "--listen", endpoint, "--epoch", repr(epoch), "--time-scale", time_scale,
                 "--rig", rig, "--priority", priority] + (["--insecure"] if insecure else [])
         for flag, value in (("--log", log_path), ("--out", out), ("--ticks", ticks), ("--zenoh-config", zenoh_config)):
             if value is not None:
                 args += [flag, value]
         self._stderr = tempfile.TemporaryFile(mode="w+")
-        self.process = subprocess.Popen(rig_command("serve", *args), stdout=subprocess.PIPE, stderr=self._stderr,
-                                        text=True)
+        self.process = subprocess.Popen(rig_command("serve", *args, python=python), stdout=subprocess.PIPE,
+                                        stderr=self._stderr, text=True)
 
     def finish(self, timeout: float = 60.0) -> dict:
         """Wait for the server to stop (told by a message, or by its tick count); its summary. A failure raises;

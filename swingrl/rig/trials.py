@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Literal
 
 from swingrl.episodes import BENCHMARK_SEED
-from swingrl.eval.evaluate import append_line, locked, open_for_append
+from swingrl.runfiles import append_line, locked, open_for_append
 from swingrl.eval.metrics import wilson_interval
 from swingrl.eval.paper_numbers import TABLE_IV
 from swingrl.rig.bundle import export, load_bundle

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from swingrl import artifacts
+from swingrl.runfiles import jsonable
 
 KIND = "swingrl-checkpoint"  # the artifact kind
 TRAINER_FILE, STATE_FILE = "trainer", "state"  # trainer.pt, state.pt
@@ -72,15 +73,7 @@ def from_plain(obj, memo: dict | None = None):
 
 def config_to_dict(config) -> dict:
     """A (nested) config dataclass as JSON data: tuples as lists, paths as strings."""
-    return _jsonable(dataclasses.asdict(config))
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return str(value) if isinstance(value, Path) else value
+    return jsonable(dataclasses.asdict(config))
 
 
 def config_from_dict(cls: type, data):
@@ -167,7 +160,7 @@ def read(directory: Path) -> artifacts.Artifact:
         raise CheckpointError(f"{directory} holds no checkpoint ({artifacts.INDEX_FILE} is missing: an unfinished "
                               "write, or not a checkpoint folder)")
     try:
-        checkpoint = artifacts.load(directory, KIND)
+        checkpoint = artifacts.load(directory, KIND, tensors="torch")
     except (OSError, ValueError) as err:
         raise CheckpointError(f"checkpoint {directory} is damaged or foreign: {err}") from None
     if set(checkpoint.weights) != {TRAINER_FILE, STATE_FILE}:

@@ -78,9 +78,8 @@ STAGE2 = Stage(  # L4's wind and physics; delay and loss ramped in; world model 
     loss_start=0.0, loss_end=LEVELS["L4"].channel.loss_rate[1], noise=LEVELS["L4"].channel.noise,
     world_model=True, asymmetric_critic=True,
 )
-# Paper Table III(a) "w/o curriculum": stage 1 on its endpoint distribution, whose mean wind the issue and the
-# paper's Sec. IV-E give as 0–8 m/s (uniform), although the ramp's own end (tab:stages) is 0–10 m/s: we follow
-# the former.
+# Paper Table III(a) "w/o curriculum": stage 1 on its endpoint distribution, whose mean wind the paper's Sec. IV-E
+# gives as 0–8 m/s (uniform), although the ramp's own end (tab:stages) is 0–10 m/s: we follow Sec. IV-E.
 STAGE1_NO_CURRICULUM = Stage(
     name="stage1-flat", steps=STAGE1.steps,
     wind_start=(0.0, 8.0), wind_end=(0.0, 8.0),

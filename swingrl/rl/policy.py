@@ -15,7 +15,7 @@ Observation groups (rsl_rl ``obs_groups`` style):
 
 The policy is a Gaussian over a pre-tanh ``raw`` action u with a state-independent log σ; the residual is
 a_res = bound · tanh(u). Rollouts store u (not a_res) and its log-probability (brax ``tanh_normal`` style), and
-deployment uses bound · tanh(mean) (:meth:`~swingrl.agents.residual.ResidualActor.deterministic`).
+deployment uses bound · tanh(mean) (:meth:`~swingrl.rl.actor.ResidualActor.deterministic`).
 """
 
 from __future__ import annotations

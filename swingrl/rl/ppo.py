@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from swingrl.agents.residual import ResidualActor
+from swingrl.rl.actor import ResidualActor
 from swingrl.rl.policy import Critic, entropy, log_prob
 from swingrl.rl.storage import RolloutBuffer
 

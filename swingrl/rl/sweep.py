@@ -26,11 +26,11 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from swingrl.agents.methods import METHODS
 from swingrl.eval.backends import BackendName, init_ray, make_backend
 from swingrl.rl import checkpoint
 from swingrl.rl.train import CHECKPOINT_DIR, POLICY_DIR, TrainConfig, TrainingError, train
 
-ARTIFACT_STEMS = {"swingrl": "swingrl", "residual-rl": "residual_rl"}  # method -> published folder stem
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ def train_run(run: TrainConfig) -> dict[str, bytes]:
 def _publish(cfg: SweepConfig, seed: int, files: dict[str, bytes]) -> Path | None:
     if cfg.publish is None:
         return None
-    target = cfg.publish / f"{ARTIFACT_STEMS[cfg.train.method]}_s{seed}"
+    target = cfg.publish / f"{METHODS[cfg.train.method].artifact}_s{seed}"  # beside the shipped artifact's name
     target.mkdir(parents=True, exist_ok=True)
     for name, data in files.items():
         (target / name).write_bytes(data)

@@ -36,15 +36,14 @@ import torch
 
 from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
-from swingrl.agents.methods import assemble
+from swingrl.agents.methods import METHODS, assemble, trainable_methods
 from swingrl.agents.prior import GateConfig as DescentGate
-from swingrl.agents.residual import (POLICY_ARTIFACT, PolicyConfig, ResidualActor, load_policy, validate_residual_bound,
-                                     with_descent_command)
-from swingrl.agents.world_model import WorldModel, WorldModelConfig, load_artifact
+from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, validate_residual_bound
+from swingrl.agents.world_model import WorldModelConfig
 from swingrl.episodes import RL_TRAINING
-from swingrl.eval.evaluate import RunLocked, locked
 from swingrl.levels import Level, get_level
 from swingrl.rl import checkpoint
+from swingrl.rl.actor import ResidualActor, load_trained_policy, with_descent_command
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
 from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
@@ -52,6 +51,8 @@ from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.rl.validation import Snapshot, ValidationError, Validator
 from swingrl.rl.wm_train import UpdateConfig, WorldModelTrainer, make_batch, relative_survival
+from swingrl.rl.world_model_network import WorldModel, load_artifact
+from swingrl.runfiles import RunLocked, locked
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
 from swingrl.wm_data import EpisodeRecorder, RecordedEpisode, observation_row, rng_stream
@@ -83,11 +84,14 @@ class OnlineWorldModelConfig:
     update: UpdateConfig = field(default_factory=lambda: UpdateConfig(learning_rate=5e-4, chain_gradient=False))
 
 
+TRAINABLE = trainable_methods()  # the methods `swingrl train` trains (agents.methods: MethodSpec.trainable)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Train a residual policy on top of the anti-swing prior (SwingRL, or the Residual-RL baseline)."""
 
-    method: Literal["swingrl", "residual-rl", "swingrl-descent"] = "swingrl"
+    method: Literal[TRAINABLE] = "swingrl"
     """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget);
     swingrl-descent (beyond the paper): stage 3 "storm" on top of a swingrl policy (--init-policy), whose actor
     also learns a descent command that G obeys inside its safety envelope (``agents.prior.DescentEnvelope``); its
@@ -146,14 +150,16 @@ def _stage3_start(cfg: TrainConfig) -> dict:
     """swingrl-descent's start: the swingrl artifact ``cfg.init_policy`` that finished stages 1–2 of the schedule,
     its actor widened by the descent command (``with_descent_command``), its critic and its world model."""
     try:
-        actor, world_model, art = load_policy(cfg.init_policy)
+        actor, world_model, art = load_trained_policy(cfg.init_policy)
     except (ValueError, FileNotFoundError) as err:
         raise TrainingError(f"--init-policy: {err}") from None
     training, meta = art.config.get("training", {}), art.metadata
-    if (training.get("method") != "swingrl" or not training.get("curriculum", True) or world_model is None
-            or not meta.get("finished") or meta.get("final_stage") != SCHEDULES["descent"][-2].name):
-        raise TrainingError(f"--init-policy {cfg.init_policy} is not a swingrl policy that finished the curriculum's "
-                            "stages 1–2 (swingrl train --method swingrl); stage 3 starts from one")
+    method = METHODS[cfg.method]
+    base = METHODS[method.continues]
+    if (training.get("method") != base.name or not training.get("curriculum", True) or world_model is None
+            or not meta.get("finished") or meta.get("final_stage") != SCHEDULES[method.recipe][-2].name):
+        raise TrainingError(f"--init-policy {cfg.init_policy} is not a {base.name} policy that finished the "
+                            f"curriculum's stages 1–2 (swingrl train --method {base.name}); stage 3 starts from one")
     if cfg.env.control_dt != world_model.config.control_dt:
         raise TrainingError(f"--init-policy {cfg.init_policy} was trained for a {world_model.config.control_dt} s "
                             f"control period, not --env.control-dt {cfg.env.control_dt}")
@@ -186,13 +192,14 @@ class Trainer:
         if not 1 <= cfg.ppo.num_minibatches <= cfg.num_envs * cfg.num_steps:
             raise TrainingError(f"--ppo.num-minibatches must be in [1, {cfg.num_envs * cfg.num_steps}] (the batch), "
                                 f"got {cfg.ppo.num_minibatches}")
+        self.method = METHODS[cfg.method]  # what the method is made of (agents.methods.MethodSpec)
         start = None
-        if cfg.method == "swingrl-descent":
+        if self.method.continues:
             start = _stage3_start(cfg)
             cfg = dataclasses.replace(cfg, policy=start["actor"].cfg)
         self.cfg = cfg
         torch.set_num_threads(cfg.torch_threads)
-        stages = SCHEDULES["descent" if start else "curriculum" if cfg.curriculum else "no-curriculum"]
+        stages = SCHEDULES[self.method.recipe if start or cfg.curriculum else "no-curriculum"]
         if cfg.stage_steps is not None:
             if len(cfg.stage_steps) != len(stages) or min(cfg.stage_steps) < 1:
                 raise TrainingError(f"--stage-steps needs {len(stages)} positive step counts, got {cfg.stage_steps}")
@@ -209,7 +216,7 @@ class Trainer:
             self.curriculum.history = list(start["provenance"]["gate_history"])
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
         self.world_model, self.wm_trainer = None, None
-        if cfg.method in ("swingrl", "swingrl-descent"):
+        if self.method.estimator == "world-model":
             self.world_model = start["world_model"] if start else self._initial_world_model()
             self.wm_trainer = WorldModelTrainer(self.world_model, cfg.world_model.update,
                                                 survival=np.ones(cfg.world_model.update.rollout_steps + 1))
@@ -244,7 +251,7 @@ class Trainer:
         """The prior with the stage's estimator; the residual is the trainer's batched network."""
         uses_world_model = self._uses_world_model()
         return assemble(self.cfg.env, self.world_model if uses_world_model else None,
-                        kinematic_height=uses_world_model and self.cfg.method == "swingrl-descent")
+                        kinematic_height=uses_world_model and self.method.height == "kinematic")
 
     def _start_episodes(self) -> None:
         """Fresh agents (the estimator follows the stage) and fresh episodes of the current level everywhere."""

@@ -76,31 +76,27 @@ def _numpy(state: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy().copy() for k, v in state.items()}
 
 
-def _torch(state: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(v) for k, v in state.items()}
-
-
 def validate(snapshot: Snapshot) -> dict:
     """Play the snapshot's validation episodes; the row ``validation.jsonl`` gets."""
-    from swingrl.agents.methods import assemble
-    from swingrl.agents.residual import PolicyConfig, ResidualActor
-    from swingrl.agents.world_model import WorldModel
+    from swingrl.agents.methods import METHODS, assemble
+    from swingrl.agents.residual import NumpyActor, PolicyConfig
+    from swingrl.agents.world_model import step_model
     from swingrl.eval.metrics import EpisodeRecord
     from swingrl.rollout import play
     from swingrl.sim.env import HoistEnv
 
-    actor = ResidualActor(PolicyConfig.from_dict(snapshot.policy_config))
-    actor.load_state_dict(_torch(snapshot.actor))
+    actor = NumpyActor(PolicyConfig.from_dict(snapshot.policy_config), snapshot.actor)  # the deployed networks
     model = None
     if snapshot.world_model is not None:
         wm = snapshot.world_model
-        model = WorldModel.from_parts(wm["config"], wm["normalisation"], _torch(wm["weights"]))
+        model = step_model(wm["config"], wm["normalisation"], wm["weights"])
 
     env = HoistEnv(snapshot.level, config=snapshot.env)
     strict, broad, seconds = [], [], []
     try:
         for episode in VALIDATION.indices(snapshot.episodes):
-            agent = assemble(snapshot.env, model, actor, kinematic_height=actor.cfg.descent_command)
+            agent = assemble(snapshot.env, model, actor,
+                             kinematic_height=model is not None and METHODS[snapshot.method].height == "kinematic")
             outcome = EpisodeRecord.from_log(play(env, agent, episode, seed=0), snapshot.method)
             strict.append(outcome.success_strict)
             broad.append(outcome.success_broad)

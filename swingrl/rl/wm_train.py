@@ -30,14 +30,8 @@ import torch.nn.functional as F
 import tyro
 
 from swingrl import spaces
-from swingrl.agents.world_model import (
-    COMMAND_DIM,
-    PREDICTED,
-    Normalisation,
-    WorldModel,
-    WorldModelConfig,
-    save_artifact,
-)
+from swingrl.agents.world_model import COMMAND_DIM, PREDICTED, Normalisation, WorldModelConfig
+from swingrl.rl.world_model_network import WorldModel, save_artifact
 from swingrl.wm_data import (
     CollectConfig,
     RecordedEpisode,
