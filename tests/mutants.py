@@ -124,6 +124,11 @@ MUTATIONS = [
              "return norm(error_x, error_y)",
              "tests/test_descent.py::test_a_command_opens_the_gate_only_where_the_forecast_stays_inside_the_clearance",
              quick=True),
+    Mutation("controllers", "descent factor from G's hover height under a command", "swingrl/agents/prior.py",
+             "hover = cfg.hover_height if descent_command is None else cfg.envelope.hover_height",
+             "hover = cfg.hover_height",
+             "tests/test_descent.py::test_under_a_command_the_descent_factor_ramps_from_the_envelopes_hover_height_not"
+             "_gs"),
     Mutation("controllers", "committed descent never turns back", "swingrl/agents/prior.py",
              "        descent_steps = 0  # the pins are not in", "        descent_steps += 1  # the pins are not in",
              "tests/test_descent.py::test_a_committed_descent_starts_on_the_command_runs_at_its_speed_and_turns_back"

@@ -67,6 +67,18 @@ def test_a_command_opens_the_gate_only_where_the_forecast_stays_inside_the_clear
     assert descent_factor(RULE, _state(RULE.approach_height + 0.01, offset=(0.05, 0.0)), 0.0) == 1.0
 
 
+@pytest.mark.parametrize("height", [0.008, 0.010, 0.014, 0.020, 0.030])
+def test_under_a_command_the_descent_factor_ramps_from_the_envelopes_hover_height_not_gs(height):
+    """Misaligned and outside the envelope, only the height lets G descend: from the envelope's 5 mm hover height
+    under a command, from G's own 15 mm without one (at 5 mm both give 0, so test the heights between)."""
+    far = _state(height, offset=(0.05, 0.0))  # 50 mm off: no alignment, the forecast far outside the clearance
+    ramp = (RULE.approach_height - HOVER)
+    assert descent_factor(RULE, far, 1.0) == pytest.approx(min(max((height - HOVER) / ramp, 0.0), 1.0))
+    own = (RULE.approach_height - RULE.hover_height)
+    assert descent_factor(RULE, far) == pytest.approx(min(max((height - RULE.hover_height) / own, 0.0), 1.0))
+    assert HOVER < RULE.hover_height < RULE.approach_height
+
+
 PATIENT = int(np.ceil(ENVELOPE.patience / EnvConfig().control_dt)) + 1  # steps below the approach height by then
 
 
