@@ -418,10 +418,10 @@ def measure(args: argparse.Namespace) -> Results:
             raise RuntimeError(f"the trainer did not reach stage 2 (it is in {trainer.curriculum.stage.name})")
         at_ramp_position(trainer, args.ramp_position)
         warm = 0  # stage 2: until the replay holds a world-model batch (then the update runs every iteration)
-        while len(trainer.replay) < wm.batch_episodes and warm < 12:
+        while len(trainer.online.replay) < wm.batch_episodes and warm < 12:
             run_trainer(trainer, 1)
             warm += 1
-        wm_running = len(trainer.replay) >= wm.batch_episodes
+        wm_running = len(trainer.online.replay) >= wm.batch_episodes
         prior.run(level(), args.num_steps)  # its episodes turn over to the stage-2 level
         first_2 = level().name
         two = alternate({"ours": lambda: run_trainer(trainer, args.iterations),
@@ -433,10 +433,10 @@ def measure(args: argparse.Namespace) -> Results:
                                     num_steps=args.num_steps, threads=args.threads, world_model=wm, progress=False))
         at_ramp_position(third, args.ramp_position)
         warm_3 = 0
-        while len(third.replay) < wm.batch_episodes and warm_3 < 12:
+        while len(third.online.replay) < wm.batch_episodes and warm_3 < 12:
             run_trainer(third, 1)
             warm_3 += 1
-        wm_running = wm_running and len(third.replay) >= wm.batch_episodes
+        wm_running = wm_running and len(third.online.replay) >= wm.batch_episodes
         prior.run(third.env.level, args.num_steps)
         first_3 = third.env.level.name
         three = alternate({"ours": lambda: run_trainer(third, args.iterations),

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from swingrl import spaces
-from swingrl.agents.world_model import NumpyWorldModel, WorldModelConfig, WorldModelEstimator, estimate_batch
+from swingrl.agents.world_model import WorldModelConfig, WorldModelEstimator, estimate_batch
 from swingrl.rl.world_model_network import WorldModel, complete_with_proprio_torch, load_artifact, save_artifact
 from swingrl.eval.wm_eval import replay
 from swingrl.rl.wm_train import (

@@ -26,7 +26,6 @@ import numpy as np
 
 from swingrl import artifacts, spaces
 from swingrl.agents.height import KinematicHeight
-from swingrl.spaces import kinematic_matrix  # noqa: F401  (re-exported: the kinematic part of the increment)
 from swingrl.sim.config import DEFAULT_CONTROL_DT
 
 ARTIFACT_KIND = "world-model"  # swingrl.artifacts kind

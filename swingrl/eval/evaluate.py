@@ -21,7 +21,6 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-import os
 import signal
 import sys
 import threading

@@ -158,6 +158,16 @@ class Curriculum:
     history: list[dict] = field(default_factory=list)  # every advance: step, stage, position, success rate
     _outcomes: deque = field(default_factory=deque)
 
+    @classmethod
+    def continued(cls, stages: tuple[Stage, ...], promotion: PromotionGate, finished: int,
+                  history: list[dict]) -> "Curriculum":
+        """The schedule with its first ``finished`` stages run by another training run, whose gate ``history`` it
+        goes on from (swingrl-descent's stage 3 after a swingrl policy's stages 1–2)."""
+        if not 0 < finished < len(stages):
+            raise ValueError(f"a continued schedule starts after 1 … {len(stages) - 1} finished stages, got "
+                             f"{finished}")
+        return cls(stages, promotion, stage_index=finished, history=list(history))
+
     @property
     def stage(self) -> Stage:
         return self.stages[self.stage_index]

@@ -19,7 +19,6 @@ loses only the steps since its last checkpoint. One run at a time writes to an O
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import time
@@ -47,20 +46,20 @@ from swingrl.rl.actor import ResidualActor, load_trained_policy, with_descent_co
 from swingrl.rl.batched_agent import BatchedAgent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
 from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
+from swingrl.rl.online_world_model import OnlineWorldModel, OnlineWorldModelConfig
+from swingrl.rl.run_log import TENSORBOARD_DIR, VALIDATION_FILE, RunLog
 from swingrl.rl.ppo import PPO, PPOConfig
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.rl.validation import Snapshot, ValidationError, Validator
-from swingrl.rl.wm_train import UpdateConfig, WorldModelTrainer, make_batch, relative_survival
 from swingrl.rl.world_model_network import WorldModel, load_artifact
 from swingrl.runfiles import RunLocked, locked
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
-from swingrl.wm_data import EpisodeRecorder, RecordedEpisode, observation_row, rng_stream
+from swingrl.wm_data import rng_stream
 
 CHECKPOINT_DIR = "checkpoint"
 CHECKPOINT_FORMAT = 3  # the layout of rl.checkpoint's folder and of its state; another one is refused, not half-read
 POLICY_DIR = "policy"
-VALIDATION_FILE = "validation.jsonl"
 
 
 def stage_start_dir(stage: str) -> str:
@@ -71,17 +70,6 @@ SHIPPED_WORLD_MODEL = artifacts.SHIPPED_CHECKPOINTS / "wm_l4"
 _STATE_KEYS = ("total_steps", "iteration", "train_seconds", "wm_weights_version", "curriculum", "data_rng", "env",
                "episode_levels", "actions", "agents", "prepared", "episode_return", "recording", "replay", "recent",
                "timings", "pending_validations")  # what state.pt holds
-
-
-@dataclass(frozen=True)
-class OnlineWorldModelConfig:
-    """Stage 2's online world-model training on the policy's own episodes."""
-
-    init: str = "shipped"  # "shipped" (checkpoints/wm_l4, trained offline on prior rollouts), "none", or a path
-    updates_per_iteration: int = 2  # world-model gradient steps after every PPO update
-    batch_episodes: int = 16
-    replay_episodes: int = 64  # the most recent finished episodes it samples from
-    update: UpdateConfig = field(default_factory=lambda: UpdateConfig(learning_rate=5e-4, chain_gradient=False))
 
 
 TRAINABLE = trainable_methods()  # the methods `swingrl train` trains (agents.methods: MethodSpec.trainable)
@@ -141,6 +129,30 @@ class TrainConfig:
     """Stop after this many PPO updates of the run, >= 1 (tests, benchmarks); swingrl-descent counts from its start."""
     progress: bool = True
 
+    def validate(self) -> None:
+        """Refuse a setting that cannot train, in one line: the residual bound above the descent speed (ValueError),
+        counts, threads, the minibatch count, the validation level, two γ (the learner's and the reward shaping's:
+        TrainingError)."""
+        validate_residual_bound(self.policy, DescentGate().descent_speed)
+        if self.num_envs < 1 or self.num_steps < 1:
+            raise TrainingError(f"num_envs and num_steps must be >= 1, got {self.num_envs} and {self.num_steps}")
+        if self.max_iterations is not None and self.max_iterations < 1:
+            raise TrainingError(f"--max-iterations must be >= 1 (or None: the whole schedule), got "
+                                f"{self.max_iterations}")
+        if self.validate_every < 0 or self.validation_episodes < 1:
+            raise TrainingError(f"--validate-every must be >= 0 and --validation-episodes >= 1, got "
+                                f"{self.validate_every} and {self.validation_episodes}")
+        _check_discount(self)
+        try:
+            get_level(self.validation_level)
+        except ValueError as err:
+            raise TrainingError(f"--validation-level: {err}") from None
+        if min(self.threads, self.torch_threads, self.update_threads) < 1:
+            raise TrainingError("--threads, --torch-threads and --update-threads must be >= 1")
+        if not 1 <= self.ppo.num_minibatches <= self.num_envs * self.num_steps:
+            raise TrainingError(f"--ppo.num-minibatches must be in [1, {self.num_envs * self.num_steps}] (the batch), "
+                                f"got {self.ppo.num_minibatches}")
+
 
 class TrainingError(RuntimeError):
     """Bad training input or state: a clear message, no traceback."""
@@ -173,25 +185,7 @@ def _stage3_start(cfg: TrainConfig) -> dict:
 
 class Trainer:
     def __init__(self, cfg: TrainConfig):
-        validate_residual_bound(cfg.policy, DescentGate().descent_speed)
-        if cfg.num_envs < 1 or cfg.num_steps < 1:
-            raise TrainingError(f"num_envs and num_steps must be >= 1, got {cfg.num_envs} and {cfg.num_steps}")
-        if cfg.max_iterations is not None and cfg.max_iterations < 1:
-            raise TrainingError(f"--max-iterations must be >= 1 (or None: the whole schedule), got "
-                                f"{cfg.max_iterations}")
-        if cfg.validate_every < 0 or cfg.validation_episodes < 1:
-            raise TrainingError(f"--validate-every must be >= 0 and --validation-episodes >= 1, got "
-                                f"{cfg.validate_every} and {cfg.validation_episodes}")
-        _check_discount(cfg)
-        try:
-            get_level(cfg.validation_level)
-        except ValueError as err:
-            raise TrainingError(f"--validation-level: {err}") from None
-        if min(cfg.threads, cfg.torch_threads, cfg.update_threads) < 1:
-            raise TrainingError("--threads, --torch-threads and --update-threads must be >= 1")
-        if not 1 <= cfg.ppo.num_minibatches <= cfg.num_envs * cfg.num_steps:
-            raise TrainingError(f"--ppo.num-minibatches must be in [1, {cfg.num_envs * cfg.num_steps}] (the batch), "
-                                f"got {cfg.ppo.num_minibatches}")
+        cfg.validate()
         self.method = METHODS[cfg.method]  # what the method is made of (agents.methods.MethodSpec)
         start = None
         if self.method.continues:
@@ -204,7 +198,11 @@ class Trainer:
             if len(cfg.stage_steps) != len(stages) or min(cfg.stage_steps) < 1:
                 raise TrainingError(f"--stage-steps needs {len(stages)} positive step counts, got {cfg.stage_steps}")
             stages = tuple(s.__class__(**{**asdict(s), "steps": int(n)}) for s, n in zip(stages, cfg.stage_steps))
-        self.curriculum = Curriculum(stages, cfg.promotion)
+        if start is not None:  # the schedule's last stage, after the stages the starting policy ran
+            history = start["provenance"]["gate_history"]
+            self.curriculum = Curriculum.continued(stages, cfg.promotion, len(stages) - 1, history)
+        else:
+            self.curriculum = Curriculum(stages, cfg.promotion)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.actor = ResidualActor(cfg.policy, generator=self.generator)
         self.critic = Critic(cfg.policy, generator=self.generator)
@@ -212,15 +210,12 @@ class Trainer:
         if start is not None:
             self.actor, self.started_from = start["actor"], start["provenance"]
             self.critic.load_state_dict(start["critic"])
-            self.curriculum.stage_index = len(stages) - 1
-            self.curriculum.history = list(start["provenance"]["gate_history"])
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
-        self.world_model, self.wm_trainer = None, None
-        if self.method.estimator == "world-model":
-            self.world_model = start["world_model"] if start else self._initial_world_model()
-            self.wm_trainer = WorldModelTrainer(self.world_model, cfg.world_model.update,
-                                                survival=np.ones(cfg.world_model.update.rollout_steps + 1))
         self.data_rng = rng_stream(cfg.seed, "rl_trainer")  # episode-set seeds, world-model batches
+        self.online: OnlineWorldModel | None = None  # the world model trained beside the policy (swingrl's)
+        if self.method.estimator == "world-model":
+            model = start["world_model"] if start else self._initial_world_model()
+            self.online = OnlineWorldModel(model, cfg.world_model, cfg.num_envs, self.data_rng)
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window, action_dim=cfg.policy.action_dim)
         self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads,
                                   episode_range=RL_TRAINING)
@@ -228,7 +223,6 @@ class Trainer:
         if start is not None:  # the schedule's count goes on from stages 1–2
             self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
         self.first_iteration, self.first_steps = self.iteration, self.total_steps  # where this schedule's run began
-        self.replay: deque[RecordedEpisode] = deque(maxlen=cfg.world_model.replay_episodes)
         self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
         self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
         self.pending_validations: list[Snapshot] = []  # from a checkpoint: submitted, not yet logged
@@ -244,8 +238,12 @@ class Trainer:
         path = SHIPPED_WORLD_MODEL if init == "shipped" else Path(init)
         return load_artifact(path)[0]
 
+    @property
+    def world_model(self) -> WorldModel | None:
+        return None if self.online is None else self.online.model
+
     def _uses_world_model(self) -> bool:
-        return self.world_model is not None and self.curriculum.stage.world_model
+        return self.online is not None and self.curriculum.stage.world_model
 
     def _make_agent(self) -> Agent:
         """The prior with the stage's estimator; the residual is the trainer's batched network."""
@@ -265,13 +263,14 @@ class Trainer:
         self.agents.restart(np.arange(n), self.obs)
         self._prepared = None  # (o_t, windows) of the current step once prepared
         self.episode_return = np.zeros(n)
-        self.recording = [EpisodeRecorder() for _ in range(n)]  # online world-model data, one episode each
+        if self.online is not None:
+            self.online.restart()  # its data: one recording per simulation
         for i in range(n):
             self._record_observation(i, self.obs, self.env.core.state[i])
 
     def _record_observation(self, i: int, obs: dict, true_state: np.ndarray) -> None:
         if self._uses_world_model():
-            self.recording[i].observe(observation_row(obs, i), true_state)
+            self.online.observe(i, obs, true_state)
 
     # ----------------------------------------------------------------------------------------------- rollout
     def _policy_step(self, actor_obs: np.ndarray, windows: np.ndarray, true_state: np.ndarray, age: np.ndarray):
@@ -313,7 +312,7 @@ class Trainer:
             for i in range(cfg.num_envs):
                 self.actions[i].append(actions[i])
                 if self._uses_world_model():
-                    self.recording[i].command(infos["command"][i])  # as the env executed it (clipped)
+                    self.online.command(i, infos["command"][i])  # as the env executed it (clipped)
             self.episode_return += reward
             if ended.any():
                 ids = np.flatnonzero(ended)
@@ -344,9 +343,7 @@ class Trainer:
         self.recent.append((strict, float(self.episode_return[i]), len(self.actions[i])))
         self.episode_return[i] = 0.0
         if self._uses_world_model():
-            self._record_observation(i, final_obs, infos["state"][i])
-            self.replay.append(self.recording[i].finish())
-            self.recording[i] = EpisodeRecorder()
+            self.online.finish_episode(i, final_obs, infos["state"][i])
         self.actions[i] = []
         self.episode_levels[i] = level_of_new_episode
         if self.curriculum.record_episode(strict, self.total_steps):
@@ -354,22 +351,7 @@ class Trainer:
 
     # ----------------------------------------------------------------------------------------------- updates
     def update_world_model(self) -> dict[str, float]:
-        wm = self.cfg.world_model
-        if not self._uses_world_model() or len(self.replay) < wm.batch_episodes:
-            return {}
-        episodes = list(self.replay)
-        horizon = wm.update.rollout_steps
-        try:
-            survival = relative_survival(np.concatenate([e.observation_age for e in episodes]), horizon)
-        except ValueError:  # no stale frame yet (the delay and loss ramps have not started): a flat profile
-            survival = np.ones(horizon + 1)
-        self.wm_trainer.survival = torch.as_tensor(survival, dtype=torch.float32)
-        stats = {}
-        for _ in range(wm.updates_per_iteration):
-            chosen = self.data_rng.choice(len(episodes), size=wm.batch_episodes, replace=False)
-            batch = make_batch([episodes[k] for k in chosen], self.data_rng, horizon, wm.update.anchors_per_episode)
-            stats = self.wm_trainer.update(batch)
-        return stats
+        return self.online.update() if self._uses_world_model() else {}
 
     def iterate(self) -> dict[str, float]:
         """One rollout, one PPO update, the world model's updates, the curriculum's step count.
@@ -407,20 +389,18 @@ class Trainer:
         ``pending_validations``: the validations submitted but not yet written to the log; a resume submits again
         those whose rows the log lacks (``train``), so a checkpoint never waits for the background worker."""
         tensors = {"ppo": self.ppo.state_dict(), "generator": self.generator.get_state()}
-        if self.world_model is not None:
-            tensors.update(world_model=self.world_model.state_dict(),
-                           world_model_optimizer=self.wm_trainer.optimizer.state_dict())
+        if self.online is not None:
+            tensors.update(self.online.tensors())
         env = self.env.state_dict()
         state = {
             "total_steps": self.total_steps, "iteration": self.iteration, "train_seconds": self.train_seconds,
-            "wm_weights_version": getattr(self.world_model, "weights_version", 0),
+            **(self.online.state_dict() if self.online is not None else
+               {"wm_weights_version": 0, "recording": [], "replay": []}),
             "curriculum": self.curriculum.state_dict(), "data_rng": self.data_rng.bit_generator.state,
             "env": {**env, "level": checkpoint.config_to_dict(env["level"])},
             "episode_levels": [checkpoint.config_to_dict(level) for level in self.episode_levels],
             "actions": [np.array(a, dtype=float).reshape(-1, 3) for a in self.actions],
             "agents": self.agents.state_dict(), "prepared": self._prepared, "episode_return": self.episode_return,
-            "recording": [r.state_dict() for r in self.recording],
-            "replay": [{k: getattr(e, k) for k in RecordedEpisode.__dataclass_fields__} for e in self.replay],
             "recent": list(self.recent), "timings": dict(self.timings),
             "pending_validations": [s.state_dict() for s in pending_validations],
         }
@@ -434,10 +414,8 @@ class Trainer:
                                        "policy", "ppo", "promotion", "world_model"))
         try:
             self._restore_learning(tensors, state)
-            if self.world_model is not None:
-                self.world_model.load_state_dict(tensors["world_model"])
-                self.wm_trainer.optimizer.load_state_dict(tensors["world_model_optimizer"])
-                self.world_model.weights_version = int(state["wm_weights_version"])
+            if self.online is not None:
+                self.online.load(tensors, state)
             env = state["env"]
             self.env.load_state_dict({**env, "level": checkpoint.config_from_dict(Level, env["level"])})
             self.episode_levels = [checkpoint.config_from_dict(Level, level) for level in state["episode_levels"]]
@@ -447,11 +425,6 @@ class Trainer:
             self.agents.load_state_dict(state["agents"])
             self._prepared = None if state["prepared"] is None else tuple(state["prepared"])
             self.episode_return = np.array(state["episode_return"], dtype=float)
-            self.recording = [EpisodeRecorder() for _ in range(self.cfg.num_envs)]
-            for recorder, saved_recorder in zip(self.recording, state["recording"], strict=True):
-                recorder.load_state_dict(saved_recorder)
-            self.replay = deque((RecordedEpisode(**e) for e in state["replay"]),
-                                maxlen=self.cfg.world_model.replay_episodes)
             self.recent = deque((tuple(r) for r in state["recent"]), maxlen=100)
             self.timings = dict(state["timings"])
             self.pending_validations = [Snapshot.from_state_dict(s) for s in state["pending_validations"]]
@@ -590,7 +563,7 @@ def _start(cfg: TrainConfig, trainer: Trainer, out: Path) -> dict | None:
     if resume_from.exists():
         raise TrainingError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
     unfinished = [p.name for f in folders for p in (f, *checkpoint.leftovers(f)) if p.exists()]
-    unfinished += [name for name in (VALIDATION_FILE, "tensorboard") if (out / name).exists()]
+    unfinished += [name for name in (VALIDATION_FILE, TENSORBOARD_DIR) if (out / name).exists()]
     if unfinished:
         raise TrainingError(f"{out} holds {', '.join(unfinished)} of a run with no checkpoint to resume (killed "
                             "before its first one?); remove them or choose another --out")
@@ -598,35 +571,22 @@ def _start(cfg: TrainConfig, trainer: Trainer, out: Path) -> dict | None:
 
 
 def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
-    from torch.utils.tensorboard import SummaryWriter
-
     forked_from = _start(cfg, trainer, out)
     resume_from = out / CHECKPOINT_DIR
-    logged = set()
-    if cfg.resume:  # the iterations after the checkpoint run again: drop what they logged the first time
-        logged = _drop_rows_after(out / VALIDATION_FILE, trainer.total_steps)
-    writer = SummaryWriter(str(out / "tensorboard"), purge_step=trainer.total_steps if cfg.resume else None)
+    log = RunLog(out, resume_step=trainer.total_steps if cfg.resume else None)  # a resume drops what it repeats
     total = sum(s.steps for s in trainer.curriculum.stages)
     last_checkpoint = last_line = started = time.time()
     seconds_before = trainer.train_seconds
     progress = _progress(cfg.progress)
-
-    def write_validation(rows: list[dict]) -> None:
-        for row in rows:
-            with open(out / VALIDATION_FILE, "a", encoding="utf-8") as f:
-                f.write(json.dumps(row) + "\n")
-            for key in ("success_strict", "success_broad", "time_to_seat_median_s"):
-                if row[key] is not None:
-                    writer.add_scalar(f"validation/{key}", row[key], row["step"])
+    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
 
     def save_checkpoint(directory: Path) -> None:
-        write_validation(validator.finished())
+        log.validation(validator.finished())
         trainer.save_checkpoint(directory, validator.outstanding())
 
-    validator = Validator(background=cfg.validate_in_background and bool(cfg.validate_every))
     try:
         for snapshot in trainer.pending_validations:  # submitted before the checkpoint, not logged before the kill
-            if snapshot.step not in logged:
+            if snapshot.step not in log.logged_steps:
                 validator.submit(snapshot)
         with progress:
             bar = progress.add_task("train", total=total, completed=trainer.total_steps, status="")
@@ -637,10 +597,9 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
                 stage_before = trainer.curriculum.stage_index
                 stats = trainer.iterate()
                 rolling = trainer.rolling()
-                for name, value in {**stats, **{f"rolling/{k}": v for k, v in rolling.items()},
-                                    "curriculum/stage": trainer.curriculum.stage_index,
-                                    "curriculum/position": trainer.curriculum.position}.items():
-                    writer.add_scalar(name if "/" in name else f"train/{name}", value, trainer.total_steps)
+                log.scalars({**stats, **{f"rolling/{k}": v for k, v in rolling.items()},
+                             "curriculum/stage": trainer.curriculum.stage_index,
+                             "curriculum/position": trainer.curriculum.position}, trainer.total_steps)
                 rate = (trainer.total_steps - trainer.first_steps) / max(trainer.train_seconds, 1e-9)
                 status = (f"{trainer.curriculum.stage.name} ramp {trainer.curriculum.position:.1f} · "
                           f"{rate:.0f} steps/s · strict {rolling.get('success_strict', float('nan')):.2f}")
@@ -650,7 +609,7 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
                     last_line = time.time()
                 if cfg.validate_every and trainer.iteration % cfg.validate_every == 0:
                     validator.submit(trainer.validation_snapshot())
-                write_validation(validator.finished())
+                log.validation(validator.finished())
                 new_stage = trainer.curriculum.stage_index != stage_before
                 if new_stage or time.time() - last_checkpoint > 60.0 * cfg.checkpoint_minutes:
                     save_checkpoint(resume_from)
@@ -658,12 +617,12 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
                 if new_stage and not trainer.curriculum.finished:  # kept for --init-from (e.g. Residual-RL's stage 2)
                     save_checkpoint(out / stage_start_dir(trainer.curriculum.stage.name))
         save_checkpoint(resume_from)
-        write_validation(validator.finished(wait=True))
+        log.validation(validator.finished(wait=True))
     except ValidationError as err:
         raise TrainingError(f"{err}; the run stopped at its last checkpoint (--resume continues it)") from None
     finally:
         validator.close()
-    writer.close()
+        log.close()
     metadata = {  # command, git commit and versions are added by artifacts.save
         "seed": cfg.seed, "steps": trainer.total_steps,
         "iterations": trainer.iteration, "wall_time_s": round(seconds_before + time.time() - started, 1),
@@ -676,16 +635,6 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
     if (out / VALIDATION_FILE).is_file():  # the artifact carries its run's validation log: `cp -r` publishes both
         shutil.copyfile(out / VALIDATION_FILE, policy / VALIDATION_FILE)
     return policy
-
-
-def _drop_rows_after(path: Path, step: int) -> set[int]:
-    """Keep the rows of a JSON-lines log with ``"step" <= step``; returns the steps of the rows kept."""
-    if not path.exists():
-        return set()
-    rows = [r for r in path.read_text(encoding="utf-8").splitlines(keepends=True) if r.strip()]
-    kept = [r for r in rows if json.loads(r)["step"] <= step]
-    path.write_text("".join(kept), encoding="utf-8")
-    return {json.loads(r)["step"] for r in kept}
 
 
 def _progress(enabled: bool):

@@ -1,0 +1,95 @@
+"""The trainer's parts on their own: the run log, the curriculum's continued start, the config's own checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
+from swingrl.rl.run_log import VALIDATION_FILE, RunLog
+from swingrl.rl.train import TrainConfig, TrainingError
+
+
+def _row(step: int) -> dict:
+    return {"step": step, "success_strict": 0.5, "success_broad": None, "time_to_seat_median_s": 6.0}
+
+
+def test_the_run_log_appends_rows_and_a_resume_drops_the_ones_it_will_repeat(tmp_path):
+    log = RunLog(tmp_path)
+    log.validation([_row(100), _row(200)])
+    log.validation([_row(300)])
+    log.scalars({"loss": 1.0, "rolling/return": 2.0}, 300)
+    log.close()
+    assert [json.loads(r)["step"] for r in (tmp_path / VALIDATION_FILE).read_text().splitlines()] == [100, 200, 300]
+    with open(tmp_path / VALIDATION_FILE, "a") as f:  # a kill mid-line
+        f.write('{"step": 4')
+    resumed = RunLog(tmp_path, resume_step=200)  # the checkpoint was at step 200: 300 runs again
+    assert resumed.logged_steps == {100, 200}
+    resumed.validation([_row(300)])
+    resumed.close()
+    assert [json.loads(r)["step"] for r in (tmp_path / VALIDATION_FILE).read_text().splitlines()] == [100, 200, 300]
+    assert any((tmp_path / "tensorboard").iterdir())
+
+
+def test_a_continued_schedule_starts_at_its_stage_with_the_history_it_was_given():
+    stages = SCHEDULES["descent"]
+    history = [{"step": 10, "stage": "stage1", "position": 0.1, "success_rate": 0.9, "event": "advance"}]
+    curriculum = Curriculum.continued(stages, PromotionGate(), 2, history)
+    assert curriculum.stage == stages[2] and curriculum.position == 0.0 and curriculum.history == history
+    assert curriculum.history is not history  # its own list: the run appends to it
+    for finished in (0, 3):
+        with pytest.raises(ValueError, match="finished stages"):
+            Curriculum.continued(stages, PromotionGate(), finished, history)
+
+
+@pytest.mark.parametrize("change,says", [
+    ({"num_envs": 0}, "num_envs and num_steps must be >= 1"),
+    ({"validation_level": "L9"}, "--validation-level"),
+    ({"threads": 0}, "--threads"),
+    ({"max_iterations": 0}, "--max-iterations"),
+])
+def test_a_config_checks_itself_before_anything_is_built(change, says):
+    with pytest.raises(TrainingError, match=says):
+        dataclasses.replace(TrainConfig(), **change).validate()
+    TrainConfig().validate()  # the defaults train
+
+
+# The weights of a tiny run (both stages, the ramp advancing every two episodes so the channel and the world model
+# matter), straight and stopped after 3 PPO updates and resumed: the bits the trainer gave before it was split into
+# parts, with the pinned versions (requirements/pinned.txt).
+TINY_RUN_SHA256 = {
+    "swingrl": {"actor.pt": "466cf03d0cc8d3f818ad96a409e81366c3b051c0ac550d55a42d63cffca5a1f0",
+                "critic.pt": "e8bfbd014adfa60bff808e2d29055754d35e21c75ebe3b5763eda48364a4bebb",
+                "world_model.pt": "2fcf2674819c6bf131e901294547849e9570efb07f762f15768f55ab854a6d42"},
+    "residual-rl": {"actor.pt": "9ab8e7494c70c377fd4a480ffb27a7195c78b956ff3190c0ad7462359ac5e17d",
+                    "critic.pt": "248ede35fdd144b338394489375a5bf9ffa08ff4e03a09881f2ec08ff09a7696"},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", sorted(TINY_RUN_SHA256))
+def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, tmp_path):
+    import hashlib
+
+    from test_reproducibility import pinned_versions, version_differences
+
+    from swingrl.rl.train import OnlineWorldModelConfig, train
+    from swingrl.sim.core import EnvConfig
+
+    diffs = version_differences(pinned_versions())
+    if diffs:
+        pytest.skip(f"installed versions differ from requirements/pinned.txt: {sorted(diffs)}")
+    tiny = TrainConfig(method=method, out=tmp_path / "straight", num_envs=4, num_steps=24, stage_steps=(96, 384),
+                       env=EnvConfig(episode_steps=40), threads=1, progress=False, validate_every=2,
+                       validation_episodes=1, validate_in_background=False,
+                       promotion=PromotionGate(window=2, threshold=0.0),
+                       world_model=OnlineWorldModelConfig(batch_episodes=2, updates_per_iteration=1))
+    straight = train(tiny)
+    first = dataclasses.replace(tiny, out=tmp_path / "resumed", max_iterations=3)
+    train(first)
+    resumed = train(dataclasses.replace(first, resume=True, max_iterations=None))
+    for policy in (straight, resumed):
+        got = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(policy.glob("*.pt"))}
+        assert got == TINY_RUN_SHA256[method], policy
