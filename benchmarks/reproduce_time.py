@@ -25,6 +25,7 @@ from rich.table import Table
 
 from swingrl.agents.methods import make_agent
 from swingrl.eval import reproduce as rep
+from swingrl.eval.experiments import SEED_METHODS
 from swingrl.eval.evaluate import run_episode
 from swingrl.eval.metrics import RECORDS_FILE, load_records
 from swingrl.levels import get_level
@@ -85,7 +86,7 @@ def main(cfg: TimeConfig) -> None:
 
     optional = [("swingrl-no-curriculum (if shipped)", 4 * 256, cell_cpu("swingrl", ("L1", "L2", "L3", "L4")))]
     optional += [(f"seeds: {m} × {len(full.extra_seeds)} (if trained)", 256 * len(full.extra_seeds),
-                  len(full.extra_seeds) * cell_cpu(m, ("L4",))) for m in rep.SEED_METHODS]
+                  len(full.extra_seeds) * cell_cpu(m, ("L4",))) for m in SEED_METHODS]
     table = Table(title=f"full `swingrl reproduce`, projected from {cfg.results} on {cfg.workers} workers")
     for column in ("experiment", "episodes", "CPU min", f"wall min on {cfg.workers}"):
         table.add_column(column, justify="right")

@@ -12,7 +12,9 @@ import tyro
 
 from swingrl.agents.methods import METHODS
 from swingrl.eval import paper_numbers as paper
+from swingrl.eval import experiments as ex
 from swingrl.eval import reproduce as rep
+from swingrl.eval import reproduce_report as report_md
 from swingrl.eval.backends import EpisodePlayer
 from swingrl.eval.evaluate import EvalConfig, evaluate
 from swingrl.eval.metrics import RECORDS_FILE, load_records
@@ -54,7 +56,7 @@ def test_report_has_every_table_with_the_papers_numbers_beside_ours(run):
     assert "| d = 100 ms, p = 0.5 | w/o WM |" in report and "| 10.9 |" in report  # Table III (b), paper's SR_s
     assert "8–10 m/s (**beyond the paper**)" in report and "| 6–8 m/s | ours |" in report
     assert "85 (17/20)" in report and "70 (14/20)" in report  # Table IV: the rig's trials
-    assert (cfg.out / rep.FIG3_FILE).exists()
+    assert (cfg.out / ex.FIG3_FILE).exists()
 
 
 def test_success_rates_carry_intervals_and_paired_tests(run):
@@ -141,8 +143,8 @@ def test_rerun_resumes_and_render_only_rewrites_the_same_report(run, tmp_path):
 
 def test_render_only_reports_unrun_cells_and_unrendered_figures(tmp_path):
     out = tmp_path / "results"
-    (out / rep.FIG4_DIR).mkdir(parents=True)
-    (out / rep.FIG4_DIR / "status.json").write_text(json.dumps({"rendered": False, "reason": "no OSMesa"}))
+    (out / ex.FIG4_DIR).mkdir(parents=True)
+    (out / ex.FIG4_DIR / "status.json").write_text(json.dumps({"rendered": False, "reason": "no OSMesa"}))
     report = rep.reproduce(_config(out, tmp_path, render_only=True), SMALL).read_text(encoding="utf-8")
     assert "| pid | SR_s / SR_b (%) · paper | not run · 70.7 / 100.0 |" in report
     assert "Not rendered: no OSMesa. The rest of the report is complete." in report
@@ -160,7 +162,7 @@ def test_episode_counts_and_selection():
     cfg = tyro.cli(rep.ReproduceConfig, args=["--quick", "--experiments", "table2", "fig4", "--backend", "ray"])
     assert cfg.quick and cfg.experiments == ("table2", "fig4") and cfg.backend == "ray"
     with pytest.raises(ValueError, match="unknown table9"):
-        rep._selected(dataclasses.replace(cfg, experiments=("table9",)), rep.EXPERIMENTS)
+        ex.selected_steps(dataclasses.replace(cfg, experiments=("table9",)), rep.EXPERIMENTS)
 
 
 def test_table_iii_b_pins_100_and_200_ms_and_the_loss_rates():
@@ -178,7 +180,7 @@ def test_paper_numbers_use_our_names_and_agree_across_tables():
     for level in ("L1", "L2", "L3", "L4"):  # Table III (a)'s "ours" rows repeat Table II's SwingRL rows
         a, b = paper.TABLE_IIIA[("swingrl", level)], paper.TABLE_II[("swingrl", level)]
         assert (a.sr_strict, a.sr_broad, a.swing_angle_deg) == (b.sr_strict, b.sr_broad, b.swing_angle_deg)
-    assert {lv for _, lv in paper.TABLE_IIIC} | rep.BEYOND_PAPER == set(rep.EXPERIMENTS[3].levels)
+    assert {lv for _, lv in paper.TABLE_IIIC} | ex.BEYOND_PAPER == set(rep.EXPERIMENTS[3].levels)
     assert sum(c.successes[0] for c in paper.TABLE_IV.values()) == 18 + 16 + 17 + 14 + 15 + 12
 
 
@@ -228,5 +230,5 @@ def test_the_descent_section_counts_pin_contact_endings_in_pairs(tmp_path):
     row = next(line for line in table.splitlines() if line.startswith("| L6 | pid |"))
     assert row.split(" | ")[3].startswith(f"{resting['prior']} / {resting['pid']} (")
     prior, pid = ([r for r in records.values() if r.method == m] for m in ("prior", "pid"))
-    assert rep._paired_counts(prior, pid, lambda r: True) == "3 / 3 (0 / 0, p = 1)"
-    assert rep._paired_counts(prior, pid, lambda r: r.method == "prior") == "3 / 0 (3 / 0, p = 0.25)"
+    assert report_md._paired_counts(prior, pid, lambda r: True) == "3 / 3 (0 / 0, p = 1)"
+    assert report_md._paired_counts(prior, pid, lambda r: r.method == "prior") == "3 / 0 (3 / 0, p = 0.25)"
