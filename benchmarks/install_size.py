@@ -63,7 +63,7 @@ def start_seconds(python: Path, bundle: Path, env: dict) -> float:
     endpoint, epoch = free_endpoint(), time.monotonic()
     got: list[float] = []
     with Link(listen=[endpoint], sends=(), receives=("command",),
-              on_payload=lambda kind, payload, arrival: got.append(time.monotonic())) as _:
+              on_payload=lambda kind, payload, arrival: got.append(time.monotonic())):
         began = time.monotonic()
         server = subprocess.Popen(rig_command("serve", "--bundle", bundle, "--connect", endpoint, "--epoch",
                                               repr(epoch), "--ticks", 3, python=python),

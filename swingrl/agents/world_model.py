@@ -181,11 +181,18 @@ def step_model(config: dict, normalisation: dict | None, weights: dict) -> Numpy
 def load_step_model(directory: str | Path) -> tuple[NumpyWorldModel, dict]:
     """(NumPy step model, config dict with "model" and "training") from a world-model artifact directory, without
     torch; anything foreign or damaged is a ValueError (a missing file: FileNotFoundError)."""
-    artifact = artifacts.load(directory, ARTIFACT_KIND)
+    return from_artifact(directory, step_model)
+
+
+def from_artifact(directory: str | Path, build, tensors: str = "numpy"):
+    """(``build(config, normalisation, weights)``, config dict with "model" and "training") of a world-model
+    artifact directory, its weights read as ``tensors`` (``artifacts.load``); anything foreign or damaged is a
+    ValueError naming the directory (a missing file: FileNotFoundError)."""
+    artifact = artifacts.load(directory, ARTIFACT_KIND, tensors=tensors)
     if not isinstance(artifact.config.get("model"), dict) or WEIGHTS_NAME not in artifact.weights:
         raise ValueError(f"{directory}: the world-model artifact has no model config or no {WEIGHTS_NAME} weights")
     try:
-        model = step_model(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
+        model = build(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
     except ValueError as err:
         raise ValueError(f"{directory}: {err}") from None
     return model, artifact.config

@@ -240,15 +240,12 @@ def _short(value, limit: int = 80) -> str:
 
 
 def field_names(message) -> tuple[str, ...]:
-    """The field names of a message's class, looked up once per class (``dataclasses.fields`` is slow per call)."""
-    names = _FIELD_NAMES.get(type(message))
-    if names is None:
-        names = _FIELD_NAMES[type(message)] = tuple(f.name for f in fields(message))
-    return names
+    """The field names of a message's class (``dataclasses.fields`` is slow per call: they are looked up once)."""
+    return _FIELD_NAMES[type(message)]
 
 
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 _SCHEMA = {cls: {f.name: str(f.type) for f in fields(cls)} for cls in MESSAGES.values()}  # field -> annotation
+_FIELD_NAMES = {cls: tuple(schema) for cls, schema in _SCHEMA.items()}
 _BRACKETS = re.compile(r"[\[\]{}]")
 
 

@@ -16,7 +16,7 @@ from torch import nn
 
 from swingrl import artifacts, spaces
 from swingrl.agents.world_model import (ARTIFACT_KIND, INPUT_DIM, PREDICTED, PREDICTED_DIM, WEIGHTS_NAME,
-                                        Normalisation, NumpyWorldModel, WorldModelConfig, model_config)
+                                        Normalisation, NumpyWorldModel, WorldModelConfig, from_artifact, model_config)
 
 
 def complete_with_proprio_torch(state: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
@@ -121,11 +121,4 @@ def load_artifact(directory: str | Path) -> tuple[WorldModel, dict]:
     """(model in eval mode, config dict with "model" and "training") from a world-model artifact directory;
     anything foreign or damaged is a ValueError (a missing file: FileNotFoundError). The estimator needs no torch:
     ``agents.world_model.load_step_model``."""
-    artifact = artifacts.load(directory, ARTIFACT_KIND, tensors="torch")
-    if not isinstance(artifact.config.get("model"), dict) or WEIGHTS_NAME not in artifact.weights:
-        raise ValueError(f"{directory}: the world-model artifact has no model config or no {WEIGHTS_NAME} weights")
-    try:
-        model = WorldModel.from_parts(artifact.config["model"], artifact.normalisation, artifact.weights[WEIGHTS_NAME])
-    except ValueError as err:
-        raise ValueError(f"{directory}: {err}") from None
-    return model, artifact.config
+    return from_artifact(directory, WorldModel.from_parts, tensors="torch")
