@@ -4,8 +4,8 @@
     python benchmarks/install_size.py --quick    # this environment only, no fresh ones (~20 s), writes nothing
 
 Two fresh virtual environments in a temporary folder: ``pip install .[rig]`` (what a robot PC installs: the
-base and the rig extra, no torch) and the README's install (``pip install -r requirements/install.txt``: every
-extra, PyTorch included), both at the pinned versions. For each: the size of the environment on disk, the time
+base and the rig extra, no torch) and the README's install (its two pip commands: PyTorch's CPU build, then
+``requirements/install.txt``: every extra), both at the pinned versions. For each: the size of the environment on disk, the time
 to import what `swingrl rig serve` imports, and the start-up time of `swingrl rig serve` on the shipped swingrl
 bundle (exported once, by this checkout's install): from the process start to its first command on the bus,
 median of ``--repeats`` starts. pip takes the packages from its cache where it has them (the README's install
@@ -28,13 +28,15 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "install_size.txt"
 
 
-def make_venv(path: Path, requirements: list[str], env: dict) -> tuple[Path, float]:
-    """A fresh environment at ``path`` with ``pip install REQUIREMENTS`` run from the repository root."""
+def make_venv(path: Path, commands: list[list[str]], env: dict) -> tuple[Path, float]:
+    """A fresh environment at ``path`` with ``pip install ARGS`` for each of ``commands``, in order, run from the
+    repository root; and the seconds pip took."""
     subprocess.run([sys.executable, "-m", "venv", str(path)], check=True)
     python = path / "bin" / "python"
     began = time.monotonic()
-    subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", *requirements],
-                   check=True, env=env, cwd=ROOT)
+    for args in commands:
+        subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", *args],
+                       check=True, env=env, cwd=ROOT)
     return python, time.monotonic() - began
 
 
@@ -85,8 +87,9 @@ def main() -> int:
 
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     pinned = str(ROOT / "requirements" / "pinned.txt")
-    installs = {"rig: pip install .[rig]": ["-c", pinned, ".[rig]"],
-                "full: pip install -r requirements/install.txt": ["-r", "requirements/install.txt"]}
+    installs = {"rig: pip install .[rig]": [["-c", pinned, ".[rig]"]],
+                "full: the README's install": [["--no-deps", "-r", "requirements/torch.txt"],
+                                               ["-r", "requirements/install.txt"]]}
     if args.quick:
         installs, args.repeats = {"this environment": None}, 1
     rows = []

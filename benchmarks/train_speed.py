@@ -317,7 +317,7 @@ def at_ramp_position(trainer: Trainer, position: float) -> None:
     episodes of that level in every simulation, as the trainer does at a stage switch."""
     curriculum = trainer.curriculum
     curriculum.position_index = int(round(min(max(position, 0.0), 1.0) * curriculum.promotion.increments))
-    trainer._start_episodes()
+    trainer.collector.start_episodes()
 
 
 # ------------------------------------------------------------------------------------------ reporting

@@ -23,7 +23,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from swingrl.agents.base import Agent
+from swingrl.agents.base import Agent, ResidualAction
+from swingrl.agents.descent import DescentEnvelope
 from swingrl.agents.methods import SHIPPED_CHECKPOINTS, assemble
 from swingrl.agents.residual import ResidualPolicy, load_policy
 from swingrl.episodes import TUNING, VALIDATION
@@ -47,8 +48,7 @@ class WithoutCommand:
         self.residual.reset()
 
     def act(self, observation):
-        a = self.residual.act(observation)
-        return np.append(a[:3], 0.0)
+        return ResidualAction(self.residual.act(observation).velocity, 0.0)
 
     def state_dict(self) -> dict:
         return self.residual.state_dict()
@@ -62,11 +62,11 @@ def make(name: str, env: EnvConfig) -> Agent:
         actor, world_model, _ = load_policy(SHIPPED_CHECKPOINTS / "swingrl_descent")
         residual = ResidualPolicy(actor)
         return assemble(env, world_model, WithoutCommand(residual) if name.endswith("c = 0") else residual,
-                        kinematic_height=True)
+                        kinematic_height=True, envelope=DescentEnvelope())
     if name.endswith("envelope"):  # the shipped swingrl actor widened as stage 3 starts it (a torch operation)
         actor, world_model, _ = load_trained_policy(SHIPPED_CHECKPOINTS / "swingrl")
         return assemble(env, world_model.numpy_snapshot(), numpy_actor(with_descent_command(actor)),
-                        kinematic_height=True)
+                        kinematic_height=True, envelope=DescentEnvelope())
     actor, world_model, _ = load_policy(SHIPPED_CHECKPOINTS / "swingrl")
     return assemble(env, world_model, actor)
 

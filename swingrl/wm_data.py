@@ -19,7 +19,7 @@ import numpy as np
 import tyro
 
 from swingrl import spaces
-from swingrl.agents.base import Agent
+from swingrl.agents.base import Agent, ResidualAction
 from swingrl.agents.methods import make_agent
 from swingrl.agents.world_model import COMMAND_DIM
 from swingrl.episodes import WM_TRAINING
@@ -142,15 +142,15 @@ class RandomExcitation:
         self.amplitude = self.max_amplitude * self.rng.random()
         self.value = self.amplitude * self.rng.standard_normal(COMMAND_DIM)
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> ResidualAction:
         innovation = np.sqrt(1.0 - self.decay**2) * self.amplitude * self.rng.standard_normal(COMMAND_DIM)
         self.value = self.decay * self.value + innovation
-        return self.value
+        return ResidualAction(self.value)
 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """Which rollouts to record: episodes ``first_episode`` … of each level, the prior with random excitation."""
+    """Which rollouts to record: episodes `first_episode` … of each level, the prior with random excitation."""
 
     levels: Annotated[tuple[str, ...], tyro.conf.arg(aliases=("--level",))] = ("L3", "L4")  # L3/L4: real channels
     episodes: int = 120  # per level

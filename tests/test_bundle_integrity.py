@@ -4,6 +4,7 @@ actuation limits the gate was built for."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -17,6 +18,7 @@ import onnx
 import pytest
 from onnx import numpy_helper
 
+from swingrl.agents.descent import DescentEnvelope
 from swingrl.cli import main as cli
 from swingrl.rig.bundle import BundleError, load_bundle
 from swingrl.rig.log import TickLog, read_log
@@ -123,6 +125,16 @@ def test_a_residual_bound_of_the_same_length_but_other_values_is_refused(copy):
     bound = json.loads((copy / "controller.json").read_text())["residual_bound"]
     _edit_controller(copy, lambda c: c.update(residual_bound=[bound[0], bound[1], 2 * bound[2]]))
     assert "bounds the residual by [0.1, 0.1, 0.03] m/s, but controller.json says [0.1, 0.1, 0.06]" in _refused(copy)
+
+
+def test_an_envelope_without_a_descent_command_or_a_malformed_one_is_refused(copy):
+    """The swingrl actor commands no descent: an envelope beside it would be a setting nothing obeys."""
+    _edit_controller(copy, lambda c: c.update(envelope=dataclasses.asdict(DescentEnvelope())))
+    assert "an envelope without an actor that outputs a descent command" in _refused(copy)
+    _edit_controller(copy, lambda c: c.update(envelope={"clearance": 0.0075, "open_always": True}))
+    assert "open_always" in _refused(copy)
+    _edit_controller(copy, lambda c: c.pop("envelope"))
+    assert "lacks envelope" in _refused(copy)
 
 
 @pytest.mark.parametrize("setting, axis, value, bound", [

@@ -76,11 +76,11 @@ def test_a_checkpoint_is_data_with_a_checksum_per_file(run):
     cfg, _, later = run
     assert sorted(p.name for p in later.iterdir()) == ["artifact.json", "metadata.json", "state.pt", "trainer.pt"]
     index = json.loads((later / "artifact.json").read_text())
-    assert index["kind"] == checkpoint.KIND and index["config"]["format"] == 3
+    assert index["kind"] == checkpoint.KIND and index["config"]["format"] == 4
     assert {e["file"]: e["sha256"] for e in index["weights"].values()} == {
         f: artifacts.sha256(later / f) for f in ("state.pt", "trainer.pt")}
     state = torch.load(later / "state.pt", weights_only=True)  # plain containers and tensors only
-    assert state["agents"]["agents"][0]["estimator"]["weights_version"] >= 0  # stage 2: world-model estimators
+    assert state["collector"]["agents"]["agents"][0]["estimator"]["weights_version"] >= 0  # stage 2: world-model estimators
     assert checkpoint.config_from_dict(TrainConfig, index["config"]["training"]) == dataclasses.replace(
         cfg, resume=True, max_iterations=2)
 

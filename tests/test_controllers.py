@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from swingrl import spaces
-from swingrl.agents.base import Agent
+from swingrl.agents.base import Agent, ResidualAction
 from swingrl.agents.estimators import HoldLast
 from swingrl.agents.methods import make_agent, method_names
 from swingrl.agents.mpc import MPC, MPCConfig
@@ -150,7 +150,7 @@ def test_the_agent_adds_the_residual_before_the_gate():
         prev = agent.controller.prev_action.copy()
         expected = G(step.target + residual, step.state_estimate, prev)
         assert not np.allclose(expected, step.base_action + residual)  # G binds: the order matters here
-        action = agent.finish(residual)
+        action = agent.finish(ResidualAction(residual))
         np.testing.assert_array_equal(action, expected)
         np.testing.assert_array_equal(agent.last.action, expected)
         np.testing.assert_array_equal(agent.controller.prev_action, expected)  # what was committed

@@ -15,7 +15,8 @@ import torch
 
 from swingrl import artifacts, cli, spaces
 from swingrl.agents.methods import METHODS, make_agent
-from swingrl.agents.prior import DescentEnvelope
+from swingrl.agents.descent import DescentEnvelope, EnvelopeController
+from swingrl.agents.height import KinematicHeightEstimator
 from swingrl.agents.world_model import WorldModelEstimator
 from swingrl.episodes import TUNING
 from swingrl.rig import bundle as bundles
@@ -69,9 +70,11 @@ def test_every_learned_method_writes_a_loadable_bundle(exported, method):
     assert b.supervisor == SupervisorConfig() and b.runtime == RuntimeConfig()
     assert c["layout"]["observation"] == list(spaces.OBS_NAMES) and c["versions"]["onnxruntime"]
     agent = b.make_agent()
-    assert isinstance(agent.estimator, WorldModelEstimator) == (estimator == "world-model")
+    assert isinstance(agent.estimator, KinematicHeightEstimator) == (height == "kinematic")
+    inner = agent.estimator.inner if height == "kinematic" else agent.estimator
+    assert isinstance(inner, WorldModelEstimator) == (estimator == "world-model")
     assert (agent.residual is not None) == residual
-    assert (getattr(agent.estimator, "height", None) is not None) == (height == "kinematic")
+    assert isinstance(agent.controller, EnvelopeController) == (method == "swingrl-descent")
 
 
 def test_onnx_metadata_names_inputs_period_bounds_and_source(exported):
@@ -98,14 +101,22 @@ def test_onnx_metadata_names_inputs_period_bounds_and_source(exported):
     assert spaces.STATE_NAMES[spaces.HEIGHT_ERROR.start] == "height_error"
 
 
-def test_the_descent_commands_bundle_names_its_fourth_output_and_the_envelope(exported):
+def test_the_descent_commands_bundle_names_its_fourth_output_and_the_envelope(exported, tmp_path):
     actor = read_metadata(exported / "swingrl-descent" / "actor.onnx")
     output = actor["outputs"]["residual"]
     assert output["shape"] == ["batch", 4] and output["entries"][-1] == "descent_command"
     assert read_metadata(exported / "swingrl" / "actor.onnx")["outputs"]["residual"]["shape"] == ["batch", 3]
     b = load_bundle(exported / "swingrl-descent")
-    assert b.controller["gate"]["envelope"] == dataclasses.asdict(DescentEnvelope())
-    assert b.prior.gate.envelope == DescentEnvelope() and b.controller["composition"]["height"] == "kinematic"
+    assert b.controller["envelope"] == dataclasses.asdict(DescentEnvelope()) and b.envelope == DescentEnvelope()
+    assert b.controller["composition"]["height"] == "kinematic"
+    assert load_bundle(exported / "swingrl").envelope is None and b.make_agent().controller.envelope == b.envelope
+    # a descent command with no envelope to act in is refused, not obeyed by the paper's gate
+    bare = tmp_path / "bare"
+    shutil.copytree(exported / "swingrl-descent", bare)
+    index = json.loads((bare / "controller.json").read_text())
+    (bare / "controller.json").write_text(json.dumps({**index, "envelope": None}))
+    with pytest.raises(BundleError, match="outputs a descent command, but there is no envelope"):
+        load_bundle(bare)
 
 
 # ---------------------------------------------------------------------------------------------- the same numbers
@@ -137,7 +148,7 @@ def test_onnx_networks_match_the_numpy_twins_on_recorded_inputs(exported, env):
     observations = np.array([s.actor_observation for s in log.agent_steps])
     windows = np.array([observations[np.maximum(np.arange(t - 7, t + 1), 0)] for t in range(len(observations))])
     actor = session(exported / "swingrl" / "actor.onnx")
-    residuals = np.array([s.residual for s in log.agent_steps])
+    residuals = np.array([s.residual.as_array() for s in log.agent_steps])
     one_by_one = np.array([actor.run(None, {"observations": w[None]})[0][0] for w in windows])
     batched = actor.run(None, {"observations": windows})[0]
     actor_diff = max(np.abs(one_by_one - residuals).max(), np.abs(batched - residuals).max())
@@ -228,7 +239,7 @@ def test_a_missing_network_is_refused(copy_of):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda c: c.pop("supervisor"), "lacks supervisor"),
-    (lambda c: c.update(version=2), "version 2"),
+    (lambda c: c.update(version=1), "version 1; this swingrl reads swingrl-bundle version 2 (export it again"),
     (lambda c: c.update(format="something-else"), "format 'something-else'"),
     (lambda c: c["manifest"].pop("actor.onnx"), "the manifest does not list actor.onnx"),
     (lambda c: c["runtime"].update(control_dt=0.05, command_lifetime=0.15),

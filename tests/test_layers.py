@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "swingrl"
 # The floors, lowest first: the one place the layer order is written.
 FLOORS = (
     ("swingrl.spaces", "swingrl.levels", "swingrl.episodes", "swingrl.artifacts", "swingrl.state_dicts",
-     "swingrl.runfiles", "swingrl.versions"),
+     "swingrl.runfiles", "swingrl.versions", "swingrl.options"),
     ("swingrl.sim",),
     ("swingrl.agents",),
     ("swingrl.rollout", "swingrl.wm_data"),

@@ -135,7 +135,7 @@ def pinned_install():
     if diffs:
         text = ", ".join(f"{k} {inst} (pinned {pin})" for k, (pin, inst) in sorted(diffs.items()))
         pytest.skip(f"installed versions differ from requirements/pinned.txt: {text}; committed records reproduce "
-                    "only with the pins (pip install -r requirements/install.txt)")
+                    "only with the pins (the README's install)")
     return _committed_records()
 
 

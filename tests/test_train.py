@@ -82,7 +82,7 @@ def test_batched_policy_equals_the_deployed_per_simulation_policy():
     for t in range(12):
         windows = batched.window.push(obs[t])
         together = actor.deterministic(torch.from_numpy(windows)).numpy()
-        one_by_one = np.stack([singles[i].act(obs[t, i]) for i in range(3)])
+        one_by_one = np.stack([singles[i].act(obs[t, i]).velocity for i in range(3)])
         np.testing.assert_allclose(together, one_by_one, rtol=0, atol=1e-6)
 
 
@@ -253,7 +253,7 @@ def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path)
     info = trainer.start_from_stage_checkpoint(fork.init_from)
     assert info["method"] == "swingrl" and info["steps"] == 96 and trainer.curriculum.stage.name == "stage2"
     assert all(torch.equal(v, trainer.actor.state_dict()[k]) for k, v in stage1.items())
-    assert trainer.world_model is None and type(trainer.agents.agents[0].estimator).__name__ == "HoldLast"
+    assert trainer.world_model is None and type(trainer.collector.agents.agents[0].estimator).__name__ == "HoldLast"
     policy = train(dataclasses.replace(fork, max_iterations=2))
     metadata = json.loads((policy / "metadata.json").read_text())
     assert metadata["init_from"]["method"] == "swingrl" and metadata["steps"] == 96 + 96
@@ -287,7 +287,7 @@ def test_a_trained_policy_artifact_plays_as_the_learned_methods(tmp_path):
     env = HoistEnv("L3", config=SHORT)
     logs = {m: play(env, make_agent(m, "L3", policy, SHORT), 7, 0) for m in ("swingrl", "swingrl-no-wm")}
     for log in logs.values():
-        assert log.length > 0 and all(np.all(np.abs(s.residual) <= np.array([0.1, 0.1, 0.03])) for s in log.agent_steps)
+        assert log.length > 0 and all(np.all(np.abs(s.residual.velocity) <= np.array([0.1, 0.1, 0.03])) for s in log.agent_steps)
     assert type(make_agent("swingrl", "L3", policy, SHORT).estimator).__name__ == "WorldModelEstimator"
     # w/o residual: the prior alone on the policy's own world model, step for step the same as prior + that model.
     from swingrl.agents.base import Agent

@@ -100,7 +100,7 @@ def test_a_timeout_bootstraps_from_the_critics_value_of_the_final_observation(tm
     expected = {}
 
     def recording_step(actions):
-        agents = copy.deepcopy(trainer.agents.agents)  # as they are when the trainer asks for the final values
+        agents = copy.deepcopy(trainer.collector.agents.agents)  # as they are when the trainer asks for the final values
         obs, reward, terminated, truncated, infos = step(actions)
         t = trainer.buffer.step
         for i in np.flatnonzero(truncated):

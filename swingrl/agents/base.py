@@ -6,7 +6,9 @@ An :class:`Agent` sees only what a real controller sees — the observation dict
   1. asks its :class:`Estimator` for ŝ_t (15-D, ``swingrl.spaces`` layout) from the newest packet, its age and
      current proprioception, given the commands it has executed so far;
   2. asks its :class:`Controller` for the pre-gate target ``u_base`` and the gated command ``G(u_base)``;
-  3. optionally adds a residual ``a_res`` *before* the gate: ``a = G(u_base + a_res)`` (paper eq. merge);
+  3. optionally adds a residual ``a_res`` *before* the gate: ``a = G(u_base + a_res)`` (paper eq. merge); a
+     :class:`ResidualAction` that carries ``swingrl-descent``'s descent command goes to the descent envelope's gate
+     (``agents.descent``) with it;
   4. commits the executed command to the controller and the estimator.
 
 Every piece has ``state_dict()`` / ``load_state_dict()`` of plain arrays and numbers (no live objects), so that a
@@ -44,9 +46,10 @@ class Controller(Protocol):
     def target(self, state: np.ndarray, obs: dict) -> np.ndarray:
         """u_base: the pre-gate velocity target (3,) from ŝ_t; must not change controller state."""
 
-    def gate(self, target: np.ndarray, state: np.ndarray) -> np.ndarray:
+    def gate(self, target: np.ndarray, state: np.ndarray, descent_command: float | None = None) -> np.ndarray:
         """G(target): saturation, descent gating, smoothing — evaluated from the current controller state
-        without changing it, so it can be called on u_base and on u_base + a_res alike."""
+        without changing it, so it can be called on u_base and on u_base + a_res alike. A ``descent_command`` is
+        for a controller with the descent envelope; others refuse it (ValueError)."""
 
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
         """Advance the controller state with the command actually executed."""
@@ -59,13 +62,44 @@ class Controller(Protocol):
 class Residual(Protocol):
     def reset(self) -> None: ...
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        """a_res (3,) from the 25-D actor observation o_t (spaces.actor_observation); a policy that may decide
-        the descent (``swingrl-descent``) appends its descent command c ∈ [0, 1]: (4,)."""
+    def act(self, observation: np.ndarray) -> ResidualAction:
+        """a_res from the 25-D actor observation o_t (spaces.actor_observation), with the descent command of a
+        policy that may decide the descent (``swingrl-descent``)."""
 
     def state_dict(self) -> dict: ...
 
     def load_state_dict(self, state: dict) -> None: ...
+
+
+@dataclass(frozen=True)
+class ResidualAction:
+    """What a residual policy outputs: the velocity residual a_res (3,) in m/s, and — from ``swingrl-descent``'s
+    policy only — its descent command c ∈ [0, 1] (None: the policy decides no descent)."""
+
+    velocity: np.ndarray
+    descent_command: float | None = None
+
+    def __post_init__(self):
+        velocity = np.asarray(self.velocity, dtype=float)
+        if velocity.shape != (3,):
+            raise ValueError(f"a velocity residual has 3 entries (m/s), got shape {velocity.shape}")
+        object.__setattr__(self, "velocity", velocity)
+        if self.descent_command is not None:
+            object.__setattr__(self, "descent_command", float(self.descent_command))
+
+    @classmethod
+    def from_output(cls, output: np.ndarray, descent_command: bool) -> "ResidualAction":
+        """From a policy network's output row: [a_res] or, for a policy with a descent command, [a_res, c]."""
+        output = np.asarray(output, dtype=float)
+        if output.shape != (3 + int(descent_command),):
+            raise ValueError(f"a policy {'with' if descent_command else 'without'} a descent command outputs "
+                             f"{3 + int(descent_command)} entries, got shape {output.shape}")
+        return cls(output[:3], float(output[3]) if descent_command else None)
+
+    def as_array(self) -> np.ndarray:
+        """[a_res] or [a_res, c] (a log's row)."""
+        return self.velocity.copy() if self.descent_command is None else np.append(self.velocity,
+                                                                                    self.descent_command)
 
 
 @dataclass
@@ -76,15 +110,23 @@ class AgentStep:
     target: np.ndarray  # u_base (3,), the prior's pre-gate target
     base_action: np.ndarray  # a_base = G(u_base) (3,)
     actor_observation: np.ndarray  # o_t = [ŝ_t, a_base, a_res_{t-1}, ξ] (25,), SI units
-    residual: np.ndarray | None = None  # a_res (3,) (+ the descent command c: (4,)), set by finish()
+    residual: ResidualAction | None = None  # a_res (and a descent command), set by finish()
     action: np.ndarray | None = None  # a = G(u_base + a_res) (3,), set by finish() (as supervised, if it was)
 
     def state_dict(self) -> dict:
-        return {k: None if v is None else np.array(v) for k, v in vars(self).items()}
+        state = {k: None if v is None else np.array(v) for k, v in vars(self).items() if k != "residual"}
+        residual = self.residual
+        return {**state, "residual": None if residual is None else
+                {"velocity": residual.velocity.copy(), "descent_command": residual.descent_command}}
 
     @classmethod
     def from_state_dict(cls, state: dict | None) -> "AgentStep | None":
-        return None if state is None else cls(**{k: None if v is None else np.asarray(v) for k, v in state.items()})
+        if state is None:
+            return None
+        arrays = {k: None if v is None else np.asarray(v) for k, v in state.items() if k != "residual"}
+        residual = state["residual"]
+        return cls(**arrays, residual=None if residual is None else ResidualAction(
+            residual["velocity"], None if residual["descent_command"] is None else float(residual["descent_command"])))
 
 
 class Agent:
@@ -122,9 +164,10 @@ class Agent:
         self._pending = AgentStep(state, target, base_action, o)
         return self._pending
 
-    def finish(self, residual: np.ndarray | None = None,
+    def finish(self, residual: ResidualAction | None = None,
                supervise: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """Execute a = G(u_base + a_res) (a_base when there is no residual) and commit it.
+        """Execute a = G(u_base + a_res) (a_base when there is no residual) and commit it; a descent command goes
+        to the controller's gate with u_base + a_res.
 
         ``supervise``: a safety layer between the agent and the robot (``swingrl.rig.supervisor``) mapping a to the
         command the robot will really execute; that command is committed and returned, so the controller and the
@@ -133,21 +176,19 @@ class Agent:
         if step is None:
             raise RuntimeError("finish() needs a prepare() of the same control step first")
         if residual is None:
-            residual, action = np.zeros(3), step.base_action
+            residual, action = ResidualAction(np.zeros(3)), step.base_action
+        elif not isinstance(residual, ResidualAction):
+            raise TypeError(f"a residual is a ResidualAction (agents.base), got {type(residual).__name__}")
+        elif residual.descent_command is None:
+            action = self.controller.gate(step.target + residual.velocity, step.state_estimate)
         else:
-            residual = np.asarray(residual, dtype=float)
-            if residual.shape not in ((3,), (4,)):
-                raise ValueError(f"a residual is a velocity (3,) or one with a descent command (4,), got shape "
-                                 f"{residual.shape}")
-            # a 4th entry is swingrl-descent's descent command c: G reads it after the velocity target
-            target = step.target + residual if len(residual) == 3 else np.append(step.target + residual[:3],
-                                                                                  residual[3])
-            action = self.controller.gate(target, step.state_estimate)
+            action = self.controller.gate(step.target + residual.velocity, step.state_estimate,
+                                          residual.descent_command)
         if supervise is not None:
             action = np.asarray(supervise(action), dtype=float)
         self.controller.commit(action, step.state_estimate)
         self.estimator.record_command(action)
-        self._prev_residual = residual[:3]  # o_t's a_res_{t-1} is the velocity residual
+        self._prev_residual = residual.velocity  # o_t's a_res_{t-1} is the velocity residual
         step.residual, step.action = residual, action
         self._pending, self.last = None, step
         return action

@@ -19,6 +19,9 @@ One thing breaks the model: a payload standing on a pin top (or anything else) w
 down, its cables slack. A frame then shows the payload far above where the kinematics put it; beyond
 ``SLACK_LIMIT`` (about four camera σ) the estimate gives the height back to the camera (the world model's
 estimate) and leaves such frames out of k̂, until a frame agrees with the kinematics again.
+
+:class:`KinematicHeightEstimator` puts it around any estimator (``swingrl-descent``: the world model's), so the
+estimator itself knows nothing of it.
 """
 
 from __future__ import annotations
@@ -105,3 +108,36 @@ class KinematicHeight:
         self._ee_vz = [float(x) for x in state["ee_vz"]]
         self._depth_sum, self._frames = float(state["depth_sum"]), int(state["frames"])
         self._last_capture, self.slack = int(state["last_capture"]), bool(state["slack"])
+
+
+class KinematicHeightEstimator:
+    """An estimator (``agents.base.Estimator``) whose ŝ_t takes its height from :class:`KinematicHeight`: the inner
+    estimator's ŝ_t with the height entry replaced (``KinematicHeight.refine``)."""
+
+    def __init__(self, inner, control_dt: float):
+        self.inner = inner
+        self.height = KinematicHeight(control_dt)
+
+    def reset(self, obs: dict) -> None:
+        self.inner.reset(obs)
+        self.height.reset(obs)
+
+    def estimate(self, obs: dict) -> np.ndarray:
+        return self.refine(obs, self.inner.estimate(obs))
+
+    def refine(self, obs: dict, state: np.ndarray) -> np.ndarray:
+        """The inner estimator's ŝ_t for ``obs`` (computed by the caller, e.g. in a batch) with this height."""
+        self.height.observe(obs)
+        return self.height.refine(state, obs["context"])
+
+    def record_command(self, action: np.ndarray) -> None:
+        self.inner.record_command(action)
+
+    def state_dict(self) -> dict:
+        return {"inner": self.inner.state_dict(), "height": self.height.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if set(state) != {"inner", "height"}:
+            raise ValueError("the saved estimator and this one differ in their height estimate (kinematic or not)")
+        self.inner.load_state_dict(state["inner"])
+        self.height.load_state_dict(state["height"])

@@ -23,7 +23,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from swingrl.agents.base import Agent, Controller
+from swingrl.agents.descent import DescentEnvelope, EnvelopeController
 from swingrl.agents.estimators import HoldLast
+from swingrl.agents.height import KinematicHeightEstimator
 from swingrl.agents.mpc import MPC
 from swingrl.agents.pid import PID
 from swingrl.agents.prior import AntiSwingPrior, PriorConfig
@@ -93,6 +95,11 @@ class MethodSpec:
         return None if self.artifact is None else SHIPPED_CHECKPOINTS / self.artifact
 
     @property
+    def envelope(self) -> DescentEnvelope | None:
+        """The descent envelope its residual's descent command acts in (None: its residual commands no descent)."""
+        return DescentEnvelope() if self.residual == "velocity+descent" else None
+
+    @property
     def trainable(self) -> bool:
         """`swingrl train --method NAME` trains it (the others reuse a trained method's artifact)."""
         return self.trained_by == self.name
@@ -157,7 +164,7 @@ def make_agent(name: str, level: str | Level = "L0", checkpoint: str | Path | No
         from swingrl.agents.world_model import load_step_model
 
         return assemble(env, world_model=load_step_model(checkpoint)[0], controller=method.controller,
-                        kinematic_height=method.height == "kinematic")
+                        kinematic_height=method.height == "kinematic", envelope=method.envelope)
     return _policy_agent(method, Path(checkpoint), env)
 
 
@@ -189,28 +196,33 @@ def _policy_agent(method: MethodSpec, checkpoint: Path, env: EnvConfig) -> Agent
                          f"descent command, and {method.name}'s residual is {method.residual!r}")
     return assemble(env, world_model if method.estimator == "world-model" else None,
                     actor if method.residual != "none" else None, controller=method.controller,
-                    kinematic_height=method.height == "kinematic")
+                    kinematic_height=method.height == "kinematic", envelope=method.envelope)
 
 
 def assemble(env: EnvConfig, world_model: OnlineModel | StepModel | None = None,
              actor: NumpyActor | Residual | None = None, prior: PriorConfig | None = None,
-             kinematic_height: bool = False, controller: str = PRIOR) -> Agent:
+             kinematic_height: bool = False, controller: str = PRIOR,
+             envelope: DescentEnvelope | None = None) -> Agent:
     """The ``controller`` for ``env`` (the anti-swing prior by default, its gains ``prior``, default the tuned
     ones), with the world model as its estimator (hold-last without one) and a residual (none without one):
-    a = G(u_base + a_res).
+    a = G(u_base + a_res). Every agent is built here, so every piece gets the env's control period; none of it
+    needs torch.
 
     ``world_model``: a network training online (``OnlineModel``) or any ``StepModel`` with its step (NumPy, or
     ONNX Runtime in a deployment bundle); ``actor``: a deployed actor (``NumpyActor``: its squashed mean is the
-    residual) or any ``Residual`` (e.g. the bundle's ONNX actor). None of it needs torch. Every agent is built
-    here, so every estimator gets the env's control period. ``kinematic_height`` (``swingrl-descent``): the world model's estimate takes its height from the
-    end effector's kinematics (``agents.height``)."""
+    residual) or any ``Residual`` (e.g. the bundle's ONNX actor). ``swingrl-descent``'s pieces (beyond the paper),
+    each a wrapper around the paper's: ``kinematic_height``, the estimate's height from the end effector's
+    kinematics (``agents.height``); ``envelope``, the gate that obeys a descent command inside it
+    (``agents.descent``)."""
     estimator = HoldLast()
     if kinematic_height and world_model is None:
         raise ValueError("the kinematic height refines a world model's estimate; give the world model too")
     if world_model is not None:
         from swingrl.agents.world_model import WorldModelEstimator
 
-        estimator = WorldModelEstimator(world_model, control_dt=env.control_dt, kinematic_height=kinematic_height)
+        estimator = WorldModelEstimator(world_model, control_dt=env.control_dt)
+    if kinematic_height:
+        estimator = KinematicHeightEstimator(estimator, env.control_dt)
     residual = actor
     if actor is not None and not hasattr(actor, "act"):  # a network, not a Residual yet
         from swingrl.agents.residual import ResidualPolicy
@@ -219,6 +231,8 @@ def assemble(env: EnvConfig, world_model: OnlineModel | StepModel | None = None,
     if prior is not None and controller != PRIOR:
         raise ValueError(f"prior gains are for the {PRIOR}, not the {controller} controller")
     made = AntiSwingPrior(prior, env=env) if prior is not None else CONTROLLERS[controller](env)
+    if envelope is not None:
+        made = EnvelopeController(made, envelope)
     return Agent(estimator, made, residual)
 
 

@@ -2,9 +2,9 @@
 
 G turns a velocity target into the executed command (paper eq. merge): horizontal speed saturation, a
 vertical target that can only descend and is attenuated by alignment and height (the descent rule), and a
-bounded change per step. It is a pure function of (target, ŝ_t, previous command; and, for a target that carries
-``swingrl-descent``'s descent command, its :class:`DescentPhase`), so a controller can evaluate it on u_base and on
-u_base + a_res from the same state; only ``commit`` advances that state.
+bounded change per step. It is a pure function of (target, ŝ_t, previous command), so a controller can evaluate it
+on u_base and on u_base + a_res from the same state; only ``commit`` advances that state. ``swingrl-descent``'s
+envelope (beyond the paper) is a gate of its own around this one (:mod:`swingrl.agents.descent`).
 
 G's speed and change limits are not numbers of its own: :meth:`Gate.for_env` derives them from the env's
 ``ActuationLimits`` and control period, and every controller is built for an :class:`EnvConfig` (the one
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -45,60 +44,10 @@ class GateConfig:
     speed_full: float = 0.005  # m/s, payload horizontal speed with full descent speed …
     speed_tolerance: float = 0.015  # m/s, … falling linearly to no descent here
 
-    envelope: "DescentEnvelope" = field(default_factory=lambda: DescentEnvelope())
-    """Where a learned descent command may open the gate (``swingrl-descent`` only; G ignores it otherwise)."""
-
     @property
     def max_descent(self) -> float:
         """Bound on the descent target: a vertical residual below v0 can at most double the descent speed."""
         return 2.0 * self.descent_speed
-
-
-@dataclass(frozen=True)
-class DescentEnvelope:
-    """Where and how a learned descent command c ∈ [0, 1] may take the payload down (beyond the paper:
-    ``swingrl-descent``; docs/storm.md). G ignores it for a plain velocity target.
-
-    *The forecast.* ``opens`` holds while the payload's forecast offset from the target, ‖p̂ + v̂ τ‖ for
-    τ ∈ [0, ``forecast_time``] (ŝ_t's offset and velocity), stays within ``clearance − margin``; ‖p̂ + v̂ τ‖ is
-    convex in τ, so its two ends bound it.
-
-    *Patience.* For its first ``patience`` seconds below the approach height G is the paper's and ignores the
-    command: where the paper's gate seats the payload (calm air, L0–L5 mostly), nothing changes; only a payload the
-    gate keeps waiting (the calm that never comes of L6) is handed to the envelope.
-
-    *A committed descent.* Then G holds the payload at ``hover_height`` above the pin tops, climbing back to it at
-    ``hold_gain`` times the shortfall when the payload is lower and G itself would not descend (a hold that only
-    ever descends ratchets the payload down onto the pin tops on noisy estimates). A command c > ½ with the
-    forecast open and the payload above the pin tops starts one descent at ``descent_speed`` straight through the
-    pin zone; it turns back to the hold if the forecast leaves ``clearance + abort_slack`` before the pins are
-    ``inserted_depth`` in (the hysteresis keeps the estimate's noise from stopping it half-way), and runs to the
-    seat once they are. Where the forecast opens, c also raises G's descent factor to c. The height is ŝ_t's;
-    ``swingrl-descent`` takes it from the end effector's kinematics (:class:`swingrl.agents.height.KinematicHeight`),
-    which the camera's σ of 4 mm could not give.
-
-    The numbers were chosen on tuning episodes of L6 and L4 (``scripts/descent_ablation.py``; never on benchmark
-    episodes). The command never exceeds G's own speed bound (``descent_speed`` ≤ ``GateConfig.max_descent``).
-    """
-
-    clearance: float = 0.0075  # m, the sockets' clearance on the rig (L1–L6)
-    margin: float = 0.0025  # m, kept free for the estimate's error
-    forecast_time: float = 0.4  # s, about the time from the hover height to the pins' entry, latency included
-    patience: float = 3.0  # s below the approach height during which G is the paper's, the command ignored
-    hover_height: float = 0.005  # m above the pin tops: where the payload then waits for a descent
-    descent_speed: float = 0.08  # m/s, a committed descent (G's bound, 2 v0)
-    abort_slack: float = 0.003  # m beyond the clearance: a committed descent above the pins turns back here
-    hold_gain: float = 2.0  # 1/s, the hold's climb rate per metre below the hover height (at most 20 mm/s: below the
-    # pins' entry G descends)
-
-    def forecast_offset(self, error_x: float, error_y: float, speed_x: float, speed_y: float) -> float:
-        """max over τ ∈ [0, forecast_time] of ‖p̂ + v̂ τ‖ (m), from the payload error (m) and velocity (m/s)."""
-        t = self.forecast_time
-        return max(norm(error_x, error_y), norm(error_x + speed_x * t, error_y + speed_y * t))
-
-    def opens(self, error_x: float, error_y: float, speed_x: float, speed_y: float) -> bool:
-        """Whether a descent command may act with this payload error (m) and velocity (m/s)."""
-        return self.forecast_offset(error_x, error_y, speed_x, speed_y) <= self.clearance - self.margin
 
 
 def clip(x: float, low: float, high: float) -> float:
@@ -136,56 +85,21 @@ def payload_velocity(state: np.ndarray) -> np.ndarray:
     return state[spaces.SWING_RATE] + state[spaces.EE_VELOCITY][:2]
 
 
-def descent_factor(cfg: GateConfig, state: np.ndarray, descent_command: float | None = None) -> float:
-    """Fraction of the descent target G lets through, from height and alignment; a learned ``descent_command``
-    c ∈ [0, 1] (``swingrl-descent``) slows it to a hold at the envelope's hover height and raises it to c where
-    ``cfg.envelope`` opens."""
+def descent_factor(cfg: GateConfig, state: np.ndarray, hover_height: float | None = None) -> float:
+    """Fraction of the descent target G lets through, from height and alignment: 1 down to the approach height,
+    falling to 0 at the hover height (``hover_height``: another than ``cfg``'s, for the descent envelope) unless the
+    payload is aligned and still; 1 once the pins are in."""
     s = _floats(state)
     height = s[_HEIGHT] - cfg.pin_top_height  # underside above the pin tops
     if height < -cfg.inserted_depth:
         return 1.0
-    hover = cfg.hover_height if descent_command is None else cfg.envelope.hover_height
+    hover = cfg.hover_height if hover_height is None else hover_height
     clear_above = clip((height - hover) / (cfg.approach_height - hover), 0.0, 1.0)
     error = norm(-s[_PAYLOAD_X], -s[_PAYLOAD_Y])  # ‖payload_error‖
-    vx, vy = s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY]
-    speed = norm(vx, vy)  # ‖payload_velocity‖
+    speed = norm(s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY])  # ‖payload_velocity‖
     aligned = (_ramp_down(error, cfg.align_full, cfg.align_tolerance)
                * _ramp_down(speed, cfg.speed_full, cfg.speed_tolerance))
-    factor = max(clear_above, aligned)
-    if descent_command is not None and factor < 1.0 and height < cfg.approach_height:
-        if cfg.envelope.opens(s[_PAYLOAD_X], s[_PAYLOAD_Y], vx, vy):
-            factor = max(factor, clip(descent_command, 0.0, 1.0))
-    return factor
-
-
-class DescentPhase(NamedTuple):
-    """Where a descent command stands (``swingrl-descent``): control steps below the approach height so far (the
-    envelope acts after its ``patience``) and control steps of the committed descent running (0: none)."""
-
-    waited: int = 0
-    descending: int = 0
-
-
-def committed_descent(cfg: GateConfig, state: np.ndarray, descent_command: float, z: float,
-                      descent_steps: int) -> tuple[float, int]:
-    """The vertical target below the approach height under a descent command (``DescentEnvelope``), from G's own
-    ``z``, and the control steps the committed descent will have run after this step (0: none runs);
-    ``descent_steps``: those it had run before it."""
-    env, s = cfg.envelope, _floats(state)
-    height = s[_HEIGHT] - cfg.pin_top_height
-    offset = env.forecast_offset(s[_PAYLOAD_X], s[_PAYLOAD_Y], s[_RATE_X] + s[_EE_VX], s[_RATE_Y] + s[_EE_VY])
-    if descent_steps == 0:
-        starts = descent_command > 0.5 and height > 0.0 and offset <= env.clearance - env.margin
-        descent_steps = int(starts)
-    elif height >= -cfg.inserted_depth and offset > env.clearance + env.abort_slack:
-        descent_steps = 0  # the pins are not in and the payload is heading off: back to the hold
-    else:
-        descent_steps += 1
-    if descent_steps:
-        return -env.descent_speed, descent_steps
-    if height < env.hover_height and z >= 0.0:  # below the hover height and G would not descend: climb back
-        return env.hold_gain * (env.hover_height - height), 0
-    return z, 0
+    return max(clear_above, aligned)
 
 
 @dataclass(frozen=True)
@@ -195,49 +109,39 @@ class Gate:
     rule: GateConfig
     max_speed_xy: float  # m/s per horizontal axis: the actuator's speed limit
     max_step: tuple[float, float, float]  # m/s per control step: the actuator's acceleration limits × period
-    control_dt: float = EnvConfig().control_dt  # s, the period the descent command's patience counts in
 
     @classmethod
     def for_env(cls, env: EnvConfig = EnvConfig(), rule: GateConfig = GateConfig()) -> "Gate":
         limits = env.limits
-        if rule.envelope.descent_speed > rule.max_descent:
-            raise ValueError(f"the envelope's descent speed {rule.envelope.descent_speed} m/s exceeds G's bound "
-                             f"{rule.max_descent} m/s")
-        return cls(rule, limits.max_speed_xy, tuple(float(x) for x in limits.max_change(env.control_dt)),
-                   env.control_dt)
+        return cls(rule, limits.max_speed_xy, tuple(float(x) for x in limits.max_change(env.control_dt)))
 
     def __call__(self, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray) -> np.ndarray:
-        """G(target) from the empty :class:`DescentPhase` (:meth:`command`); for a velocity target, the paper's G."""
-        return self.command(target, state, prev_action)[0]
-
-    def command(self, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray,
-                phase: DescentPhase = DescentPhase()) -> tuple[np.ndarray, DescentPhase]:
-        """G(target): saturate, gate the descent, then bound the change from the previous command; and the descent
-        command's phase after it (``phase``: before it; always the empty phase for a velocity target).
+        """G(target): saturate, gate the descent, then bound the change from the previous command.
 
         The vertical target is clipped to [-max_descent, 0] before the descent factor, so no residual can
         reverse the descent or bypass the gate; the bounded change keeps the command within what the actuator
-        follows. A 4-entry target carries a learned descent command c after the velocity (``swingrl-descent``),
-        which acts only inside ``rule.envelope`` (:func:`descent_factor`, :func:`committed_descent`); only its hold
-        may climb, back to the envelope's hover height.
-        """
-        cfg, speed = self.rule, self.max_speed_xy
-        x, y, z, *command = np.asarray(target, dtype=float).tolist()
-        if len(command) > 1:
-            raise ValueError(f"G takes a velocity target (3,) or one with a descent command (4,), got "
-                             f"{len(command) + 3} entries")
-        x, y = clip(x, -speed, speed), clip(y, -speed, speed)
-        # only a descent command has a phase: a velocity target (every other method, twice a step) pays nothing here
-        below_approach = bool(command) and _floats(state)[_HEIGHT] - cfg.pin_top_height < cfg.approach_height
-        phase = DescentPhase(phase.waited + 1, phase.descending) if below_approach else DescentPhase()
-        acting = phase.waited * self.control_dt > cfg.envelope.patience  # the paper's G until then
-        z = descent_factor(cfg, state, command[0] if acting else None) * clip(z, -cfg.max_descent, 0.0)
-        if acting:
-            z, descending = committed_descent(cfg, state, command[0], z, phase.descending)
-            phase = phase._replace(descending=descending)
+        follows."""
+        x, y, z = self.saturate(target)
+        return self.limit_change(x, y, descent_factor(self.rule, state) * z, prev_action)
+
+    def saturate(self, target: np.ndarray) -> tuple[float, float, float]:
+        """The velocity target (3,) within the horizontal speed limit and [-max_descent, 0] (m/s)."""
+        x, y, z = _velocity(target)
+        speed = self.max_speed_xy
+        return clip(x, -speed, speed), clip(y, -speed, speed), clip(z, -self.rule.max_descent, 0.0)
+
+    def limit_change(self, x: float, y: float, z: float, prev_action: np.ndarray) -> np.ndarray:
+        """The command (x, y, z) moved from ``prev_action`` by at most the actuator's change per control step."""
         (px, py, pz), (sx, sy, sz) = np.asarray(prev_action, dtype=float).tolist(), self.max_step
-        return (np.array([px + clip(x - px, -sx, sx), py + clip(y - py, -sy, sy), pz + clip(z - pz, -sz, sz)]),
-                phase)
+        return np.array([px + clip(x - px, -sx, sx), py + clip(y - py, -sy, sy), pz + clip(z - pz, -sz, sz)])
+
+
+def _velocity(target: np.ndarray) -> list[float]:
+    v = np.asarray(target, dtype=float).tolist()
+    if len(v) != 3:
+        raise ValueError(f"G takes a velocity target of 3 entries (m/s), got {len(v)}; a descent command is the "
+                         "descent envelope's (agents.descent)")
+    return v
 
 
 def apply_gate(rule: GateConfig, target: np.ndarray, state: np.ndarray, prev_action: np.ndarray,
@@ -266,30 +170,25 @@ class GatedController:
         self.G = Gate.for_env(env, rule)  # the paper's G, for this env
         self.gate_config = rule
         self.prev_action = np.zeros(3)
-        self.phase = DescentPhase()  # where a descent command stands (swingrl-descent's envelope)
-        self._gated_phase = DescentPhase()  # … after the command of the last gate() call
 
     def reset(self, obs: dict) -> None:
         self.prev_action = np.zeros(3)
-        self.phase = self._gated_phase = DescentPhase()
 
-    def gate(self, target: np.ndarray, state: np.ndarray) -> np.ndarray:
-        action, self._gated_phase = self.G.command(target, state, self.prev_action, self.phase)
-        return action
+    def gate(self, target: np.ndarray, state: np.ndarray, descent_command: float | None = None) -> np.ndarray:
+        if descent_command is not None:
+            raise ValueError("a descent command needs the descent envelope around the controller "
+                             "(agents.descent.EnvelopeController: methods.assemble(envelope=...))")
+        return self.G(target, state, self.prev_action)
 
     def commit(self, action: np.ndarray, state: np.ndarray) -> None:
-        """The executed command, which is always that of the last gate() call (``Agent.finish``)."""
+        """The executed command (``Agent.finish``)."""
         self.prev_action = np.array(action, dtype=float)
-        self.phase = self._gated_phase
 
     def state_dict(self) -> dict:
-        return {"prev_action": self.prev_action.copy(), "phase": list(self.phase),
-                "gated_phase": list(self._gated_phase)}
+        return {"prev_action": self.prev_action.copy()}
 
     def load_state_dict(self, state: dict) -> None:
         self.prev_action = np.array(state["prev_action"], dtype=float)
-        self.phase, self._gated_phase = (DescentPhase(*(int(x) for x in state.get(k, (0, 0))))
-                                         for k in ("phase", "gated_phase"))
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from swingrl import artifacts, spaces
+from swingrl.agents.base import ResidualAction
 
 ACTION_DIM = 3  # the velocity residual a_res; swingrl-descent's actor adds its descent command (PolicyConfig)
 ACTOR_DIM = spaces.OBS_DIM
@@ -38,7 +39,7 @@ class PolicyConfig:
     max_log_std: float = 1.0
     descent_command: bool = False
     """swingrl-descent: a 4th output c = ½ (1 + tanh u) ∈ (0, 1), the descent command G obeys inside its
-    envelope (``agents.prior.DescentEnvelope``)."""
+    envelope (`agents.descent.DescentEnvelope`)."""
 
     @property
     def action_dim(self) -> int:
@@ -177,9 +178,9 @@ class ResidualPolicy:
     def reset(self) -> None:
         self.window.restart(0)
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> ResidualAction:
         window = self.window.push(np.asarray(observation)[None])
-        return self.network.deterministic(window)[0]
+        return ResidualAction.from_output(self.network.deterministic(window)[0], self.network.cfg.descent_command)
 
     def state_dict(self) -> dict:
         """The window (the weights are the artifact's, not state)."""

@@ -25,7 +25,6 @@ from typing import Protocol
 import numpy as np
 
 from swingrl import artifacts, spaces
-from swingrl.agents.height import KinematicHeight
 from swingrl.sim.config import DEFAULT_CONTROL_DT
 
 ARTIFACT_KIND = "world-model"  # swingrl.artifacts kind
@@ -230,13 +229,9 @@ class WorldModelEstimator:
     the anchor, and the old rollout is dropped, so no prediction outlives the arrival of a newer measurement.
     With a constant per-episode delay frames arrive in capture order, so a frame older than the anchor can
     never arrive later.
-
-    With ``kinematic_height`` (``swingrl-descent``) the height entry of ŝ_t is the end-effector kinematics'
-    (:class:`swingrl.agents.height.KinematicHeight`) instead of the model's.
     """
 
-    def __init__(self, model: OnlineModel | StepModel, control_dt: float | None = None,
-                 kinematic_height: bool = False):
+    def __init__(self, model: OnlineModel | StepModel, control_dt: float | None = None):
         """``model``: a network training online (:class:`OnlineModel`: its NumPy snapshot is refreshed at every
         reset) or a fixed :class:`StepModel`; ``control_dt``: the period of the env it will run in; a model trained
         for another one is refused."""
@@ -246,7 +241,6 @@ class WorldModelEstimator:
             raise ValueError(f"the world model was trained for a control period of {trained_dt} s, "
                              f"but the env steps every {control_dt} s; retrain it for that period")
         self.model = model
-        self.height = KinematicHeight(trained_dt) if kinematic_height else None
         self._net = self._snapshot()
         self._proprio: list[np.ndarray] = []
         self._context: list[np.ndarray] = []
@@ -260,8 +254,6 @@ class WorldModelEstimator:
         self._anchor_step = int(obs["capture_step"][0])
         self._rollout = [(np.asarray(obs["packet"], dtype=float), self._net.initial_recurrent_state())]
         self._record(obs)
-        if self.height is not None:
-            self.height.reset(obs)
 
     def _snapshot(self) -> StepModel:
         return self.model.numpy_snapshot() if self._online else self.model
@@ -275,8 +267,7 @@ class WorldModelEstimator:
         else:
             current = self.model
         hidden = len(self._net.initial_recurrent_state()[0])
-        height = {} if self.height is None else {"height": self.height.state_dict()}
-        return {**height, "weights_version": getattr(self._net, "weights_version", 0),
+        return {"weights_version": getattr(self._net, "weights_version", 0),
                 "snapshot": None if self._net is current else self._net.state_dict(),
                 "anchor_step": self._anchor_step, "proprio": _stacked(self._proprio, spaces.PROPRIO_DIM),
                 "context": _stacked(self._context, spaces.CONTEXT_DIM),
@@ -299,10 +290,6 @@ class WorldModelEstimator:
         self._commands = list(state["commands"])
         self._rollout = [(s, (h, c)) for s, h, c in zip(state["rollout_state"], state["rollout_h"],
                                                           state["rollout_c"])]
-        if (self.height is None) != ("height" not in state):
-            raise ValueError("the saved estimator and this one differ in their height estimate (kinematic or not)")
-        if self.height is not None:
-            self.height.load_state_dict(state["height"])
 
     def estimate(self, obs: dict) -> np.ndarray:
         return estimate_batch([self], [obs])[0]
@@ -379,14 +366,9 @@ def estimate_batch(estimators: list[WorldModelEstimator], observations: list[dic
         e._anchor_step, e._rollout = captures[k], [(packets[k], recurrent)]
     stale = [k for k in range(len(estimators)) if steps[k] != captures[k]]
     _extend([(estimators[k], steps[k]) for k in stale])
-    out = [estimators[k]._rollout[steps[k] - estimators[k]._anchor_step][0] if steps[k] != captures[k]
-           else spaces.complete_with_proprio(packets[k], estimators[k]._proprio[steps[k]])
-           for k in range(len(estimators))]
-    for k, (e, o) in enumerate(zip(estimators, observations)):
-        if e.height is not None:  # swingrl-descent: the height from the end effector's kinematics
-            e.height.observe(o)
-            out[k] = e.height.refine(out[k], o["context"])
-    return out
+    return [estimators[k]._rollout[steps[k] - estimators[k]._anchor_step][0] if steps[k] != captures[k]
+            else spaces.complete_with_proprio(packets[k], estimators[k]._proprio[steps[k]])
+            for k in range(len(estimators))]
 
 
 def _extend(requests: list[tuple[WorldModelEstimator, int]]) -> None:

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Callable, Iterator, Literal, Protocol
 
 from swingrl.eval.metrics import EpisodeRecord, EpisodeTrace
 from swingrl.levels import Level
+from swingrl.options import MaybeInt, MaybeStr
 
 if TYPE_CHECKING:  # the heavy imports (MuJoCo, torch) happen in the workers, where episodes are played
     from swingrl.agents.base import Agent
@@ -152,7 +153,7 @@ class LocalBackend:
     failing initializer) breaks the run with ``BrokenProcessPool`` instead of hanging it, and the run stops
     with an EpisodeError naming the episodes the pool's workers were playing."""
 
-    workers: int | None = None
+    workers: MaybeInt = None
 
     @contextmanager
     def episodes(self, tasks: list[EpisodeTask], factory: AgentFactory, out: Path) -> Iterator[Iterator[Result]]:
@@ -263,8 +264,8 @@ class RayBackend:
     """Episodes as Ray tasks (one CPU each) on the cluster at ``address``, or on a local Ray instance with
     ``workers`` CPUs. Records come back to this process, which writes them as the local backend does."""
 
-    address: str | None = None
-    workers: int | None = None
+    address: MaybeStr = None
+    workers: MaybeInt = None
 
     @contextmanager
     def episodes(self, tasks: list[EpisodeTask], factory: AgentFactory, out: Path) -> Iterator[Iterator[Result]]:

@@ -44,6 +44,7 @@ from swingrl.eval.metrics import (RECORDS_FILE, TRACES_FILE, EpisodeRecord, Reco
                                    load_records, load_traces, summarize)
 from swingrl.eval.report import write_summary_json, write_summary_md
 from swingrl.levels import LEVEL_SPEC_HELP, Level, level_digest
+from swingrl.options import MaybeInt, MaybeStr, shown_default
 from swingrl.runfiles import RunLocked, append_line, locked, open_for_append
 from swingrl.sim.config import EndEffectorName
 from swingrl.episodes import BENCHMARK_SEED, PAIRED_EPISODES
@@ -70,21 +71,21 @@ class EvalConfig:
     """Benchmark seed of the episode set (>= 0)."""
     out: Path = Path("results/eval")
     """Results directory; rerunning into the same one resumes."""
-    workers: int | None = None
+    workers: MaybeInt = None
     """Processes (>= 1); default: all cores (os.cpu_count())."""
     traces: bool = False
     """Also store per-step swing angle and energy (for `swingrl plot energy`)."""
-    reference: str | None = None
+    reference: MaybeStr = None
     """Compare every other method with this one (paired, per level); default: every pair of methods."""
     checkpoints: Annotated[dict[str, Path], tyro.conf.arg(help_behavior_hint="(default: the shipped ones)")] = field(
         default_factory=dict)
-    """Artifact directory per learned method, e.g. ``--checkpoints prior-wm runs/wm``; one --out per checkpoint set."""
+    """Artifact directory per learned method, e.g. `--checkpoints prior-wm runs/wm`; one --out per checkpoint set."""
     backend: BackendName = "local"
     """Where episodes run: local (a process pool of --workers) or ray (Ray tasks; needs `pip install -e .[ray]`)."""
-    address: str | None = None
+    address: MaybeStr = None
     """--backend ray: the cluster to join (e.g. auto, ray://head:10001); default: start a local Ray instance with
     --workers CPUs."""
-    adopt: tuple[Path, ...] = ()
+    adopt: Annotated[tuple[Path, ...], shown_default("none")] = ()
     """Results directories made with the same checkpoints whose records of these cells are copied instead of replayed
     (an episode is a pure function of its key; only records of the same key and level digest are taken)."""
     robot: EndEffectorName = "gantry"

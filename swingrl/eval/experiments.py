@@ -17,6 +17,7 @@ import tyro
 from swingrl.agents.methods import METHODS, SHIPPED_CHECKPOINTS, make_agent
 from swingrl.eval.backends import BackendName
 from swingrl.episodes import BENCHMARK_SEED
+from swingrl.options import MaybeInt, MaybeStr, shown_default
 
 QUICK_EPISODES = 16
 REPORT_FILE = "REPORT.md"
@@ -76,20 +77,20 @@ class ReproduceConfig:
     """Results directory: one folder per experiment, REPORT.md; rerunning into the same one resumes."""
     quick: bool = False
     """16 paired episodes per cell instead of 256 (128 for the wind bands): the same report in minutes."""
-    episodes: int | None = None
+    episodes: MaybeInt = None
     """Paired episodes per cell for every experiment (overrides --quick and the table's counts; tests)."""
     experiments: Annotated[tuple[str, ...], tyro.conf.arg(
         help="Run only these steps (default all): " + ", ".join([e.name for e in EXPERIMENTS] + list(EXTRA_STEPS))
-             + ". The report still shows every table, the others as not run.")] = ()
+             + ". The report still shows every table, the others as not run.", help_behavior_hint="")] = ()
     render_only: bool = False
     """Rewrite REPORT.md (and Fig. 3) from the records on disk; simulate nothing."""
-    workers: int | None = None
+    workers: MaybeInt = None
     """Processes (>= 1), or local Ray CPUs with --backend ray; default: all cores."""
     backend: BackendName = "local"
     """Where episodes run: local (process pool) or ray (`pip install -e .[ray]`)."""
-    address: str | None = None
+    address: MaybeStr = None
     """--backend ray: the cluster to join (e.g. auto); default a local Ray instance."""
-    seeds_dir: Path = SHIPPED_CHECKPOINTS / "seeds"
+    seeds_dir: Annotated[Path, shown_default("the shipped checkpoints/seeds")] = SHIPPED_CHECKPOINTS / "seeds"
     """Extra training seeds, as <stem>_s<seed>/ artifact folders (swingrl_s1, residual_rl_s2, …)."""
     extra_seeds: tuple[int, ...] = (1, 2)
     """The seeds expected beside the shipped one (3 seeds in all: mean ± std across seeds)."""
@@ -97,8 +98,8 @@ class ReproduceConfig:
     """Render Fig. 4's frame strip (needs OSMesa); --no-figures skips it."""
     seed: int = BENCHMARK_SEED
     """Benchmark seed of the paired episode sets."""
-    checkpoints: dict[str, Path] = field(default_factory=dict)
-    """Artifact directory per learned method (default: the shipped ones); one OUT per checkpoint set."""
+    checkpoints: Annotated[dict[str, Path], shown_default("the shipped ones")] = field(default_factory=dict)
+    """Artifact directory per learned method; one OUT per checkpoint set."""
 
 
 def episodes_per_cell(cfg: ReproduceConfig, experiment: Experiment) -> int:

@@ -30,6 +30,7 @@ from swingrl.agents.estimators import ConstantVelocity, HoldLast
 from swingrl.agents.methods import METHODS
 from swingrl.agents.world_model import WorldModelEstimator, load_step_model
 from swingrl.eval.evaluate import progress_bars
+from swingrl.options import MaybeStr
 from swingrl.sim.config import EnvConfig
 from swingrl.wm_data import CollectConfig, RecordedEpisode, collect_episodes
 
@@ -105,7 +106,7 @@ def plot(results: dict, path: Path) -> None:
 class EvalWMConfig:
     """Prediction error vs observation age: world model vs hold-last vs constant velocity."""
 
-    checkpoint: str | None = None
+    checkpoint: MaybeStr = None
     """World-model artifact directory; default: the shipped one (the prior-wm method's), from any directory."""
     out: str = "runs/wm_eval"
     seed: int = 0  # benchmark seed of the held-out episodes

@@ -42,14 +42,16 @@ import tyro
 from swingrl import artifacts, spaces, versions
 from swingrl.agents.base import Agent
 from swingrl.agents.methods import METHODS, PRIOR, assemble, make_agent
-from swingrl.agents.prior import DescentEnvelope, GateConfig, PriorConfig
+from swingrl.agents.descent import DescentEnvelope
+from swingrl.agents.prior import GateConfig, PriorConfig
+from swingrl.options import MaybePath
 from swingrl.rig import signing
 from swingrl.rig.config import RuntimeConfig, SupervisorConfig
 from swingrl.rig.signing import SIGNATURE_FILE
 from swingrl.sim.config import ActuationLimits, EnvConfig
 
 FORMAT = "swingrl-bundle"
-VERSION = 1
+VERSION = 2  # 2: the descent envelope is its own entry, beside the gate
 CONTROLLER_FILE = "controller.json"
 ACTOR_FILE = "actor.onnx"
 WORLD_MODEL_FILE = "world_model.onnx"
@@ -57,7 +59,8 @@ MODEL_FILES = {"actor": ACTOR_FILE, "world_model": WORLD_MODEL_FILE}
 ESTIMATORS = ("world-model", "hold-last")
 HEIGHTS = ("camera", "kinematic")  # where ŝ_t's height comes from (kinematic: agents.height, swingrl-descent)
 CONTROLLER = PRIOR  # the controller every exportable method composes with
-KEYS = ("format", "version", "method", "composition", "models", "prior", "gate", "limits", "residual_bound",
+KEYS = ("format", "version", "method", "composition", "models", "prior", "gate", "envelope", "limits",
+        "residual_bound",
         "window", "layout", "supervisor", "runtime", "source", "versions", "manifest")  # what load_bundle requires
 EXPORTABLE = tuple(name for name, s in METHODS.items() if s.needs_checkpoint and s.controller == CONTROLLER)
 
@@ -74,9 +77,9 @@ class ExportConfig:
     """The bundle directory: new, empty, or an earlier bundle (replaced)."""
     method: Annotated[str, tyro.conf.arg(help=f"The learned method to export; one of: {', '.join(EXPORTABLE)}.")] = (
         "swingrl")
-    checkpoint: Path | None = None
+    checkpoint: MaybePath = None
     """The method's artifact directory; default: its shipped one (checkpoints/)."""
-    sign: Path | None = None
+    sign: MaybePath = None
     """Sign the bundle with this Ed25519 private key in PEM (`swingrl rig keygen`), writing signature.json, so
     that `swingrl rig serve --trust` runs it only as written."""
 
@@ -139,6 +142,7 @@ def export(method: str, out: str | Path, checkpoint: str | Path | None = None, s
         "models": models,
         "prior": {f.name: getattr(prior, f.name) for f in fields(prior) if f.name != "gate"},
         "gate": asdict(prior.gate),
+        "envelope": None if spec.envelope is None else asdict(agent.controller.envelope),
         "limits": asdict(env.limits),
         "residual_bound": None if actor is None else list(actor.cfg.residual_bound),
         "window": None if actor is None else actor.cfg.window,
@@ -181,6 +185,7 @@ class Bundle:
     supervisor: SupervisorConfig
     runtime: RuntimeConfig
     prior: PriorConfig
+    envelope: DescentEnvelope | None  # where the actor's descent command acts (swingrl-descent), None: it has none
     limits: ActuationLimits
     sessions: dict  # model name ("actor", "world_model") -> onnxruntime.InferenceSession
     digests: dict[str, str] = field(default_factory=dict)  # file name -> SHA-256 (hex) of every file, as loaded
@@ -205,7 +210,8 @@ class Bundle:
         world_model = OnnxWorldModel(self.sessions["world_model"]) if "world_model" in self.sessions else None
         residual = OnnxResidual(self.sessions["actor"]) if "actor" in self.sessions else None
         return assemble(self.env_config, world_model, residual, prior=self.prior,
-                        kinematic_height=self.controller["composition"].get("height") == "kinematic")
+                        kinematic_height=self.controller["composition"].get("height") == "kinematic",
+                        envelope=self.envelope)
 
 
 def load_bundle(directory: str | Path, trust=None) -> Bundle:
@@ -240,7 +246,7 @@ def load_bundle(directory: str | Path, trust=None) -> Bundle:
         raise BundleError(f"{index} must hold a JSON object")
     if data.get("format") != FORMAT or data.get("version") != VERSION:
         raise BundleError(f"{index} is format {data.get('format')!r} version {data.get('version')!r}; this swingrl "
-                          f"reads {FORMAT} version {VERSION}")
+                          f"reads {FORMAT} version {VERSION} (export it again with `swingrl export`)")
     missing = [k for k in KEYS if k not in data]
     if missing:
         raise BundleError(f"{index} lacks {', '.join(missing)}: an incomplete bundle")
@@ -249,9 +255,8 @@ def load_bundle(directory: str | Path, trust=None) -> Bundle:
         composition, models = dict(data["composition"]), dict(data["models"])
         supervisor = SupervisorConfig.from_dict(data["supervisor"])
         runtime = RuntimeConfig.from_dict(data["runtime"])
-        gate = dict(data["gate"])
-        gate["envelope"] = DescentEnvelope(**gate.get("envelope", {}))
-        prior = PriorConfig(**data["prior"], gate=GateConfig(**gate))
+        prior = PriorConfig(**data["prior"], gate=GateConfig(**data["gate"]))
+        envelope = None if data["envelope"] is None else DescentEnvelope(**data["envelope"])
         limits = ActuationLimits(**data["limits"])
     except (TypeError, ValueError) as err:
         raise BundleError(f"{index}: {err}") from None
@@ -269,7 +274,13 @@ def load_bundle(directory: str | Path, trust=None) -> Bundle:
             models[name] != MODEL_FILES[name] for name in models):
         raise BundleError(f"{index}: models {models} do not fit the composition {composition}")
     sessions = _sessions(path, models, runtime, data, files)
-    return Bundle(path, str(data["method"]), data, supervisor, runtime, prior, limits, sessions, digests,
+    from swingrl.rig.onnx_models import actor_descent_command, session_metadata
+
+    descent = "actor" in sessions and actor_descent_command(session_metadata(sessions["actor"]))
+    if descent != (envelope is not None):
+        raise BundleError(f"{index}: " + ("its actor outputs a descent command, but there is no envelope for it"
+                                          if descent else "an envelope without an actor that outputs a descent command"))
+    return Bundle(path, str(data["method"]), data, supervisor, runtime, prior, envelope, limits, sessions, digests,
                   None if key is None else signing.fingerprint(key))
 
 
@@ -346,7 +357,7 @@ def _check_supervisor(index: Path, supervisor: SupervisorConfig, limits: Actuati
                                   f"actuation limit {bound_name} {bound} {unit} the gate was built for")
 
 
-_METADATA = {"actor": ("model", "method", "control_dt", "window", "residual_bound"),
+_METADATA = {"actor": ("model", "method", "control_dt", "window", "residual_bound", "outputs"),
              "world_model": ("model", "method", "control_dt", "hidden_size")}  # what the runtime reads
 
 
@@ -355,7 +366,7 @@ def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict, file
     controller.json."""
     from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidGraph, InvalidProtobuf
 
-    from swingrl.rig.onnx_models import session, session_metadata
+    from swingrl.rig.onnx_models import actor_descent_command, session, session_metadata
 
     sessions = {}
     for name, file in models.items():
@@ -367,6 +378,11 @@ def _sessions(path: Path, models: dict, runtime: RuntimeConfig, data: dict, file
         lacking = [k for k in _METADATA[name] if k not in meta]
         if lacking:
             raise BundleError(f"{path / file} lacks the metadata {', '.join(lacking)}: not a bundle's network")
+        if name == "actor":
+            try:
+                actor_descent_command(meta)
+            except ValueError as err:
+                raise BundleError(f"{path / file}: {err}") from None
         if meta["model"] != name or meta["method"] != data["method"]:
             raise BundleError(f"{path / file} holds the {meta.get('model')!r} of {meta.get('method')!r}, not the "
                               f"{name!r} of {data['method']!r}")

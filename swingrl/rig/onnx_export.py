@@ -26,10 +26,9 @@ import torch
 from torch import nn
 
 from swingrl import spaces
-from swingrl.rig.onnx_models import ACTOR_INPUT, ACTOR_OUTPUT, WM_INPUTS, WM_OUTPUTS
+from swingrl.rig.onnx_models import ACTOR_INPUT, ACTOR_OUTPUT, COMMAND_ENTRIES, DESCENT_ENTRY, WM_INPUTS, WM_OUTPUTS
 
 OPSET = 17
-_AXES = tuple(f"command_{axis}" for axis in "xyz")
 
 
 class Cell(nn.Module):
@@ -130,10 +129,10 @@ def export_actor(actor, path: str | Path, metadata: dict) -> Path:
                                  "entries": list(spaces.OBS_NAMES), "order": "oldest first, newest last"}},
         "outputs": {ACTOR_OUTPUT: {
             "shape": ["batch", actor.cfg.action_dim], "dtype": "float64",
-            "entries": list(_AXES) + (["descent_command"] if actor.cfg.descent_command else []),
+            "entries": list(COMMAND_ENTRIES) + ([DESCENT_ENTRY] if actor.cfg.descent_command else []),
             "meaning": "a_res = bound * tanh(mean): end-effector velocity, m/s"
                        + ("; then the descent command c = (1 + tanh(mean)) / 2 in (0, 1), obeyed by G inside its "
-                          "envelope (controller.json gate.envelope)" if actor.cfg.descent_command else "")}},
+                          "envelope (controller.json envelope)" if actor.cfg.descent_command else "")}},
         "window": window, "residual_bound": list(actor.cfg.residual_bound),
         "observation_scale": [float(x) for x in np.asarray(spaces.OBS_SCALE, dtype=np.float32)],
     }
@@ -143,8 +142,8 @@ def export_actor(actor, path: str | Path, metadata: dict) -> Path:
 def export_world_model(model, path: str | Path, metadata: dict) -> Path:
     """Write ``WorldModel.forward`` (one step, recurrent state in and out) to ``path``."""
     hidden = model.config.hidden_size
-    entries = {"state": list(spaces.STATE_NAMES), "command": list(_AXES),
-               "prev_command": [f"prev_{a}" for a in _AXES], "context": list(spaces.CONTEXT_NAMES),
+    entries = {"state": list(spaces.STATE_NAMES), "command": list(COMMAND_ENTRIES),
+               "prev_command": [f"prev_{a}" for a in COMMAND_ENTRIES], "context": list(spaces.CONTEXT_NAMES),
                "steps_since_measurement": ["steps_since_measurement"], "next_proprio": list(spaces.PROPRIO_NAMES),
                "h": [f"h_{k}" for k in range(hidden)], "c": [f"c_{k}" for k in range(hidden)]}
     meanings = {"state": "s~_k, completed with the proprioception at k",

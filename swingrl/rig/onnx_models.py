@@ -3,7 +3,7 @@
 The two graphs (written by :mod:`swingrl.rig.onnx_export`, described in their ONNX metadata):
 
 * ``actor``: the latest W o_t in SI units, oldest first, ``observations`` (B, W, 25) → ``residual`` (B, 3), the
-  deployed a_res = bound · tanh(mean) in m/s. The normalisation is in the graph and is ``ObservationWindow``'s:
+  deployed a_res = bound · tanh(mean) in m/s (``swingrl-descent``'s: (B, 4), its descent command last). The normalisation is in the graph and is ``ObservationWindow``'s:
   o_t cast to float32, then ÷ the float32 ``spaces.OBS_SCALE``;
 * ``world_model``: ``WorldModel.forward``, one step of B rollouts: (``state`` s̃_k, ``command`` a_k,
   ``prev_command`` a_{k−1}, ``context`` ξ_k, ``steps_since_measurement`` (int64), ``next_proprio`` (proprioception
@@ -24,8 +24,11 @@ import numpy as np
 import onnxruntime as ort
 
 from swingrl import spaces
+from swingrl.agents.base import ResidualAction
 
 ACTOR_INPUT, ACTOR_OUTPUT = "observations", "residual"
+COMMAND_ENTRIES = ("command_x", "command_y", "command_z")  # the velocity residual's output entries
+DESCENT_ENTRY = "descent_command"  # swingrl-descent's actor: a last output entry
 WM_INPUTS = ("state", "command", "prev_command", "context", "steps_since_measurement", "next_proprio", "h", "c")
 WM_OUTPUTS = ("next_state", "log_sigma", "h_next", "c_next")
 
@@ -70,19 +73,34 @@ class OnnxWorldModel:
         return (next_state[0], (h[0], c[0])) if single else (next_state, (h, c))
 
 
+def actor_descent_command(meta: dict) -> bool:
+    """Whether an actor graph's output ends in a descent command, from its metadata's output entries (ValueError
+    unless they are the velocity residual's, with or without it)."""
+    try:
+        entries = tuple(meta["outputs"][ACTOR_OUTPUT]["entries"])
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"its metadata describes no {ACTOR_OUTPUT!r} output entries ({err})") from None
+    if entries not in (COMMAND_ENTRIES, (*COMMAND_ENTRIES, DESCENT_ENTRY)):
+        raise ValueError(f"its output entries {list(entries)} are neither {list(COMMAND_ENTRIES)} nor those and "
+                         f"{DESCENT_ENTRY!r}")
+    return len(entries) == 4
+
+
 class OnnxResidual:
     """The residual policy (``agents.base.Residual``) on ONNX Runtime: it keeps the latest W o_t in SI units, and
     the first o_t of an episode fills the window, as ``ObservationWindow`` does."""
 
     def __init__(self, sess: ort.InferenceSession):
+        meta = session_metadata(sess)
         self.session = sess
-        self.window = np.zeros((1, int(session_metadata(sess)["window"]), spaces.OBS_DIM))
+        self.window = np.zeros((1, int(meta["window"]), spaces.OBS_DIM))
+        self.descent_command = actor_descent_command(meta)
         self.fresh = True
 
     def reset(self) -> None:
         self.fresh = True
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> ResidualAction:
         o = np.asarray(observation, dtype=np.float64)
         if self.fresh:
             self.window[0] = o
@@ -90,4 +108,5 @@ class OnnxResidual:
         else:
             self.window[0, :-1] = self.window[0, 1:]
             self.window[0, -1] = o
-        return self.session.run(None, {ACTOR_INPUT: self.window})[0][0]
+        return ResidualAction.from_output(self.session.run(None, {ACTOR_INPUT: self.window})[0][0],
+                                          self.descent_command)

@@ -18,6 +18,7 @@ from typing import Annotated
 import tyro
 
 from swingrl import spaces
+from swingrl.options import MaybeInt, MaybePath, MaybeStr
 from swingrl.rig import messages
 from swingrl.rig.log import LoggedRun, read_log
 from swingrl.rig.runtime import RigController
@@ -26,12 +27,12 @@ from swingrl.rig.runtime import RigController
 @dataclass(frozen=True)
 class ReplayConfig:
     log: Annotated[Path, tyro.conf.Positional]  # the MCAP log (swingrl.rig.log.TickLog)
-    bundle: Path | None = None  # the controller bundle to rerun (default: the one the log names)
-    method: str | None = None  # … or an in-process method (swingrl.agents.methods) with --level/--checkpoint
-    level: str | None = None  # the method's level (default: the one the log names)
-    checkpoint: Path | None = None
-    plot: Path | None = None  # draw one trial to this PNG
-    trial: int | None = None  # which trial to plot (default: the last logged one in which the controller ran)
+    bundle: MaybePath = None  # the controller bundle to rerun (default: the one the log names)
+    method: MaybeStr = None  # … or an in-process method (swingrl.agents.methods) with --level/--checkpoint
+    level: MaybeStr = None  # the method's level (default: the one the log names)
+    checkpoint: MaybePath = None  # the method's artifact (default: its shipped one)
+    plot: MaybePath = None  # draw one trial to this PNG
+    trial: MaybeInt = None  # which trial to plot (default: the last logged one in which the controller ran)
 
     @property
     def out(self) -> Path | None:

@@ -497,7 +497,8 @@ class RigController:
             "observation_age": command.tick - packet.step if stepped else None,
             "capture_stamp": packet.message.capture_stamp if stepped else None,
             **{name: None if agent is None else [float(x) for x in getattr(agent, name)]
-               for name in ("state_estimate", "target", "base_action", "residual")},
+               for name in ("state_estimate", "target", "base_action")},
+            "residual": None if agent is None else [float(x) for x in agent.residual.as_array()],  # a_res (, c)
             "proposal": None if proposal is None else [float(x) for x in proposal],
             "command": list(command.velocity), "counters": dict(self.counters),
             "compute_time": computed, "lateness": command.stamp - self._time_of(command.tick),

@@ -39,9 +39,11 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 
+from swingrl.options import MaybeFloat, MaybeInt, MaybePath, shown_default
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
 from swingrl.rig.supervisor import ZERO_MODES
@@ -59,29 +61,29 @@ START_TOLERANCE = 2.0  # s rig time: a trial start stamped farther from this clo
 class ServeConfig:
     bundle: Path = Path("bundles/swingrl")
     """The exported controller (`swingrl export --out DIR`)."""
-    trust: Path | None = None
+    trust: MaybePath = None
     """Run the bundle only if it is signed by this Ed25519 public key in PEM (`swingrl rig keygen`, `swingrl export
     --sign`) over exactly its current files."""
     rig: str = DEFAULT_RIG
     """Rig name: messages travel under swingrl/<rig>/…"""
     listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     """Zenoh endpoints to listen on (the rig connects to one)."""
-    connect: tuple[str, ...] = ()
+    connect: Annotated[tuple[str, ...], shown_default("none")] = ()
     """Zenoh endpoints to connect to (when the rig listens instead)."""
-    epoch: float | None = None
+    epoch: MaybeFloat = None
     """The rig clock's epoch, a time.monotonic() reading both processes are given (default: now)."""
     time_scale: float = 1.0
     """Rig seconds per wall second (the rig must be given the same)."""
-    log: Path | None = None
+    log: MaybePath = None
     """Write every tick to this MCAP log (swingrl.rig.log; `swingrl rig replay` reads it)."""
-    ticks: int | None = None
+    ticks: MaybeInt = None
     """Stop after this many ticks (default: run until a stop message, SIGTERM or SIGINT)."""
-    out: Path | None = None
+    out: MaybePath = None
     """Also write the summary, with every tick's timing, to this JSON file."""
     priority: int = 0
     """Real-time priority (SCHED_FIFO, 1-99) of every thread of the server (the tick loop, the transport's), as a
     rig runs its controller; 0: the normal scheduler. Needs CAP_SYS_NICE (root)."""
-    zenoh_config: Path | None = None
+    zenoh_config: MaybePath = None
     """A Zenoh JSON5 config (TLS, access control: `swingrl rig secure`); --listen and --connect override its own."""
     insecure: bool = False
     """Allow an endpoint off loopback without TLS (anyone who reaches it is obeyed)."""

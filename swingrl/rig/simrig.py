@@ -87,6 +87,7 @@ import tyro
 from swingrl import spaces
 from swingrl.episodes import BENCHMARK_SEED
 from swingrl.levels import LEVEL_SPEC_HELP, Level, get_level, variant
+from swingrl.options import MaybeFloat, MaybePath, shown_default
 from swingrl.rig import messages
 from swingrl.rig.config import MAX_COMMAND_LIFETIME_PERIODS, RigClock
 from swingrl.rig.supervisor import ZERO_MODES
@@ -115,9 +116,9 @@ class SimRigConfig:
     """Rig name: messages travel under swingrl/<rig>/…"""
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     """Zenoh endpoints to connect to (the controller's --listen)."""
-    listen: tuple[str, ...] = ()
+    listen: Annotated[tuple[str, ...], shown_default("none")] = ()
     """Zenoh endpoints to listen on (when the controller connects instead)."""
-    epoch: float | None = None
+    epoch: MaybeFloat = None
     """The rig clock's epoch, a time.monotonic() reading both processes are given (default: now)."""
     time_scale: float = 1.0
     """Rig seconds per wall second (the controller must be given the same)."""
@@ -128,16 +129,16 @@ class SimRigConfig:
     """After the trial, tell the controller server to exit."""
     wait: float = 30.0
     """Wall seconds to wait for the controller to be subscribed before the trial."""
-    out: Path | None = None
+    out: MaybePath = None
     """Also write the result, with the per-step trace of executed commands, to this JSON file."""
-    zenoh_config: Path | None = None
+    zenoh_config: MaybePath = None
     """A Zenoh JSON5 config (TLS, access control: `swingrl rig secure`); --listen and --connect override its own."""
     insecure: bool = False
     """Allow an endpoint off loopback without TLS (anyone who reaches it is obeyed)."""
     abandon_after: float = 3.0
     """End the trial (judged abandoned) once it has held no valid motion command for this many rig seconds: the
     controller died or latched a stop, and the end effector came to rest long before."""
-    cut: tuple[Literal["camera", "proprio", "context"], ...] = ()
+    cut: Annotated[tuple[Literal["camera", "proprio", "context"], ...], shown_default("none")] = ()
     """Fault: stop publishing these streams from --fault-at on."""
     skew: float = 0.0
     """Fault: from --fault-at on, this rig's clock reads this many seconds ahead (every stamp it sends, and its

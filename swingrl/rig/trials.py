@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Literal
 
 from swingrl.episodes import BENCHMARK_SEED
+from swingrl.options import MaybePath
 from swingrl.runfiles import append_line, locked, open_for_append
 from swingrl.eval.metrics import wilson_interval
 from swingrl.eval.paper_numbers import TABLE_IV
@@ -60,9 +61,9 @@ class TrialsConfig:
     """Rig seconds per wall second on both sides (1 = real time)."""
     logs: bool = True
     """Write each trial's MCAP log to OUT/logs/."""
-    zenoh_config_controller: Path | None = None
+    zenoh_config_controller: MaybePath = None
     """The controller process's --zenoh-config (`swingrl rig secure`'s controller.json5)."""
-    zenoh_config_rig: Path | None = None
+    zenoh_config_rig: MaybePath = None
     """The simulated rig process's --zenoh-config (`swingrl rig secure`'s rig.json5)."""
     protocol: Literal["tcp", "tls"] = "tcp"
     """The loopback link between the two processes (tls with `swingrl rig secure`'s configurations)."""

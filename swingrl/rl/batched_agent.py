@@ -13,7 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from swingrl.agents.base import Agent
+from swingrl.agents.base import Agent, ResidualAction
+from swingrl.agents.height import KinematicHeightEstimator
 from swingrl.agents.residual import ObservationWindow
 from swingrl.agents.world_model import WorldModelEstimator, estimate_batch, share_snapshots
 
@@ -23,9 +24,18 @@ def split_observations(obs: dict, ids) -> list[dict]:
     return [{k: v[i] for k, v in obs.items()} for i in ids]
 
 
+def _world_model(estimator):
+    """The world-model estimator inside ``estimator`` (itself, or the one a kinematic height wraps), else None."""
+    inner = estimator.inner if isinstance(estimator, KinematicHeightEstimator) else estimator
+    return inner if isinstance(inner, WorldModelEstimator) else None
+
+
 class BatchedAgent:
-    def __init__(self, make_agent: Callable[[], Agent], num_sims: int, window: int):
+    """``descent_command``: the network's output rows end in a descent command (``swingrl-descent``)."""
+
+    def __init__(self, make_agent: Callable[[], Agent], num_sims: int, window: int, descent_command: bool = False):
         self.agents = [make_agent() for _ in range(num_sims)]
+        self.descent_command = descent_command
         if any(a.residual is not None for a in self.agents):
             raise ValueError("a batched agent's residual comes from the trainer's network; build agents without one")
         self.window = ObservationWindow(num_sims, window)
@@ -43,8 +53,12 @@ class BatchedAgent:
         """(o_t (N, 25) SI, actor windows (N, W, 25) normalised) for the current step of every simulation."""
         observations = split_observations(obs, range(self.n))
         estimators = [agent.estimator for agent in self.agents]
-        estimates = (estimate_batch(estimators, observations)  # the world model's steps batched across simulations
-                     if all(isinstance(e, WorldModelEstimator) for e in estimators) else [None] * self.n)
+        models = [_world_model(e) for e in estimators]
+        estimates = [None] * self.n
+        if all(m is not None for m in models):  # the world model's steps batched across simulations
+            estimates = estimate_batch(models, observations)
+            estimates = [e.refine(o, s) if e is not m else s
+                         for e, m, o, s in zip(estimators, models, observations, estimates)]
         for i, (o, state) in enumerate(zip(observations, estimates)):
             self.actor_obs[i] = self.agents[i].prepare(o, state).actor_observation
         return self.actor_obs.copy(), self.window.push(self.actor_obs).copy()
@@ -59,11 +73,13 @@ class BatchedAgent:
         return out
 
     def finish(self, residuals: np.ndarray | None) -> np.ndarray:
-        """Execute a = G(u_base + a_res) in every simulation (a_base where ``residuals`` is None); (N, 3)."""
+        """Execute a = G(u_base + a_res) in every simulation (a_base where ``residuals`` is None) from the network's
+        output rows (N, 3), or (N, 4) with a descent command; (N, 3)."""
         if residuals is None:
             return np.stack([agent.finish(None) for agent in self.agents])
         residuals = np.asarray(residuals, dtype=np.float64)
-        return np.stack([agent.finish(r) for agent, r in zip(self.agents, residuals)])
+        return np.stack([agent.finish(ResidualAction.from_output(r, self.descent_command))
+                         for agent, r in zip(self.agents, residuals)])
 
     def state_dict(self) -> dict:
         return {"agents": [agent.state_dict() for agent in self.agents], "window": self.window.state_dict()}
@@ -74,5 +90,5 @@ class BatchedAgent:
             raise ValueError(f"a state of {len(state['agents'])} agents does not fit {self.n} simulations")
         for agent, saved in zip(self.agents, state["agents"]):
             agent.load_state_dict(saved)
-        share_snapshots([agent.estimator for agent in self.agents])
+        share_snapshots([_world_model(agent.estimator) for agent in self.agents])
         self.window.load_state_dict(state["window"])

@@ -139,7 +139,7 @@ def stage_level(stage: Stage, position: float) -> Level:
 @dataclass(frozen=True)
 class PromotionGate:
     """The performance gate of the ramps: advance by 1/increments when the rolling strict success passes (not the
-    prior's descent gate G, ``swingrl.agents.prior.GateConfig``)."""
+    prior's descent gate G, `swingrl.agents.prior.GateConfig`)."""
 
     window: int = 64  # training episodes finished since the last advance that the rate is taken over
     threshold: float = 0.8  # strict success rate needed to advance

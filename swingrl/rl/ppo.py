@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from swingrl.options import MaybeFloat
 from swingrl.rl.actor import ResidualActor
 from swingrl.rl.policy import Critic, entropy, log_prob
 from swingrl.rl.storage import RolloutBuffer
@@ -24,13 +25,13 @@ class PPOConfig:
     num_epochs: int = 5
     num_minibatches: int = 4
     clip: float = 0.2  # ε of the clipped surrogate
-    value_clip: float | None = 0.2  # clip of the value change around the behaviour value; None = plain MSE
+    value_clip: MaybeFloat = 0.2  # clip of the value change around the behaviour value; None = plain MSE
     gamma: float = 0.99
     gae_lambda: float = 0.95
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
-    target_kl: float | None = 0.02  # stop the epochs before a step whose minibatch KL exceeds this; None = never
+    target_kl: MaybeFloat = 0.02  # stop the epochs before a step whose minibatch KL exceeds this; None = never
     normalise_advantages: bool = True  # per minibatch
     adam_eps: float = 1e-5
 

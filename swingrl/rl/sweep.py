@@ -28,6 +28,7 @@ from pathlib import Path
 
 from swingrl.agents.methods import METHODS
 from swingrl.eval.backends import BackendName, init_ray, make_backend
+from swingrl.options import MaybePath, MaybeStr
 from swingrl.rl import checkpoint
 from swingrl.rl.train import CHECKPOINT_DIR, POLICY_DIR, TrainConfig, TrainingError, train
 
@@ -43,13 +44,13 @@ class SweepConfig:
     """Folder of the runs; rerunning resumes unfinished runs and skips finished ones."""
     train: TrainConfig = field(default_factory=TrainConfig)
     """The options of every run (its --train.out and --train.seed are set per run)."""
-    init_from: str | None = None
+    init_from: MaybeStr = None
     """A stage-2 checkpoint per run, with {seed} for the run's seed (Residual-RL from SwingRL's stage 1)."""
-    publish: Path | None = None
+    publish: MaybePath = None
     """Copy each finished run's artifact to PUBLISH/<stem>_s<seed> (e.g. checkpoints/seeds)."""
     backend: BackendName = "local"
     """local: runs in this machine's processes; ray: one Ray task per run (`pip install -e .[ray]`)."""
-    address: str | None = None
+    address: MaybeStr = None
     """--backend ray: the cluster to join (e.g. auto); default a local Ray instance."""
     workers: int = 1
     """local: runs at a time (each in its own process when > 1)."""

@@ -22,15 +22,13 @@ from __future__ import annotations
 import shutil
 import sys
 import time
-from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 import dataclasses
 import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-import numpy as np
 import torch
 
 from swingrl import artifacts, spaces
@@ -39,13 +37,13 @@ from swingrl.agents.methods import METHODS, assemble, trainable_methods
 from swingrl.agents.prior import GateConfig as DescentGate
 from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, validate_residual_bound
 from swingrl.agents.world_model import WorldModelConfig
-from swingrl.episodes import RL_TRAINING
-from swingrl.levels import Level, get_level
+from swingrl.levels import get_level
+from swingrl.options import MaybeInt, MaybeInts, MaybePath, shown_default
 from swingrl.rl import checkpoint
 from swingrl.rl.actor import ResidualActor, load_trained_policy, with_descent_command
-from swingrl.rl.batched_agent import BatchedAgent
+from swingrl.rl.collector import RolloutCollector
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
-from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
+from swingrl.rl.policy import Critic
 from swingrl.rl.online_world_model import OnlineWorldModel, OnlineWorldModelConfig
 from swingrl.rl.run_log import TENSORBOARD_DIR, VALIDATION_FILE, RunLog
 from swingrl.rl.ppo import PPO, PPOConfig
@@ -58,7 +56,7 @@ from swingrl.sim.vector import HoistVectorEnv
 from swingrl.wm_data import rng_stream
 
 CHECKPOINT_DIR = "checkpoint"
-CHECKPOINT_FORMAT = 3  # the layout of rl.checkpoint's folder and of its state; another one is refused, not half-read
+CHECKPOINT_FORMAT = 4  # the layout of rl.checkpoint's folder and of its state; another one is refused, not half-read
 POLICY_DIR = "policy"
 
 
@@ -67,9 +65,8 @@ def stage_start_dir(stage: str) -> str:
     return f"checkpoint_at_{stage}"
 
 SHIPPED_WORLD_MODEL = artifacts.SHIPPED_CHECKPOINTS / "wm_l4"
-_STATE_KEYS = ("total_steps", "iteration", "train_seconds", "wm_weights_version", "curriculum", "data_rng", "env",
-               "episode_levels", "actions", "agents", "prepared", "episode_return", "recording", "replay", "recent",
-               "timings", "pending_validations")  # what state.pt holds
+_STATE_KEYS = ("total_steps", "iteration", "train_seconds", "curriculum", "data_rng", "online", "collector",
+               "update_timings", "pending_validations")  # what state.pt holds
 
 
 TRAINABLE = trainable_methods()  # the methods `swingrl train` trains (agents.methods: MethodSpec.trainable)
@@ -82,15 +79,15 @@ class TrainConfig:
     method: Literal[TRAINABLE] = "swingrl"
     """swingrl: the world model in stage 2; residual-rl: hold-last throughout (same residual, prior, budget);
     swingrl-descent (beyond the paper): stage 3 "storm" on top of a swingrl policy (--init-policy), whose actor
-    also learns a descent command that G obeys inside its safety envelope (``agents.prior.DescentEnvelope``); its
-    world model's estimate takes the height from the end effector's kinematics (``agents.height``)."""
+    also learns a descent command that G obeys inside its safety envelope (`agents.descent.DescentEnvelope`); its
+    world model's estimate takes the height from the end effector's kinematics (`agents.height`)."""
     out: Path = Path("runs/swingrl")
     """Run directory: checkpoint/ (resume state), policy/ (the artifact), tensorboard/."""
     seed: int = 0
     """Seeds the networks, the sampling, the world-model batches and the training episodes."""
     curriculum: bool = True
     """--no-curriculum: stage 1 on its endpoint distribution (wind 0–8 m/s, full randomisation)."""
-    stage_steps: tuple[int, ...] | None = None
+    stage_steps: MaybeInts = None
     """Environment steps of each stage (stage 1, stage 2; swingrl-descent: and stage 3); default the paper's 1.2 M and
     0.8 M (and stage 3's 0.6 M)."""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -115,17 +112,18 @@ class TrainConfig:
     validation_episodes: int = 16  # the first of the VALIDATION range (never the benchmark's 0–255)
     validate_in_background: bool = True
     """Play the validation episodes in a worker process at the lowest CPU priority, on the core the trainer leaves
-    idle, so they do not hold training up (``rl.validation``); the rows are the same either way."""
+    idle, so they do not hold training up (`rl.validation`); the rows are the same either way."""
     resume: bool = False
     """Continue the run in OUT from its last checkpoint."""
-    init_from: Path | None = None
-    """A checkpoint written at the start of stage 2 by another run (``runs/swingrl_s0/checkpoint_at_stage2``): start
+    init_from: MaybePath = None
+    """A checkpoint written at the start of stage 2 by another run (`runs/swingrl_s0/checkpoint_at_stage2`): start
     from its networks, optimiser and curriculum, with fresh episodes. Stage 1 uses neither the world model nor the
-    asymmetric critic, so SwingRL and Residual-RL share it; ``--method`` may differ from that run's."""
-    init_policy: Path = artifacts.SHIPPED_CHECKPOINTS / "swingrl"
+    asymmetric critic, so SwingRL and Residual-RL share it; `--method` may differ from that run's."""
+    init_policy: Annotated[Path, shown_default("the shipped checkpoints/swingrl")] = (
+        artifacts.SHIPPED_CHECKPOINTS / "swingrl")
     """swingrl-descent: the swingrl policy artifact (stages 1–2 of the same schedule) its stage 3 starts from: its
     actor (widened by the descent command), critic and world model; the optimisers start afresh."""
-    max_iterations: int | None = None
+    max_iterations: MaybeInt = None
     """Stop after this many PPO updates of the run, >= 1 (tests, benchmarks); swingrl-descent counts from its start."""
     progress: bool = True
 
@@ -184,6 +182,9 @@ def _stage3_start(cfg: TrainConfig) -> dict:
 
 
 class Trainer:
+    """The parts of a run and one iteration over them: the rollout collector (``rl.collector``), PPO (``rl.ppo``), the
+    online world model (``rl.online_world_model``) and the curriculum; a checkpoint is their state dicts."""
+
     def __init__(self, cfg: TrainConfig):
         cfg.validate()
         self.method = METHODS[cfg.method]  # what the method is made of (agents.methods.MethodSpec)
@@ -217,16 +218,16 @@ class Trainer:
             model = start["world_model"] if start else self._initial_world_model()
             self.online = OnlineWorldModel(model, cfg.world_model, cfg.num_envs, self.data_rng)
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window, action_dim=cfg.policy.action_dim)
-        self.env = HoistVectorEnv(self.curriculum.level(), cfg.num_envs, config=cfg.env, nthread=cfg.threads,
-                                  episode_range=RL_TRAINING)
-        self.total_steps, self.iteration, self.train_seconds = 0, 0, 0.0
+        self.collector = RolloutCollector(cfg.env, cfg.num_envs, cfg.threads, cfg.policy.window, self.curriculum,
+                                          self.actor, self.critic, self.generator, self.data_rng, self.online,
+                                          self._make_agent)
+        self.iteration, self.train_seconds = 0, 0.0
         if start is not None:  # the schedule's count goes on from stages 1–2
             self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
         self.first_iteration, self.first_steps = self.iteration, self.total_steps  # where this schedule's run began
-        self.recent = deque(maxlen=100)  # (strict success, return, length) of finished episodes, for logs
-        self.timings = dict.fromkeys(("simulation", "agents", "policy", "ppo_update", "world_model_update"), 0.0)
+        self.update_timings = dict.fromkeys(("ppo_update", "world_model_update"), 0.0)
         self.pending_validations: list[Snapshot] = []  # from a checkpoint: submitted, not yet logged
-        self._start_episodes()
+        self.collector.start_episodes()
 
     # ----------------------------------------------------------------------------------------------- set-up
     def _initial_world_model(self) -> WorldModel:
@@ -242,116 +243,38 @@ class Trainer:
     def world_model(self) -> WorldModel | None:
         return None if self.online is None else self.online.model
 
-    def _uses_world_model(self) -> bool:
-        return self.online is not None and self.curriculum.stage.world_model
+    @property
+    def total_steps(self) -> int:
+        """Env steps of the run so far, all simulations (the collector counts them)."""
+        return self.collector.total_steps
+
+    @total_steps.setter
+    def total_steps(self, steps: int) -> None:
+        self.collector.total_steps = int(steps)
+
+    @property
+    def env(self) -> HoistVectorEnv:
+        return self.collector.env
+
+    @property
+    def timings(self) -> dict[str, float]:
+        """Seconds spent per part: the collector's simulation, agents and policy, then the updates."""
+        return {**self.collector.timings, **self.update_timings}
 
     def _make_agent(self) -> Agent:
         """The prior with the stage's estimator; the residual is the trainer's batched network."""
-        uses_world_model = self._uses_world_model()
+        uses_world_model = self.collector.uses_world_model()
         return assemble(self.cfg.env, self.world_model if uses_world_model else None,
-                        kinematic_height=uses_world_model and self.method.height == "kinematic")
-
-    def _start_episodes(self) -> None:
-        """Fresh agents (the estimator follows the stage) and fresh episodes of the current level everywhere."""
-        n = self.cfg.num_envs
-        self.agents = BatchedAgent(self._make_agent, n, self.cfg.policy.window)
-        self.env.set_level(self.curriculum.level())
-        seed = int(self.data_rng.integers(2**31))  # the env's fresh-episode stream, reproducible from cfg.seed
-        self.obs, _ = self.env.reset(seed=seed)
-        self.episode_levels = [self.env.level] * n
-        self.actions = [[] for _ in range(n)]
-        self.agents.restart(np.arange(n), self.obs)
-        self._prepared = None  # (o_t, windows) of the current step once prepared
-        self.episode_return = np.zeros(n)
-        if self.online is not None:
-            self.online.restart()  # its data: one recording per simulation
-        for i in range(n):
-            self._record_observation(i, self.obs, self.env.core.state[i])
-
-    def _record_observation(self, i: int, obs: dict, true_state: np.ndarray) -> None:
-        if self._uses_world_model():
-            self.online.observe(i, obs, true_state)
-
-    # ----------------------------------------------------------------------------------------------- rollout
-    def _policy_step(self, actor_obs: np.ndarray, windows: np.ndarray, true_state: np.ndarray, age: np.ndarray):
-        asymmetric = self.curriculum.stage.asymmetric_critic
-        with torch.no_grad():
-            window = torch.from_numpy(windows)
-            critic_obs = critic_observation(actor_obs, true_state, age, asymmetric)
-            mean, log_std = self.actor(window)
-            raw = sample(mean, log_std, self.generator)
-            return (window, critic_obs, raw, log_prob(raw, mean, log_std, self.actor.bound),
-                    self.critic(critic_obs), self.actor.squash(raw).double().numpy())
-
-    def collect(self) -> None:
-        """Fill the rollout buffer with ``num_steps`` steps of every simulation."""
-        cfg, env, clock = self.cfg, self.env, time.perf_counter
-        self.buffer.clear()
-        final_values = torch.zeros(cfg.num_steps, cfg.num_envs)
-        for t in range(cfg.num_steps + 1):
-            t0 = clock()
-            if self._prepared is None:
-                self._prepared = self.agents.prepare(self.obs)
-            actor_obs, windows = self._prepared
-            t1 = clock()
-            age = self.obs["observation_age"][:, 0]
-            window, critic_obs, raw, logp, value, residual = self._policy_step(actor_obs, windows,
-                                                                               env.core.state.copy(), age)
-            t2 = clock()
-            self.timings["agents"] += t1 - t0
-            self.timings["policy"] += t2 - t1
-            if t == cfg.num_steps:  # the value after the last step; the prepared step opens the next rollout
-                self.buffer.set_next_values(value, final_values)
-                return
-            actions = self.agents.finish(residual)
-            self._prepared = None
-            t3 = clock()
-            obs, reward, terminated, truncated, infos = env.step(actions)
-            t4 = clock()
-            ended = terminated | truncated
-            for i in range(cfg.num_envs):
-                self.actions[i].append(actions[i])
-                if self._uses_world_model():
-                    self.online.command(i, infos["command"][i])  # as the env executed it (clipped)
-            self.episode_return += reward
-            if ended.any():
-                ids = np.flatnonzero(ended)
-                final_obs = infos["final_obs"]
-                trunc_ids = [i for i in ids if truncated[i]]
-                if trunc_ids:  # a timeout bootstraps from the value of its final observation
-                    final_actor = self.agents.peek(final_obs, trunc_ids)
-                    final_age = final_obs["observation_age"][trunc_ids, 0]
-                    with torch.no_grad():
-                        v = self.critic(critic_observation(final_actor, infos["state"][trunc_ids], final_age,
-                                                           self.curriculum.stage.asymmetric_critic))
-                    final_values[t, trunc_ids] = v
-                level_of_new_episodes = env.level  # the autoreset inside env.step used it
-                for i in ids:
-                    self._finish_episode(i, final_obs, infos, level_of_new_episodes)
-                self.agents.restart(ids, obs)
-            self.obs = obs
-            for i in range(cfg.num_envs):
-                self._record_observation(i, obs, env.core.state[i])
-            self.buffer.insert(window, critic_obs, raw, logp, value, torch.as_tensor(reward, dtype=torch.float32),
-                               torch.as_tensor(terminated), torch.as_tensor(truncated))
-            self.total_steps += cfg.num_envs
-            self.timings["agents"] += t3 - t2 + clock() - t4
-            self.timings["simulation"] += t4 - t3
-
-    def _finish_episode(self, i: int, final_obs: dict, infos: dict, level_of_new_episode) -> None:
-        strict = bool(infos["final_info"]["success_strict"][i])
-        self.recent.append((strict, float(self.episode_return[i]), len(self.actions[i])))
-        self.episode_return[i] = 0.0
-        if self._uses_world_model():
-            self.online.finish_episode(i, final_obs, infos["state"][i])
-        self.actions[i] = []
-        self.episode_levels[i] = level_of_new_episode
-        if self.curriculum.record_episode(strict, self.total_steps):
-            self.env.set_level(self.curriculum.level())  # for the episodes that start from now on
+                        kinematic_height=uses_world_model and self.method.height == "kinematic",
+                        envelope=self.method.envelope if self.cfg.policy.descent_command else None)
 
     # ----------------------------------------------------------------------------------------------- updates
+    def collect(self) -> None:
+        """Fill the rollout buffer with ``num_steps`` steps of every simulation."""
+        self.collector.collect(self.buffer, self.cfg.num_steps)
+
     def update_world_model(self) -> dict[str, float]:
-        return self.online.update() if self._uses_world_model() else {}
+        return self.online.update() if self.collector.uses_world_model() else {}
 
     def iterate(self) -> dict[str, float]:
         """One rollout, one PPO update, the world model's updates, the curriculum's step count.
@@ -374,36 +297,33 @@ class Trainer:
         finally:
             torch.set_num_threads(self.cfg.torch_threads)
         t2 = time.perf_counter()
-        self.timings["ppo_update"] += t1 - t0
-        self.timings["world_model_update"] += t2 - t1
+        self.update_timings["ppo_update"] += t1 - t0
+        self.update_timings["world_model_update"] += t2 - t1
         self.iteration += 1
         self.train_seconds += t2 - started
         if self.curriculum.add_steps(self.cfg.num_envs * self.cfg.num_steps, self.total_steps):
-            self._start_episodes()  # a new stage: its estimator, critic group and episodes
+            self.collector.start_episodes()  # a new stage: its estimator, critic group and episodes
         return stats
 
     # ----------------------------------------------------------------------------------------------- checkpoint
+    def state_dict(self) -> tuple[dict, dict]:
+        """(tensors, state): the networks, optimisers and torch generator; every other part's state dict as data."""
+        tensors = {"ppo": self.ppo.state_dict(), "generator": self.generator.get_state()}
+        if self.online is not None:
+            tensors.update(self.online.tensors())
+        state = {"total_steps": self.total_steps, "iteration": self.iteration, "train_seconds": self.train_seconds,
+                 "curriculum": self.curriculum.state_dict(), "data_rng": self.data_rng.bit_generator.state,
+                 "online": None if self.online is None else self.online.state_dict(),
+                 "collector": self.collector.state_dict(), "update_timings": dict(self.update_timings)}
+        return tensors, state
+
     def save_checkpoint(self, directory: Path, pending_validations: list[Snapshot] = ()) -> None:
         """Everything a resume needs, as data (``rl.checkpoint``), written to a temporary folder and swapped in.
 
         ``pending_validations``: the validations submitted but not yet written to the log; a resume submits again
         those whose rows the log lacks (``train``), so a checkpoint never waits for the background worker."""
-        tensors = {"ppo": self.ppo.state_dict(), "generator": self.generator.get_state()}
-        if self.online is not None:
-            tensors.update(self.online.tensors())
-        env = self.env.state_dict()
-        state = {
-            "total_steps": self.total_steps, "iteration": self.iteration, "train_seconds": self.train_seconds,
-            **(self.online.state_dict() if self.online is not None else
-               {"wm_weights_version": 0, "recording": [], "replay": []}),
-            "curriculum": self.curriculum.state_dict(), "data_rng": self.data_rng.bit_generator.state,
-            "env": {**env, "level": checkpoint.config_to_dict(env["level"])},
-            "episode_levels": [checkpoint.config_to_dict(level) for level in self.episode_levels],
-            "actions": [np.array(a, dtype=float).reshape(-1, 3) for a in self.actions],
-            "agents": self.agents.state_dict(), "prepared": self._prepared, "episode_return": self.episode_return,
-            "recent": list(self.recent), "timings": dict(self.timings),
-            "pending_validations": [s.state_dict() for s in pending_validations],
-        }
+        tensors, state = self.state_dict()
+        state["pending_validations"] = [s.state_dict() for s in pending_validations]
         checkpoint.write(directory, {"format": CHECKPOINT_FORMAT, "training": checkpoint.config_to_dict(self.cfg)},
                          tensors, checkpoint.to_plain(state), {"steps": self.total_steps, "iterations": self.iteration})
 
@@ -415,18 +335,9 @@ class Trainer:
         try:
             self._restore_learning(tensors, state)
             if self.online is not None:
-                self.online.load(tensors, state)
-            env = state["env"]
-            self.env.load_state_dict({**env, "level": checkpoint.config_from_dict(Level, env["level"])})
-            self.episode_levels = [checkpoint.config_from_dict(Level, level) for level in state["episode_levels"]]
-            self.actions = [list(a) for a in state["actions"]]
-            self.obs = self.env.restore(self.episode_levels, self.actions)
-            self.agents = BatchedAgent(self._make_agent, self.cfg.num_envs, self.cfg.policy.window)  # the stage's
-            self.agents.load_state_dict(state["agents"])
-            self._prepared = None if state["prepared"] is None else tuple(state["prepared"])
-            self.episode_return = np.array(state["episode_return"], dtype=float)
-            self.recent = deque((tuple(r) for r in state["recent"]), maxlen=100)
-            self.timings = dict(state["timings"])
+                self.online.load(tensors, state["online"])
+            self.collector.load_state_dict(state["collector"])  # after the curriculum and the world model
+            self.update_timings = dict(state["update_timings"])
             self.pending_validations = [Snapshot.from_state_dict(s) for s in state["pending_validations"]]
         except (KeyError, ValueError, TypeError, RuntimeError) as err:
             raise TrainingError(f"--resume: checkpoint {directory} does not fit this trainer "
@@ -443,7 +354,7 @@ class Trainer:
         self._check_compatible(source, ("seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
                                         "policy", "ppo", "promotion"))  # seed: its RNG streams come along
         self._restore_learning(tensors, state)
-        self._start_episodes()
+        self.collector.start_episodes()
         return {"checkpoint": str(directory), "method": source.method, "seed": source.seed,
                 "steps": state["total_steps"], "iterations": state["iteration"], "provenance": metadata}
 
@@ -499,14 +410,10 @@ class Trainer:
 
     def validation_snapshot(self) -> Snapshot:
         """What the deployed agent would be now (squashed-mean actor, the current world model in its stages)."""
-        return Snapshot.of(self, world_model=self._uses_world_model())
+        return Snapshot.of(self, world_model=self.collector.uses_world_model())
 
     def rolling(self) -> dict[str, float]:
-        if not self.recent:
-            return {}
-        strict, returns, lengths = zip(*self.recent)
-        return {"success_strict": float(np.mean(strict)), "return": float(np.mean(returns)),
-                "length": float(np.mean(lengths))}
+        return self.collector.rolling()
 
 
 def _check_discount(cfg: TrainConfig) -> None:

@@ -95,8 +95,9 @@ def validate(snapshot: Snapshot) -> dict:
     strict, broad, seconds = [], [], []
     try:
         for episode in VALIDATION.indices(snapshot.episodes):
-            agent = assemble(snapshot.env, model, actor,
-                             kinematic_height=model is not None and METHODS[snapshot.method].height == "kinematic")
+            method = METHODS[snapshot.method]
+            agent = assemble(snapshot.env, model, actor, kinematic_height=model is not None and method.height ==
+                             "kinematic", envelope=method.envelope if actor.cfg.descent_command else None)
             outcome = EpisodeRecord.from_log(play(env, agent, episode, seed=0), snapshot.method)
             strict.append(outcome.success_strict)
             broad.append(outcome.success_broad)

@@ -31,6 +31,7 @@ import tyro
 
 from swingrl import spaces
 from swingrl.agents.world_model import COMMAND_DIM, PREDICTED, Normalisation, WorldModelConfig
+from swingrl.options import MaybeStr
 from swingrl.rl.world_model_network import WorldModel, save_artifact
 from swingrl.wm_data import (
     CollectConfig,
@@ -236,7 +237,7 @@ class TrainWMConfig:
     out: str = "runs/wm"  # artifact directory
     seed: int = 0
     collect: Annotated[CollectConfig, tyro.conf.OmitArgPrefixes] = field(default_factory=CollectConfig)
-    dataset: str | None = None  # .npz of recorded episodes: loaded if it exists, else written after collecting
+    dataset: MaybeStr = None  # .npz of recorded episodes: loaded if it exists, else written after collecting
     model: WorldModelConfig = field(default_factory=WorldModelConfig)
     update: UpdateConfig = field(default_factory=UpdateConfig)
     steps: int = 1500  # gradient steps

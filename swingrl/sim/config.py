@@ -16,7 +16,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class PhysicsOptions:
-    """Integrator settings, chosen by ``benchmarks/sim_speed.py`` (docs/simulation.md, "Physics settings")."""
+    """Integrator settings, chosen by `benchmarks/sim_speed.py` (docs/simulation.md, "Physics settings")."""
 
     timestep: float = 0.004  # s
     solver: str = "PGS"  # mjtSolver name without prefix: PGS, CG or Newton
@@ -59,7 +59,7 @@ class ActuationLimits:
 
 @dataclass(frozen=True)
 class OutcomeConfig:
-    """Seating and failure thresholds (the rules are :func:`swingrl.sim.task.failure_of` and ``pins``)."""
+    """Seating and failure thresholds (the rules are `swingrl.sim.task.failure_of` and `pins`)."""
 
     seat_height_tolerance: float = 0.004  # m, payload within this of its seated height …
     seat_max_tilt: float = 0.05  # rad, … and this level
@@ -74,15 +74,15 @@ class OutcomeConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """The reward of one control step (:func:`swingrl.sim.task.reward_terms`), every term bounded.
+    """The reward of one control step (`swingrl.sim.task.reward_terms`), every term bounded.
 
     r_t = time + shaping + success + failure + timeout, with the terms
 
-    * time: ``-time_cost`` (−0.015), every step;
+    * time: `-time_cost` (−0.015), every step;
     * shaping: γΦ(s_{t+1}) − Φ(s_t), Φ(s_{t+1}) := 0 if terminated, every step;
-    * success: ``+success`` (+10), on a strict seating (no premature contact);
-    * failure: ``failure`` (−10), on tilt, workspace exit or slack cables, resting on a pin, simulator blow-up;
-    * timeout: ``timeout`` (−5), when the horizon is reached unseated.
+    * success: `+success` (+10), on a strict seating (no premature contact);
+    * failure: `failure` (−10), on tilt, workspace exit or slack cables, resting on a pin, simulator blow-up;
+    * timeout: `timeout` (−5), when the horizon is reached unseated.
 
     The potential is Φ(s) = −alignment·min(d/alignment_scale, 1) − swing·min(θ/swing_scale, 1) with d the
     payload's horizontal distance from the target and θ the swing angle, so Φ ∈ [−1, 0] and one step's shaping
@@ -101,7 +101,7 @@ class RewardConfig:
     * Failure (−10) costs more than a timeout (−5): a learner gains nothing by ending a hopeless episode
       early, and any strict seating, however late (at most 300·0.015 = 4.5 of time cost), beats both.
 
-    ``tests/test_reward.py`` checks each term and the ordering of returns (γ = 0.99 and undiscounted) on
+    `tests/test_reward.py` checks each term and the ordering of returns (γ = 0.99 and undiscounted) on
     scripted episodes: prompt strict seating > late strict seating > broad-only seating > timeout > failure.
     """
 
@@ -138,8 +138,8 @@ class EnvConfig:
             raise ValueError(f"end_effector must be one of {', '.join(END_EFFECTORS)}, got {self.end_effector!r}")
 
     def for_level(self, level) -> "EnvConfig":
-        """This config with the episode length of a level that sets its own (a ``Level.horizon``, e.g.
-        ``L6:horizon=60``); other levels keep ``episode_steps``."""
+        """This config with the episode length of a level that sets its own (a `Level.horizon`, e.g.
+        `L6:horizon=60`); other levels keep `episode_steps`."""
         return replace(self, episode_steps=level.episode_steps(self.control_dt, self.episode_steps))
 
     @property
