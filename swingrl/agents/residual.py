@@ -198,15 +198,22 @@ def load_policy(directory: str | Path):
     damaged or foreign: ValueError. Training resumes from the torch networks: ``rl.actor.load_trained_policy``."""
     from swingrl.agents.world_model import step_model
 
-    art = artifacts.load(directory, POLICY_ARTIFACT)
+    return read_policy(directory, NumpyActor, step_model)
+
+
+def read_policy(directory: str | Path, make_actor, make_world_model, tensors: str = "numpy"):
+    """(actor, world model or None, artifact) of the policy artifact in ``directory``, the networks built by
+    ``make_actor(PolicyConfig, weights)`` and ``make_world_model(config, normalisation, weights)`` from its arrays
+    (``tensors="numpy"``) or tensors (``"torch"``): the one reader of both kinds, so both refuse alike."""
+    art = artifacts.load(directory, POLICY_ARTIFACT, tensors=tensors)
     check_observation_scale(directory, art)
     try:
-        actor = NumpyActor(PolicyConfig.from_dict(art.config["policy"]), art.weights["actor"])
+        actor = make_actor(PolicyConfig.from_dict(art.config["policy"]), art.weights["actor"])
         world_model = None
         if art.config.get("world_model") is not None:
-            world_model = step_model(art.config["world_model"], (art.normalisation or {}).get("world_model"),
-                                     art.weights["world_model"])
-    except (KeyError, TypeError, ValueError) as err:
+            world_model = make_world_model(art.config["world_model"], (art.normalisation or {}).get("world_model"),
+                                           art.weights["world_model"])
+    except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
     return actor, world_model, art
 

@@ -16,9 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from swingrl import artifacts, spaces
-from swingrl.agents.residual import (ACTION_DIM, ACTOR_DIM, POLICY_ARTIFACT, NumpyActor, PolicyConfig, action_affine,
-                                     check_observation_scale)
+from swingrl import spaces
+from swingrl.agents.residual import ACTION_DIM, ACTOR_DIM, NumpyActor, PolicyConfig, action_affine, read_policy
 
 _OBS_SCALE = torch.as_tensor(spaces.OBS_SCALE, dtype=torch.float32)
 
@@ -118,15 +117,9 @@ def load_trained_policy(directory: str | Path):
     from them; ``swingrl export`` traces them); damaged or foreign: ValueError."""
     from swingrl.rl.world_model_network import WorldModel
 
-    art = artifacts.load(directory, POLICY_ARTIFACT, tensors="torch")
-    check_observation_scale(directory, art)
-    try:
-        actor = ResidualActor(PolicyConfig.from_dict(art.config["policy"]))
-        actor.load_state_dict(art.weights["actor"])
-        world_model = None
-        if art.config.get("world_model") is not None:
-            world_model = WorldModel.from_parts(art.config["world_model"], (art.normalisation or {}).get("world_model"),
-                                                art.weights["world_model"])
-    except (KeyError, TypeError, RuntimeError, ValueError) as err:
-        raise ValueError(f"{directory}: the policy artifact does not fit its config: {err}") from None
-    return actor.eval(), world_model, art
+    def make_actor(cfg: PolicyConfig, weights: dict) -> ResidualActor:
+        actor = ResidualActor(cfg)
+        actor.load_state_dict(weights)
+        return actor.eval()
+
+    return read_policy(directory, make_actor, WorldModel.from_parts, tensors="torch")
