@@ -5,27 +5,30 @@
 The default run takes about 5 minutes on the 2-core development machine; ``--quick`` about half a minute.
 
 1. ``Trainer.iterate()`` (rollout, PPO update, world-model update) in stage 1 and in stage 2, env steps/s and
-   the trainer's own ``timings`` split as % of the iteration. One trainer runs the whole benchmark: a short
-   ``stage_steps[0]`` moves it to stage 2 after the stage-1 measurements, and stage 2 is measured once its
-   replay holds enough episodes for the world-model update to run (warm-up iterations are not timed). Both
-   stages are measured at ramp position ``--ramp-position`` (default 1: stage 1's full wind and randomisation,
-   stage 2's full delay and loss), where a run spends nearly all of each stage.
+   the trainer's own ``timings`` split as % of the iteration, for the default collector (all simulations stepped
+   in turn) and the pipelined one (``--pipeline``: two groups, one stepping while the other decides), side by side. One trainer of each runs the
+   whole benchmark: a short ``stage_steps[0]`` moves it to stage 2 after the stage-1 measurements, and stage 2 is
+   measured once its replay holds enough episodes for the world-model update to run (warm-up iterations are not
+   timed). Both stages are measured at ramp position ``--ramp-position`` (default 1: stage 1's full wind and
+   randomisation, stage 2's full delay and loss), where a run spends nearly all of each stage.
 2. The same vector env (same level, N, MuJoCo threads) stepped by the prior alone (hold-last + anti-swing
    prior per simulation, ``BatchedAgent.finish(None)``): the rate the simulator allows. Target: training
-   ≥ 0.6× this rate.
+   ≥ 0.9× this rate.
 3. Stable-Baselines3 PPO on the same ``HoistVectorEnv`` (through a small SB3 ``VecEnv`` bridge, so it steps on
    the same MuJoCo threads), with our torch threads (rollout, update) and batch settings (n_steps, minibatch
    size, 5 epochs, target KL), a critic MLP of our critic's widths and an MLP actor of our LSTM's width (SB3's
    PPO has no recurrent policy). It learns the same thing ours does — a bounded residual over the same prior,
    from the latest o_t — so both sides simulate the same kind of episodes. ``--sb3-raw`` adds the plain route
    (26-D flat dict observation, the full velocity command from the network), whose episodes end differently, so
-   its simulation cost differs.
+   its simulation cost differs. Beside it sb3-contrib's ``RecurrentPPO`` (an LSTM policy of our LSTM's width
+   over the same 25-D o_t, carrying its recurrent state instead of reading a window; the closest off-the-shelf
+   peer of ours), same batch and threads. Targets: ours ≥ 1.5× RecurrentPPO and ≥ 1× SB3's MLP PPO.
 4. Inference latency per control step at L4 on one thread: the deployed SwingRL agent (world-model
    estimator + prior + ``ResidualPolicy``), the prior alone, prior + world model. All three act on the same
    observation at every step (the deployed agent's command is executed), in rotating order. Target ≤ 1 ms.
-5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 60 min on 2 cores. Beyond
+5. Minutes for the paper's 2 M-step schedule at the measured stage rates. Target ≤ 40 min on 2 cores. Beyond
    the paper, stage 3 (``swingrl-descent``, from the shipped swingrl artifact, at L6) is measured like stage 2,
-   and the whole schedule of swingrl-descent (stages 1–3) is projected. Target ≤ 90 min on 2 cores.
+   and the whole schedule of swingrl-descent (stages 1–3) is projected. Target ≤ 60 min on 2 cores.
 
 Between the samples a one-core L4 probe (``sim_speed.py``'s env rate) says how fast the machine is right now
 against the quiet-machine figure in docs/results/sim_speed.txt; the last projection row divides by that factor
@@ -49,6 +52,7 @@ import re  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+import dataclasses  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -74,8 +78,10 @@ from sim_speed import paired_run  # noqa: E402
 REFERENCE_SIM_SPEED = Path(__file__).resolve().parents[1] / "docs" / "results" / "sim_speed.txt"
 PHASES = ("simulation", "agents", "policy", "ppo_update", "world_model_update")
 RAW_KEYS = ("proprio", "packet", "observation_age", "capture_step", "context")  # 5 + 15 + 1 + 1 + 4 = 26
-TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.6, 60.0, 1000.0
-TARGET_DESCENT_MINUTES = 90.0  # swingrl-descent's whole schedule, stages 1–3
+TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.9, 40.0, 1000.0
+TARGET_DESCENT_MINUTES = 60.0  # swingrl-descent's whole schedule, stages 1–3
+TARGET_VS_RECURRENT_PPO, TARGET_VS_MLP_PPO = 1.5, 1.0
+TRAINERS = {"ours": False, "ours, pipelined": True}  # name -> TrainConfig.pipeline ("ours": the default trainer)
 
 
 # ------------------------------------------------------------------------------------------ the contenders
@@ -235,9 +241,10 @@ def make_sb3_bridge(venv: HoistVectorEnv, residual: bool, bound):
     return Bridge()
 
 
-def make_sb3(cfg: TrainConfig, residual: bool, level):
-    """SB3 PPO with our batch settings on a fresh vector env of ``level``; it gets our thread split too (torch on
-    ``cfg.torch_threads`` in the rollout, beside the MuJoCo threads, and ``cfg.update_threads`` in the update)."""
+def make_sb3(cfg: TrainConfig, residual: bool, level, recurrent: bool = False):
+    """SB3 PPO (``recurrent``: sb3-contrib's RecurrentPPO) with our batch settings on a fresh vector env of
+    ``level``; it gets our thread split too (torch on ``cfg.torch_threads`` in the rollout, beside the MuJoCo
+    threads, and ``cfg.update_threads`` in the update)."""
     from stable_baselines3 import PPO as SB3PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -256,14 +263,22 @@ def make_sb3(cfg: TrainConfig, residual: bool, level):
 
     venv = HoistVectorEnv(level, cfg.num_envs, config=cfg.env, nthread=cfg.threads)
     bridge = make_sb3_bridge(venv, residual, cfg.policy.residual_bound)
-    p = cfg.ppo
-    model = SB3PPO(
-        "MlpPolicy", bridge, learning_rate=p.learning_rate, n_steps=cfg.num_steps,
-        batch_size=cfg.num_envs * cfg.num_steps // p.num_minibatches, n_epochs=p.num_epochs, gamma=p.gamma,
-        gae_lambda=p.gae_lambda, clip_range=p.clip, ent_coef=p.entropy_coef, vf_coef=p.value_coef,
-        max_grad_norm=p.max_grad_norm, target_kl=p.target_kl, device="cpu", seed=cfg.seed, verbose=0,
-        policy_kwargs=dict(net_arch=dict(pi=[cfg.policy.hidden_size] * 2, vf=list(cfg.policy.critic_hidden)),
-                           activation_fn=torch.nn.Tanh, log_std_init=cfg.policy.init_log_std))
+    p, pol = cfg.ppo, cfg.policy
+    settings = dict(learning_rate=p.learning_rate, n_steps=cfg.num_steps,
+                    batch_size=cfg.num_envs * cfg.num_steps // p.num_minibatches, n_epochs=p.num_epochs, gamma=p.gamma,
+                    gae_lambda=p.gae_lambda, clip_range=p.clip, ent_coef=p.entropy_coef, vf_coef=p.value_coef,
+                    max_grad_norm=p.max_grad_norm, target_kl=p.target_kl, device="cpu", seed=cfg.seed, verbose=0)
+    if recurrent:  # our actor: one LSTM layer and a linear head; our critic: an MLP, no LSTM of its own
+        from sb3_contrib import RecurrentPPO
+
+        model = RecurrentPPO("MlpLstmPolicy", bridge, **settings, policy_kwargs=dict(
+            lstm_hidden_size=pol.hidden_size, n_lstm_layers=1, shared_lstm=False, enable_critic_lstm=False,
+            net_arch=dict(pi=[], vf=list(pol.critic_hidden)), activation_fn=torch.nn.Tanh,
+            log_std_init=pol.init_log_std))
+    else:
+        model = SB3PPO("MlpPolicy", bridge, **settings, policy_kwargs=dict(
+            net_arch=dict(pi=[pol.hidden_size] * 2, vf=list(pol.critic_hidden)), activation_fn=torch.nn.Tanh,
+            log_std_init=pol.init_log_std))
     model.swingrl_callback = ThreadSplit()
     model.learn(cfg.num_envs * cfg.num_steps, callback=model.swingrl_callback)  # warm-up: reset, rollout, update
     return model
@@ -397,55 +412,73 @@ def measure(args: argparse.Namespace) -> Results:
         cfg = TrainConfig(out=Path(tmp), num_envs=args.num_envs, num_steps=args.num_steps, threads=args.threads,
                           stage_steps=(batch * (2 + args.iterations * args.repeats), 10**9), world_model=wm,
                           progress=False)
-        trainer = Trainer(cfg)
-        level = lambda: trainer.env.level  # noqa: E731  (the level the trainer's new episodes use)
-        at_ramp_position(trainer, args.ramp_position)
+        trainers = {name: Trainer(dataclasses.replace(cfg, out=Path(tmp) / str(k), pipeline=pipeline))
+                    for k, (name, pipeline) in enumerate(TRAINERS.items())}
+        first = next(iter(trainers.values()))
+        level = lambda: first.env.level  # noqa: E731  (the level the trainers' new episodes use)
+        for trainer in trainers.values():
+            at_ramp_position(trainer, args.ramp_position)
         prior = PriorRunner(level(), args.num_envs, args.threads, cfg.env)
-        sb3 = {"SB3 PPO, residual over the prior": make_sb3(cfg, True, level())} if _sb3_version() else {}
-        if args.sb3_raw and sb3:
-            sb3["SB3 PPO, raw commands (26-D obs)"] = make_sb3(cfg, False, level())
-        run_trainer(trainer, 1)
+        sb3 = {}
+        if _sb3_version():
+            sb3["SB3 PPO, residual over the prior"] = make_sb3(cfg, True, level())
+            if _sb3_contrib_version():
+                sb3["sb3-contrib RecurrentPPO, residual over the prior"] = make_sb3(cfg, True, level(), recurrent=True)
+            if args.sb3_raw:
+                sb3["SB3 PPO, raw commands (26-D obs)"] = make_sb3(cfg, False, level())
+        for trainer in trainers.values():
+            run_trainer(trainer, 1)
         prior.run(level(), args.num_steps)
         first_1 = level().name
-        one = alternate({"ours": lambda: run_trainer(trainer, args.iterations),
-                         "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
+        ours = {name: (lambda t=t: run_trainer(t, args.iterations)) for name, t in trainers.items()}
+        one = alternate({**ours, "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
                          **{name: (lambda m=m: run_sb3(m, sample_steps)) for name, m in sb3.items()},
                          "probe": lambda: probe(args.probe_steps)},
                         args.repeats)
         last_1 = level().name
-        run_trainer(trainer, 1)
-        if trainer.curriculum.stage.name != SCHEDULES["curriculum"][1].name:
-            raise RuntimeError(f"the trainer did not reach stage 2 (it is in {trainer.curriculum.stage.name})")
-        at_ramp_position(trainer, args.ramp_position)
-        warm = 0  # stage 2: until the replay holds a world-model batch (then the update runs every iteration)
-        while len(trainer.online.replay) < wm.batch_episodes and warm < 12:
+        warm = 0
+        for trainer in trainers.values():
             run_trainer(trainer, 1)
-            warm += 1
-        wm_running = len(trainer.online.replay) >= wm.batch_episodes
+            if trainer.curriculum.stage.name != SCHEDULES["curriculum"][1].name:
+                raise RuntimeError(f"the trainer did not reach stage 2 (it is in {trainer.curriculum.stage.name})")
+            at_ramp_position(trainer, args.ramp_position)
+            warm = max(warm, warm_up_world_model(trainer, wm))
+        wm_running = all(len(t.online.replay) >= wm.batch_episodes for t in trainers.values())
         prior.run(level(), args.num_steps)  # its episodes turn over to the stage-2 level
         first_2 = level().name
-        two = alternate({"ours": lambda: run_trainer(trainer, args.iterations),
-                         "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
+        two = alternate({**ours, "prior": lambda: prior.run(level(), args.iterations * args.num_steps),
                          "probe": lambda: probe(args.probe_steps)}, args.repeats)
         last_2 = level().name
         # stage 3: swingrl-descent from the shipped swingrl artifact, at the same ramp position (1: L6 itself)
-        third = Trainer(TrainConfig(method="swingrl-descent", out=Path(tmp) / "stage3", num_envs=args.num_envs,
-                                    num_steps=args.num_steps, threads=args.threads, world_model=wm, progress=False))
-        at_ramp_position(third, args.ramp_position)
-        warm_3 = 0
-        while len(third.online.replay) < wm.batch_episodes and warm_3 < 12:
-            run_trainer(third, 1)
-            warm_3 += 1
-        wm_running = wm_running and len(third.online.replay) >= wm.batch_episodes
-        prior.run(third.env.level, args.num_steps)
-        first_3 = third.env.level.name
-        three = alternate({"ours": lambda: run_trainer(third, args.iterations),
-                           "prior": lambda: prior.run(third.env.level, args.iterations * args.num_steps),
+        thirds = {name: Trainer(TrainConfig(method="swingrl-descent", out=Path(tmp) / f"stage3_{k}",
+                                            num_envs=args.num_envs, num_steps=args.num_steps, threads=args.threads,
+                                            world_model=wm, progress=False, pipeline=pipeline))
+                  for k, (name, pipeline) in enumerate(TRAINERS.items())}
+        for third in thirds.values():
+            at_ramp_position(third, args.ramp_position)
+            warm = max(warm, warm_up_world_model(third, wm))
+        wm_running = wm_running and all(len(t.online.replay) >= wm.batch_episodes for t in thirds.values())
+        third_level = lambda: next(iter(thirds.values())).env.level  # noqa: E731
+        prior.run(third_level(), args.num_steps)
+        first_3 = third_level().name
+        three = alternate({**{name: (lambda t=t: run_trainer(t, args.iterations)) for name, t in thirds.items()},
+                           "prior": lambda: prior.run(third_level(), args.iterations * args.num_steps),
                            "probe": lambda: probe(args.probe_steps)}, args.repeats)
-        last_3 = third.env.level.name
+        last_3 = third_level().name
+        for trainer in (*trainers.values(), *thirds.values()):
+            trainer.close()
     lat = latency(args.latency_steps)
     return Results(cfg, one, two, three, list(sb3), lat, (first_1, last_1, first_2, last_2, first_3, last_3),
-                   max(warm, warm_3), wm_running, time.perf_counter() - started)
+                   warm, wm_running, time.perf_counter() - started)
+
+
+def warm_up_world_model(trainer: Trainer, wm: OnlineWorldModelConfig) -> int:
+    """Iterations until the trainer's replay holds a world-model batch (then its update runs every iteration)."""
+    warm = 0
+    while len(trainer.online.replay) < wm.batch_episodes and warm < 12:
+        run_trainer(trainer, 1)
+        warm += 1
+    return warm
 
 
 def report(args: argparse.Namespace, res: Results) -> None:
@@ -472,25 +505,32 @@ def report(args: argparse.Namespace, res: Results) -> None:
           f"measured after up to {warm} warm-up iterations" + ("." if res.wm_running else
                                   " — the replay never held a world-model batch: NO world-model update timed."))
 
-    print("\n1–2. Trainer.iterate() vs the same vector env stepped by the prior alone (env steps/s)\n")
+    print("\n1–2. Trainer.iterate() vs the same vector env stepped by the prior alone (env steps/s); ours: the "
+          "default collector (all simulations in turn), pipelined: --pipeline, measured in the same run\n")
     rows = []
     for name, st in stages:
-        best = max(x.rate for x in st["ours"]) / max(x.rate for x in st["prior"])
-        rows.append([name, best_median(st["ours"]), best_median(st["prior"]), ratios(st["ours"], st["prior"]),
-                     f"{np.median([x.cpu_us for x in st['ours']]):.0f} / "
-                     f"{np.median([x.cpu_us for x in st['prior']]):.0f}",
-                     "met" if best >= TARGET_RATIO else "missed"])
-    table(["stage", "training", "prior alone", "training / prior", "in CPU time", "CPU µs per step (train / prior)",
-           f"≥ {TARGET_RATIO}×"], rows)
+        for trainer in TRAINERS:
+            best = max(x.rate for x in st[trainer]) / max(x.rate for x in st["prior"])
+            rows.append([name, trainer, best_median(st[trainer]), best_median(st["prior"]),
+                         ratios(st[trainer], st["prior"]),
+                         f"{np.median([x.cpu_us for x in st[trainer]]):.0f} / "
+                         f"{np.median([x.cpu_us for x in st['prior']]):.0f}",
+                         "met" if best >= TARGET_RATIO else "missed"])
+        rows.append([name, "pipelined / ours", "", "", ratios(st["ours, pipelined"], st["ours"]), "", ""])
+    table(["stage", "trainer", "training", "prior alone", "training / prior", "in CPU time",
+           "CPU µs per step (train / prior)", f"≥ {TARGET_RATIO}×"], rows)
 
     print("\nWhere an iteration's time goes (% of Trainer.iterate() wall time, all samples; agents = prior + "
           "estimator + trainer bookkeeping, policy = actor/critic forward and sampling in the rollout)\n")
     rows = []
     for name, st in stages:
-        sp = split(st["ours"])
-        rows.append([name, *[f"{sp[k]:.1f}" for k in (*PHASES, "other")],
-                     f"{np.mean([x.epochs for x in st['ours']]):.1f}"])
-    table(["stage", *PHASES, "other", "PPO epochs per update"], rows)
+        for trainer in TRAINERS:
+            sp = split(st[trainer])
+            rows.append([name, trainer, *[f"{sp[k]:.1f}" for k in (*PHASES, "other")],
+                         f"{np.mean([x.epochs for x in st[trainer]]):.1f}"])
+    table(["stage", "trainer", *PHASES, "other", "PPO epochs per update"], rows)
+    print("\n(pipelined: simulation is the time the main thread waited for the physics; the agents and the policy "
+          "of one group ran while the other group's physics did)")
 
     pol = cfg.policy
     if not sb3:
@@ -499,13 +539,18 @@ def report(args: argparse.Namespace, res: Results) -> None:
         print(f"\n3. Stable-Baselines3 {_sb3_version()} PPO on the same HoistVectorEnv (stage-1 level, same MuJoCo "
               f"threads), {sample_steps} env steps per sample incl. the update; n_steps, minibatch, epochs, target "
               f"KL as ours; MLP actor {[pol.hidden_size] * 2} tanh in place of our LSTM({pol.hidden_size}) over "
-              f"{pol.window} steps (SB3's PPO has no recurrent policy), critic {list(pol.critic_hidden)} as ours\n")
+              f"{pol.window} steps (SB3's PPO has no recurrent policy), critic {list(pol.critic_hidden)} as ours"
+              + (f"; sb3-contrib {_sb3_contrib_version()} RecurrentPPO: LSTM({pol.hidden_size}) actor carrying its "
+                 f"state, critic {list(pol.critic_hidden)} MLP" if _sb3_contrib_version() else "") + "\n")
         rows = [["SwingRL trainer (stage 1)", best_median(one["ours"]), "1.00 (1.00) | 1.00",
-                 f"{np.mean([x.epochs for x in one['ours']]):.1f}"]]
+                 f"{np.mean([x.epochs for x in one['ours']]):.1f}", ""]]
         for name in sb3:
+            target = TARGET_VS_RECURRENT_PPO if "Recurrent" in name else TARGET_VS_MLP_PPO
+            best = max(x.rate for x in one["ours"]) / max(x.rate for x in one[name])
             rows.append([name, best_median(one[name]), ratios(one["ours"], one[name]),
-                         f"{np.mean([x.epochs for x in one[name]]):.1f}"])
-        table(["learner", "env steps/s", "ours / this", "in CPU time", "epochs per update"], rows)
+                         f"{np.mean([x.epochs for x in one[name]]):.1f}",
+                         f"≥ {target}×: {'met' if best >= target else 'missed'}" if "raw" not in name else ""])
+        table(["learner", "env steps/s", "ours / this", "in CPU time", "epochs per update", "target"], rows)
 
     print(f"\n4. Inference latency per control step at L4, one thread ({args.latency_steps} steps; all three act on "
           "the same observations; fresh ResidualActor, shipped world model)\n")
@@ -540,7 +585,8 @@ def report(args: argparse.Namespace, res: Results) -> None:
            f"swingrl-descent minutes (target ≤ {TARGET_DESCENT_MINUTES:.0f})"], rows)
     print("\nThe floors are what no scheduling can beat on this machine: the work itself, in CPU time, spread over "
           "every core with none idle. The gap between a wall rate and its floor is time when a core waited "
-          "(the single-threaded policy and agents beside the MuJoCo thread pool).")
+          "(in turn: the single-threaded policy and agents beside the MuJoCo thread pool; pipelined: what the "
+          "overlap leaves, and the updates).")
     print(f"\n(benchmark wall time {res.elapsed / 60:.1f} min)")
 
 
@@ -556,6 +602,14 @@ def _sb3_version() -> str | None:
     except ImportError:
         return None
     return stable_baselines3.__version__
+
+
+def _sb3_contrib_version() -> str | None:
+    try:
+        import sb3_contrib
+    except ImportError:
+        return None
+    return sb3_contrib.__version__
 
 
 if __name__ == "__main__":

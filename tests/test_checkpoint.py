@@ -80,7 +80,7 @@ def test_a_checkpoint_is_data_with_a_checksum_per_file(run):
     assert {e["file"]: e["sha256"] for e in index["weights"].values()} == {
         f: artifacts.sha256(later / f) for f in ("state.pt", "trainer.pt")}
     state = torch.load(later / "state.pt", weights_only=True)  # plain containers and tensors only
-    assert state["collector"]["agents"]["agents"][0]["estimator"]["weights_version"] >= 0  # stage 2: world-model estimators
+    assert state["collector"]["groups"][0]["agents"]["agents"][0]["estimator"]["weights_version"] >= 0  # stage 2: world-model estimators
     assert checkpoint.config_from_dict(TrainConfig, index["config"]["training"]) == dataclasses.replace(
         cfg, resume=True, max_iterations=2)
 

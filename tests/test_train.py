@@ -253,7 +253,7 @@ def test_residual_rl_starts_stage_2_from_the_shared_stage_1_checkpoint(tmp_path)
     info = trainer.start_from_stage_checkpoint(fork.init_from)
     assert info["method"] == "swingrl" and info["steps"] == 96 and trainer.curriculum.stage.name == "stage2"
     assert all(torch.equal(v, trainer.actor.state_dict()[k]) for k, v in stage1.items())
-    assert trainer.world_model is None and type(trainer.collector.agents.agents[0].estimator).__name__ == "HoldLast"
+    assert trainer.world_model is None and type(trainer.collector.groups[0].agents.agents[0].estimator).__name__ == "HoldLast"
     policy = train(dataclasses.replace(fork, max_iterations=2))
     metadata = json.loads((policy / "metadata.json").read_text())
     assert metadata["init_from"]["method"] == "swingrl" and metadata["steps"] == 96 + 96

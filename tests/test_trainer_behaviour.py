@@ -86,9 +86,11 @@ def test_the_ppo_surrogate_normalises_the_advantages_and_clips_the_ratio_as_conf
 
 # --- the trainer ---------------------------------------------------------------------------------------------
 def _trainer(tmp_path, **changes) -> Trainer:
+    """One group of simulations stepped in turn (the default), so a test can wrap its env's step
+    (tests/test_collector.py tests the pipelined collector)."""
     cfg = TrainConfig(method="residual-rl", out=tmp_path / "run", num_envs=2, num_steps=10, stage_steps=(100, 100),
                       env=EnvConfig(episode_steps=4), threads=1, progress=False, validate_every=0,
-                      validation_episodes=2, validate_in_background=False)
+                      validation_episodes=2, validate_in_background=False, pipeline=False)
     return Trainer(dataclasses.replace(cfg, **changes))
 
 
@@ -100,7 +102,7 @@ def test_a_timeout_bootstraps_from_the_critics_value_of_the_final_observation(tm
     expected = {}
 
     def recording_step(actions):
-        agents = copy.deepcopy(trainer.collector.agents.agents)  # as they are when the trainer asks for the final values
+        agents = copy.deepcopy(trainer.collector.groups[0].agents.agents)  # as when the trainer asks for final values
         obs, reward, terminated, truncated, infos = step(actions)
         t = trainer.buffer.step
         for i in np.flatnonzero(truncated):

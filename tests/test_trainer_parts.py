@@ -49,6 +49,7 @@ def test_a_continued_schedule_starts_at_its_stage_with_the_history_it_was_given(
     ({"validation_level": "L9"}, "--validation-level"),
     ({"threads": 0}, "--threads"),
     ({"max_iterations": 0}, "--max-iterations"),
+    ({"num_envs": 1, "pipeline": True}, "--pipeline steps two groups"),
 ])
 def test_a_config_checks_itself_before_anything_is_built(change, says):
     with pytest.raises(TrainingError, match=says):
@@ -57,20 +58,27 @@ def test_a_config_checks_itself_before_anything_is_built(change, says):
 
 
 # The weights of a tiny run (both stages, the ramp advancing every two episodes so the channel and the world model
-# matter), straight and stopped after 3 PPO updates and resumed: the bits the trainer gave before it was split into
-# parts, with the pinned versions (requirements/pinned.txt).
+# matter), straight and stopped after 3 PPO updates and resumed, with the pinned versions (requirements/pinned.txt).
+# In turn (--no-pipeline): the bits the trainer gave before it was split into parts. Pipelined: other bits (the
+# policy samples for each group of simulations in turn, and each group draws its own episodes), but the same ones
+# whatever the threads' timing, straight or resumed.
 TINY_RUN_SHA256 = {
-    "swingrl": {"actor.pt": "466cf03d0cc8d3f818ad96a409e81366c3b051c0ac550d55a42d63cffca5a1f0",
-                "critic.pt": "e8bfbd014adfa60bff808e2d29055754d35e21c75ebe3b5763eda48364a4bebb",
-                "world_model.pt": "2fcf2674819c6bf131e901294547849e9570efb07f762f15768f55ab854a6d42"},
-    "residual-rl": {"actor.pt": "9ab8e7494c70c377fd4a480ffb27a7195c78b956ff3190c0ad7462359ac5e17d",
-                    "critic.pt": "248ede35fdd144b338394489375a5bf9ffa08ff4e03a09881f2ec08ff09a7696"},
+    ("swingrl", False): {"actor.pt": "466cf03d0cc8d3f818ad96a409e81366c3b051c0ac550d55a42d63cffca5a1f0",
+                         "critic.pt": "e8bfbd014adfa60bff808e2d29055754d35e21c75ebe3b5763eda48364a4bebb",
+                         "world_model.pt": "2fcf2674819c6bf131e901294547849e9570efb07f762f15768f55ab854a6d42"},
+    ("residual-rl", False): {"actor.pt": "9ab8e7494c70c377fd4a480ffb27a7195c78b956ff3190c0ad7462359ac5e17d",
+                             "critic.pt": "248ede35fdd144b338394489375a5bf9ffa08ff4e03a09881f2ec08ff09a7696"},
+    ("swingrl", True): {"actor.pt": "a60a47db84fd76cfa5b708bff2a60eb06c74869d885de9da4dc2dd5defce5e4b",
+                        "critic.pt": "a96f897ac3de3bc61a6e13fa0728f1532f996eccbe736f3c7e88b3870e54d535",
+                        "world_model.pt": "7f21343783cbbb29621cd527ee8efb5e743457b74abbde71a95f47f6b1001e25"},
+    ("residual-rl", True): {"actor.pt": "90cdedbd0d930beb7fa227dcadc404d0c4051b4df2158b0d3a205cf0bbc83478",
+                            "critic.pt": "60a9c38154e9f0c1921929604e646970e436c2ed1ac9ec19d62a6525d7c84304"},
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", sorted(TINY_RUN_SHA256))
-def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, tmp_path):
+@pytest.mark.parametrize("method,pipeline", sorted(TINY_RUN_SHA256), ids=lambda v: str(v))
+def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, pipeline, tmp_path):
     import hashlib
 
     from test_reproducibility import pinned_versions, version_differences
@@ -83,7 +91,7 @@ def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, tmp_pa
         pytest.skip(f"installed versions differ from requirements/pinned.txt: {sorted(diffs)}")
     tiny = TrainConfig(method=method, out=tmp_path / "straight", num_envs=4, num_steps=24, stage_steps=(96, 384),
                        env=EnvConfig(episode_steps=40), threads=1, progress=False, validate_every=2,
-                       validation_episodes=1, validate_in_background=False,
+                       validation_episodes=1, validate_in_background=False, pipeline=pipeline,
                        promotion=PromotionGate(window=2, threshold=0.0),
                        world_model=OnlineWorldModelConfig(batch_episodes=2, updates_per_iteration=1))
     straight = train(tiny)
@@ -92,4 +100,4 @@ def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, tmp_pa
     resumed = train(dataclasses.replace(first, resume=True, max_iterations=None))
     for policy in (straight, resumed):
         got = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(policy.glob("*.pt"))}
-        assert got == TINY_RUN_SHA256[method], policy
+        assert got == TINY_RUN_SHA256[(method, pipeline)], policy

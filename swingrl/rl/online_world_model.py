@@ -20,7 +20,7 @@ import torch
 
 from swingrl.rl.wm_train import UpdateConfig, WorldModelTrainer, make_batch, relative_survival
 from swingrl.rl.world_model_network import WorldModel
-from swingrl.wm_data import EpisodeRecorder, RecordedEpisode, observation_row
+from swingrl.wm_data import EpisodeRecorder, RecordedEpisode
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class OnlineWorldModel:
         self.recording = [EpisodeRecorder() for _ in self.recording]
 
     def observe(self, i: int, obs: dict, true_state: np.ndarray) -> None:
-        self.recording[i].observe(observation_row(obs, i), true_state)
+        """Simulation ``i``'s observation (its own, not a batch's) and true state at its current step."""
+        self.recording[i].observe(obs, true_state)
 
     def command(self, i: int, executed: np.ndarray) -> None:
         """The command the env executed (clipped) in simulation ``i``'s last step."""

@@ -102,17 +102,27 @@ class RolloutBuffer:
                log_probs: torch.Tensor, values: torch.Tensor, rewards: torch.Tensor, terminated: torch.Tensor,
                truncated: torch.Tensor) -> None:
         """Write one step for all N environments (``next_values`` follow after the rollout: ``set_next_values``)."""
-        if self.full:
-            raise RuntimeError("rollout buffer is full; call clear() after the update")
-        t = self.step
-        self.actor_obs[t] = actor_obs
-        self.critic_obs[t] = critic_obs
-        self.raw_actions[t] = raw_actions
-        self.log_probs[t] = log_probs
-        self.values[t] = values
-        self.rewards[t] = rewards
-        self.terminated[t] = terminated
-        self.truncated[t] = truncated
+        self.write(self.step, slice(None), actor_obs, critic_obs, raw_actions, log_probs, values, rewards, terminated,
+                   truncated)
+        self.advance()
+
+    def write(self, t: int, columns: slice, actor_obs: torch.Tensor, critic_obs: torch.Tensor,
+              raw_actions: torch.Tensor, log_probs: torch.Tensor, values: torch.Tensor, rewards: torch.Tensor,
+              terminated: torch.Tensor, truncated: torch.Tensor) -> None:
+        """Write step ``t`` of the environments ``columns`` (a pipelined collector writes each group's share when
+        it completes); :meth:`advance` once the step is written for all."""
+        if t != self.step or self.full:
+            raise RuntimeError(f"rollout buffer: step {t} written while at step {self.step} of {self.num_steps}")
+        self.actor_obs[t, columns] = actor_obs
+        self.critic_obs[t, columns] = critic_obs
+        self.raw_actions[t, columns] = raw_actions
+        self.log_probs[t, columns] = log_probs
+        self.values[t, columns] = values
+        self.rewards[t, columns] = rewards
+        self.terminated[t, columns] = terminated
+        self.truncated[t, columns] = truncated
+
+    def advance(self) -> None:
         self.step += 1
 
     def set_next_values(self, last_values: torch.Tensor, final_values: torch.Tensor) -> None:

@@ -94,6 +94,10 @@ class TrainConfig:
     num_envs: int = 16
     num_steps: int = 128  # control steps per simulation per iteration (batch = num_envs × num_steps)
     threads: int = 2  # MuJoCo threads stepping the simulations
+    pipeline: bool = False
+    """--pipeline: step half the simulations while the agents and the policy of the other half run
+    (`rl.collector`). Its runs give other weights than the default (all simulations in turn): the policy samples
+    for two groups in turn, and each group draws its own episodes. On 2 cores it is no faster (docs/speed.md)."""
     torch_threads: int = 1  # the policy in the rollout, beside the MuJoCo threads
     update_threads: int = 2
     """The PPO and world-model updates, when no physics runs: 2 threads made the PPO update 1.5× faster (same bits)."""
@@ -134,6 +138,8 @@ class TrainConfig:
         validate_residual_bound(self.policy, DescentGate().descent_speed)
         if self.num_envs < 1 or self.num_steps < 1:
             raise TrainingError(f"num_envs and num_steps must be >= 1, got {self.num_envs} and {self.num_steps}")
+        if self.pipeline and self.num_envs < 2:
+            raise TrainingError("--pipeline steps two groups of simulations: it needs --num-envs >= 2")
         if self.max_iterations is not None and self.max_iterations < 1:
             raise TrainingError(f"--max-iterations must be >= 1 (or None: the whole schedule), got "
                                 f"{self.max_iterations}")
@@ -220,7 +226,7 @@ class Trainer:
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window, action_dim=cfg.policy.action_dim)
         self.collector = RolloutCollector(cfg.env, cfg.num_envs, cfg.threads, cfg.policy.window, self.curriculum,
                                           self.actor, self.critic, self.generator, self.data_rng, self.online,
-                                          self._make_agent)
+                                          self._make_agent, groups=2 if cfg.pipeline else 1)
         self.iteration, self.train_seconds = 0, 0.0
         if start is not None:  # the schedule's count goes on from stages 1–2
             self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
@@ -330,7 +336,7 @@ class Trainer:
     def load_checkpoint(self, directory: Path) -> None:
         """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
         tensors, state, saved, _ = self._read_checkpoint(directory, "--resume")
-        self._check_compatible(saved, ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps",
+        self._check_compatible(saved, ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps", "pipeline",
                                        "policy", "ppo", "promotion", "world_model"))
         try:
             self._restore_learning(tensors, state)
@@ -414,6 +420,10 @@ class Trainer:
 
     def rolling(self) -> dict[str, float]:
         return self.collector.rolling()
+
+    def close(self) -> None:
+        """Stop the collector's physics worker (a pipelined one has a thread)."""
+        self.collector.close()
 
 
 def _check_discount(cfg: TrainConfig) -> None:
@@ -530,6 +540,7 @@ def _train_locked(cfg: TrainConfig, trainer: Trainer, out: Path) -> Path:
     finally:
         validator.close()
         log.close()
+        trainer.close()
     metadata = {  # command, git commit and versions are added by artifacts.save
         "seed": cfg.seed, "steps": trainer.total_steps,
         "iterations": trainer.iteration, "wall_time_s": round(seconds_before + time.time() - started, 1),
