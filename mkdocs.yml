@@ -58,6 +58,7 @@ nav:
   - Reproduce the paper: reproduce.md
   - Results: results.md
   - "Beyond the paper: L6 Storm": storm.md
+  - The plate cameras: cameras.md
   - Speed: speed.md
   - The iiwa14 arm: arm.md
   - Running on your rig: rig.md

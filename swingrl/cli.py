@@ -51,6 +51,8 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
     "rig faults": ("swingrl.rig.faults", "FaultsConfig", "main",
                    "Scripted faults (kill, stall, network cut, cut streams, skew, rogue, flood) through the wire.",
                    "dir"),
+    "cameras board": ("swingrl.sim.tag_board", "BoardConfig", "main",
+                      "Write the payload's AprilTag faces to print at scale, and their layout.", "dir"),
     "rig keygen": ("swingrl.rig.signing", "KeygenConfig", "keygen",
                    "Write an Ed25519 key pair for signing bundles (export --sign, rig sign; rig serve --trust).",
                    "dir"),
@@ -83,7 +85,7 @@ def check_out(out: str | Path, kind: OutKind) -> None:
 
 
 EXTRAS = {"torch": "train", "tensorboard": "train", "onnx": "train", "onnxruntime": "rig", "zenoh": "rig",
-          "mcap": "rig", "cryptography": "rig"}  # top-level module -> the extra of pyproject.toml that installs it
+          "mcap": "rig", "cryptography": "rig", "cv2": "cameras"}  # top-level module -> the extra of pyproject.toml that installs it
 
 
 def missing_extra(err: ModuleNotFoundError) -> str | None:

@@ -50,6 +50,8 @@ class Level:
     # Beyond the paper (added after the paper's records; at their defaults they stay out of level_digest):
     turbulence: tuple[float, float] = (0.0, 0.0)  # turbulence intensity band I = σ_u / U, drawn per episode
     horizon: float = 0.0  # s, the episode's time limit; 0 = the env's EnvConfig.episode_steps (30 s)
+    cameras: int = 0  # 1–3: the plate cameras' geometric channel (sim.camera_channel) in place of noise and loss
+    blind: float = 0.0  # s: with cameras, camera 0 sees nothing from this time on (0 = never)
 
     def __post_init__(self):
         if not self.family:
@@ -71,7 +73,8 @@ class Level:
 
 
 # Fields added after the paper's records were made, with their "off" value: left out of a digest at that value.
-_DIGEST_OPTIONAL = {f.name: f.default for f in dataclasses.fields(Level) if f.name in ("turbulence", "horizon")}
+_DIGEST_OPTIONAL = {f.name: f.default for f in dataclasses.fields(Level)
+                    if f.name in ("turbulence", "horizon", "cameras", "blind")}
 
 
 def level_digest(level: Level, end_effector: str = "gantry") -> str:
@@ -80,7 +83,7 @@ def level_digest(level: Level, end_effector: str = "gantry") -> str:
     An episode played with another end-effector than the default slide gantry (``EnvConfig.end_effector``, e.g.
     the iiwa14 arm) has the end-effector's name in its digest too, so records of the arm and of the gantry never
     mix either; the gantry's digests are those of the level alone. The fields beyond the paper (turbulence,
-    horizon) count only where they are set, so the digests of L0–L5 and their variants are those of their records."""
+    horizon, cameras, blind) count only where they are set, so the digests of L0–L5 and their variants are those of their records."""
     obj = dataclasses.asdict(level)
     for name, off in _DIGEST_OPTIONAL.items():  # a level without them hashes as it did before they existed
         if obj[name] == off:
@@ -153,6 +156,9 @@ VARIANT_FIELDS = {  # field -> what it sets; the syntax of a level spec is LEVEL
                   "0 turns it off), e.g. turbulence=0.1-0.25",
     "horizon": "beyond the paper: the episode's time limit in seconds (default 30 s), e.g. horizon=60 (the rig "
                "operator's limit)",
+    "cameras": "beyond the paper, from L3: the payload seen by this many plate cameras (1–3) through fiducial tags "
+               "and PnP, in place of the statistical noise and loss (the delay stays the level's), e.g. cameras=3",
+    "blind": "with cameras: camera 0 sees nothing from this time (s) on, e.g. blind=10",
 }
 LEVEL_SPEC_SYNTAX = (f"a level is one of {', '.join(PAPER_LEVELS)} (the paper's ladder), "
                      + ", ".join(f"{k} {LEVELS[k].title}" for k in LEVELS if k not in PAPER_LEVELS)
@@ -203,7 +209,7 @@ def get_level(spec: str | Level) -> Level:
 
 def _parse_value(spec: str, field: str, value: str):
     try:
-        if field == "delay":
+        if field in ("delay", "cameras"):
             return int(value)
         if field in ("wind", "turbulence"):
             low, dash, high = value.partition("-")
@@ -217,7 +223,8 @@ def _parse_value(spec: str, field: str, value: str):
 
 def variant(level: Level, *, delay: int | None = None, loss: float | None = None,
             wind: tuple[float, float] | None = None, injected_loss: float | None = None,
-            turbulence: tuple[float, float] | None = None, horizon: float | None = None) -> Level:
+            turbulence: tuple[float, float] | None = None, horizon: float | None = None,
+            cameras: int | None = None, blind: float | None = None) -> Level:
     """The level with some channel, wind or episode fields pinned (ablations, paper Tables III(b)(c) and IV;
     ``turbulence`` and ``horizon`` are beyond the paper).
 
@@ -265,6 +272,23 @@ def variant(level: Level, *, delay: int | None = None, loss: float | None = None
             raise ValueError(f"horizon must be a time limit in seconds > 0, got {horizon:g}")
         changes["horizon"] = float(horizon)
         settings["horizon"] = f"{horizon:g}"
+    if cameras is not None:
+        if isinstance(cameras, bool) or int(cameras) != cameras or not 1 <= cameras <= 3:
+            raise ValueError(f"cameras must be 1, 2 or 3 plate cameras, got {cameras}")
+        if level.channel.noise == 0.0:
+            raise ValueError(f"cameras= replaces a real camera channel (L3 and above), and {level.family} observes "
+                             "the payload exactly")
+        changes["cameras"] = int(cameras)
+        settings["cameras"] = str(int(cameras))
+    if blind is not None:
+        if not 0.0 < blind < math.inf:
+            raise ValueError(f"blind must be a time in seconds > 0, got {blind:g}")
+        changes["blind"] = float(blind)
+        settings["blind"] = f"{blind:g}"
+    if changes.get("blind", level.blind) and not changes.get("cameras", level.cameras):
+        raise ValueError("blind= blinds a plate camera: give cameras= too")
+    if changes.get("cameras", level.cameras) and ("loss" in settings or "injected_loss" in settings):
+        raise ValueError("with cameras= the loss is what the cameras do not see: give no loss= or injected_loss=")
     if "loss" in settings and "injected_loss" in settings:
         raise ValueError("give either loss= or injected_loss=, not both")
     name = level.family + ("" if not settings else ":" + ",".join(f"{k}={settings[k]}" for k in VARIANT_FIELDS

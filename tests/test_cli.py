@@ -18,7 +18,8 @@ from swingrl.sim import render
 REQUIRED = {"eval": ["--methods", "pid", "--levels", "L0"], "train-wm": [], "train": [], "eval-wm": [],
             "plot": ["energy", "--results", "."], "render": [], "reproduce": [], "sweep": [],
             "export": [], "rig serve": [], "rig sim": [], "rig trials": [], "rig replay": ["run.mcap"],
-            "rig secure": [], "rig keygen": [], "rig sign": ["--bundle", "b", "--key", "k"], "rig faults": []}
+            "rig secure": [], "rig keygen": [], "rig sign": ["--bundle", "b", "--key", "k"], "rig faults": [],
+            "cameras board": []}
 DIR_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "dir"]
 FILE_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "file"]
 OUT_COMMANDS = DIR_COMMANDS + FILE_COMMANDS  # the others have no --out
@@ -41,7 +42,7 @@ def _one_error_line(capsys, name: str) -> str:
 def test_every_command_is_covered():
     assert set(REQUIRED) == set(cli._COMMANDS) and set(DIR_COMMANDS) == {
         "eval", "train-wm", "train", "eval-wm", "reproduce", "sweep", "export", "rig trials", "rig secure",
-        "rig keygen", "rig faults"}
+        "rig keygen", "rig faults", "cameras board"}
 
 
 @pytest.mark.parametrize("name", DIR_COMMANDS)

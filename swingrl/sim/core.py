@@ -37,11 +37,12 @@ import numpy as np
 from swingrl import spaces
 from swingrl.levels import Level
 from swingrl.sim import task
+from swingrl.sim.camera_channel import CameraChannel, channel_rng
 from swingrl.sim.config import ActuationLimits, EnvConfig, OutcomeConfig, RewardConfig
 from swingrl.sim.end_effector import EndEffector, make_end_effector
 from swingrl.sim.geometry import GRAVITY
 from swingrl.sim.model import build_model
-from swingrl.sim.scenario import Scenario
+from swingrl.sim.scenario import Scenario, level_number
 from swingrl.sim.task import FAILURES
 
 __all__ = ["ActuationLimits", "EnvConfig", "FAILURES", "HoistCore", "JointState", "OutcomeConfig", "RewardConfig",
@@ -73,6 +74,8 @@ class HoistCore:
         self.batch: mujoco.batch.Batch | None = None
         self.models: list[mujoco.MjModel | None] = [None] * self.n
         self._model_wind: list[np.ndarray | None] = [None] * self.n  # views of each model's opt.wind
+        self.camera_channels: list[CameraChannel | None] = [None] * self.n  # levels with plate cameras only
+        self._camera_data: list[mujoco.MjData | None] = [None] * self.n  # what the cameras' ray casts read
         self._structure: tuple | None = None
         n, T = self.n, self.horizon
         # Per-episode data, drawn by the scenario at reset.
@@ -154,6 +157,28 @@ class HoistCore:
         self.failure[ids] = None
         self.frames[ids] = 0.0
         self.frames[ids, 0] = self.state[ids] + self.noise[ids, 0]
+        for i, scen in zip(ids.tolist(), scenarios):
+            self.camera_channels[i] = self._camera_data[i] = None
+            if scen.level.cameras:
+                self._start_cameras(i, scen)
+
+    def _start_cameras(self, i: int, scen: Scenario) -> None:
+        """Simulation i's plate cameras for its episode, and its frame 0 (the reset state's, held from the start:
+        what the cameras see of it, or the true state where they see nothing)."""
+        dt, level = self.config.control_dt, scen.level
+        self.camera_channels[i] = CameraChannel(
+            level.cameras, scen.channel.delay, self.horizon, dt, channel_rng(scen.seed, level_number(level), scen.episode),
+            blind_step=int(round(level.blind / dt)) if level.blind else None)
+        self._camera_data[i] = mujoco.MjData(self.models[i])
+        packet = self._camera_frame(i, 0)
+        if packet is not None:
+            self.frames[i, 0] = packet
+
+    def _camera_frame(self, i: int, t: int) -> np.ndarray | None:
+        model, data = self.models[i], self._camera_data[i]
+        self.batch.get_data(i, data)
+        mujoco.mj_kinematics(model, data)
+        return self.camera_channels[i].frame(t, model, data, self.state[i])
 
     def _check_structure(self, model: mujoco.MjModel, level: Level) -> None:
         structure = (model.nq, model.nv, model.na, model.nsensordata, model.ngeom, model.nbody)
@@ -231,6 +256,11 @@ class HoistCore:
         # Camera channel: capture frame t, deliver the newest received one.
         self.frames[ids, t] = self.state[sel] + self.noise[ids, t]
         self.capture[sel] = self.capture_table[ids, t]
+        for i, t_i in zip(ids.tolist(), t.tolist()):  # plate cameras: what they see, and what it leaves received
+            if self.camera_channels[i] is not None:
+                packet = self._camera_frame(i, t_i)
+                self.frames[i, t_i] = 0.0 if packet is None else packet
+                self.capture[i] = self.camera_channels[i].capture
 
     def _evaluate(self, i: int, t: int, sensordata: np.ndarray, unstable: bool) -> None:
         """Simulation i after its rollout to step t: measure, then apply the task's rules (``swingrl.sim.task``).

@@ -1,0 +1,302 @@
+"""Three plate cameras and the fiducial tags on the payload: the geometric camera model (paper Sec. III, Fig. 1).
+
+The paper observes the payload with three Intel RealSense D435 cameras evenly mounted around the end-effector's
+hoisting plate. This module models them from geometry alone, fast enough to run at every control step:
+
+* **The cameras** (:func:`plate_cameras`): the D435 colour camera at 640×480, its intrinsics from the datasheet's
+  field of view (:class:`Intrinsics`: 69° × 42° at 16:9; the 4:3 mode keeps the 42° vertically, so
+  f = 240 px / tan 21° = 625 px and the horizontal field is 54°), three of them 120° apart on a 0.20 m radius
+  around the plate's centre (just outside its 240 mm square), 15 mm below its centre, each aimed at the point
+  below the plate centre where a payload on the nominal 0.5 m cables has its top face.
+* **The tags** (:func:`tag_layout`): AprilTag 36h11, four 70 mm tags on the top face, one per quadrant between the
+  cable anchors, and one 120 mm tag high on each side face. The cameras look down at the payload from a shallow
+  angle (16° off vertical at rest), so the top face is the one every camera sees over the whole swing range; the
+  four top tags let a camera keep a pose when a cable hides one. Level, the side faces are seen at more than the
+  70° viewing-angle limit; a side tag is read when its face tilts up towards a camera (0.1 rad does it).
+  ``swingrl cameras board`` writes the tags and the layout to print.
+* **What a camera sees** (:func:`observe`): every tag corner projected through the camera's intrinsics; a corner
+  counts only inside the image and on a tag whose face is turned towards the camera within ``max_view_angle``, a
+  tag only with all four corners seen and at least ``min_tag_pixels`` on its shortest side, and only when rays
+  cast in MuJoCo (``mj_multiRay``) from the camera reach its four corners and its centre first: cables, pins, the
+  plate and the payload itself occlude exactly (a detector that loses a corner or the code's middle loses the tag). Each seen corner gets Gaussian pixel noise (``pixel_noise``).
+* **The pose** (:func:`estimate_pose`): the payload's pose in the plate frame by PnP (OpenCV's SQPnP) over each
+  camera's seen corners, the cameras' poses fused by their corner counts.
+
+A frame is lost when no camera sees a whole tag. Everything is SI and in the end-effector (plate) frame, whose
+axes are the world's (the gantry and the arm hold the plate level).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from swingrl.sim.geometry import Geometry
+
+NOMINAL_CABLE_LENGTH_M = 0.5  # the cameras are aimed for it (levels.NOMINAL_CABLE_LENGTH)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """A pinhole camera without distortion (pixels; principal point at the image centre)."""
+
+    width: int = 640
+    height: int = 480
+    vertical_fov_deg: float = 42.0  # D435 colour camera, datasheet
+
+    @property
+    def focal(self) -> float:
+        return 0.5 * self.height / math.tan(math.radians(0.5 * self.vertical_fov_deg))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        f = self.focal
+        return np.array([[f, 0.0, 0.5 * self.width - 0.5], [0.0, f, 0.5 * self.height - 0.5], [0.0, 0.0, 1.0]])
+
+    @property
+    def horizontal_fov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan(0.5 * self.width / self.focal))
+
+
+@dataclass(frozen=True)
+class PlateCamera:
+    """A camera fixed to the plate: its optical centre and its axes (OpenCV's: x right, y down, z forward along the
+    optical axis) as the columns of ``rotation``, both in the plate frame."""
+
+    name: str
+    position: np.ndarray  # (3,) m
+    rotation: np.ndarray  # (3, 3), camera axes in the plate frame
+    intrinsics: Intrinsics = field(default_factory=Intrinsics)
+
+
+def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """The rotation whose z column points from ``position`` at ``target``, with image "up" towards ``up``."""
+    forward = np.asarray(target, float) - np.asarray(position, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-9:  # looking straight along "up": any right angle will do
+        right = np.cross(forward, np.array([1.0, 0.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.column_stack([right, down, forward])
+
+
+def plate_cameras(count: int = 3, radius: float = 0.20, below: float = 0.015, geometry: Geometry = Geometry(),
+                  cable_length: float = NOMINAL_CABLE_LENGTH_M, first_azimuth_deg: float = 90.0,
+                  intrinsics: Intrinsics = Intrinsics()) -> tuple[PlateCamera, ...]:
+    """``count`` cameras evenly around the plate, each aimed at the top face of a payload hanging straight on
+    ``cable_length`` cables. ``count`` 1 or 2 keeps the first of the three positions (the paper's camera-count
+    question: which cameras remain)."""
+    if not 1 <= count <= 3:
+        raise ValueError(f"the plate carries 1 to 3 cameras, got {count}")
+    aim = np.array([0.0, 0.0, -(0.5 * geometry.ee_size[2] + cable_length)])
+    cameras = []
+    for k in range(count):
+        azimuth = math.radians(first_azimuth_deg + 120.0 * k)
+        position = np.array([radius * math.cos(azimuth), radius * math.sin(azimuth), -below])
+        cameras.append(PlateCamera(f"camera{k}", position, look_at(position, aim), intrinsics))
+    return tuple(cameras)
+
+
+@dataclass(frozen=True)
+class Tag:
+    """An AprilTag 36h11 marker on a payload face: its id, its side length (the black square's, m) and its four
+    corners in the payload frame, in OpenCV's ArUco order (top-left, top-right, bottom-right, bottom-left, seen
+    from in front of the tag)."""
+
+    id: int
+    face: str
+    size: float
+    corners: np.ndarray  # (4, 3)
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.corners.mean(axis=0)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """The outward normal of the face it is printed on (from the corner order: right × down points inwards)."""
+        right, down = self.corners[1] - self.corners[0], self.corners[3] - self.corners[0]
+        n = -np.cross(right, down)
+        return n / np.linalg.norm(n)
+
+
+def _square(center: np.ndarray, right: np.ndarray, down: np.ndarray, size: float) -> np.ndarray:
+    h = 0.5 * size
+    return np.array([center - h * right - h * down, center + h * right - h * down, center + h * right + h * down,
+                     center - h * right + h * down])
+
+
+def tag_layout(geometry: Geometry = Geometry(), top_size: float = 0.070, side_size: float = 0.120,
+               side_from_top: float = 0.085) -> tuple[Tag, ...]:
+    """The tags on the payload (module docstring): ids 0–3 on the top face, quadrant by quadrant (+x+y, −x+y,
+    −x−y, +x−y, tag centres at ±50 mm), ids 4–7 on the +x, +y, −x, −y side faces, centred ``side_from_top`` below
+    the top edge."""
+    hx, hy, hz = (0.5 * s for s in geometry.payload_size)
+    tags = []
+    q = 0.25 * geometry.payload_size[0]  # 50 mm: the quadrant centres
+    for k, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
+        centre = np.array([sx * q, sy * q, hz])  # seen from above: image right = +x, image down = −y
+        tags.append(Tag(k, "top", top_size, _square(centre, np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]),
+                                                    top_size)))
+    z = hz - side_from_top
+    for k, (normal, face) in enumerate(((np.array([1.0, 0.0, 0.0]), "+x"), (np.array([0.0, 1.0, 0.0]), "+y"),
+                                        (np.array([-1.0, 0.0, 0.0]), "-x"), (np.array([0.0, -1.0, 0.0]), "-y"))):
+        centre = np.array([normal[0] * hx, normal[1] * hy, z])
+        right = np.cross(np.array([0.0, 0.0, 1.0]), normal)  # seen from outside, upright: right = up × normal
+        tags.append(Tag(4 + k, face, side_size, _square(centre, right, np.array([0.0, 0.0, -1.0]), side_size)))
+    return tuple(tags)
+
+
+@dataclass(frozen=True)
+class CameraModelConfig:
+    """The geometric camera channel's detection limits and noise (docs/cameras.md says where they come from)."""
+
+    pixel_noise: float = 0.5  # px, σ of each detected corner
+    min_tag_pixels: float = 16.0  # px, a tag's shortest side must be at least this long in the image
+    max_view_angle_deg: float = 70.0  # a tag seen further off its face normal is not detected
+    occlusion_tolerance: float = 0.002  # m, a ray must reach the corner to within this
+
+
+@dataclass(frozen=True)
+class TagDetection:
+    """One tag seen by one camera: the tag's id and its four corners in that camera's image (px)."""
+
+    camera: int
+    tag: int
+    corners: np.ndarray  # (4, 2)
+
+
+@dataclass
+class PoseScene:
+    """Where everything is at one instant, in the plate frame: the payload's pose, and the world pose of the plate
+    (for the ray casts)."""
+
+    payload_position: np.ndarray  # (3,) payload centre in the plate frame (m)
+    payload_rotation: np.ndarray  # (3, 3) payload axes in the plate frame
+    plate_position: np.ndarray  # (3,) plate centre in the world (m)
+
+
+def scene_of(model: mujoco.MjModel, data: mujoco.MjData) -> PoseScene:
+    """The scene of a HoistEnv model (bodies ``end_effector`` and ``payload``) in ``data``'s current state."""
+    ee, payload = model.body("end_effector").id, model.body("payload").id
+    plate = data.xpos[ee].copy()
+    return PoseScene(data.xpos[payload] - plate, data.xmat[payload].reshape(3, 3).copy(), plate)
+
+
+def project(camera: PlateCamera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels (n, 2), depth along the optical axis (n,)) of plate-frame ``points`` (n, 3)."""
+    local = (np.asarray(points, float) - camera.position) @ camera.rotation  # camera coordinates
+    depth = local[:, 2]
+    uv = local[:, :2] / np.where(depth > 1e-9, depth, np.nan)[:, None]
+    k = camera.intrinsics.matrix
+    return np.column_stack([k[0, 0] * uv[:, 0] + k[0, 2], k[1, 1] * uv[:, 1] + k[1, 2]]), depth
+
+
+def observe(scene: PoseScene, cameras: tuple[PlateCamera, ...], tags: tuple[Tag, ...], cfg: CameraModelConfig,
+            rng: np.random.Generator | None = None, model: mujoco.MjModel | None = None,
+            data: mujoco.MjData | None = None) -> list[TagDetection]:
+    """Every tag every camera detects (module docstring), its corners with pixel noise from ``rng`` (None: none).
+    With ``model``/``data`` the corners are ray-cast in MuJoCo for occlusion; without, nothing occludes."""
+    rotation = scene.payload_rotation
+    corners = scene.payload_position + _stacked_corners(tags) @ rotation.T  # (T, 4, 3) in the plate frame
+    centres = corners.mean(axis=1)
+    normals = _normals(tags) @ rotation.T
+    cos_limit = math.cos(math.radians(cfg.max_view_angle_deg))
+    payload_body = model.body("payload").id if model is not None else -1
+    detections = []
+    for c, camera in enumerate(cameras):
+        to_camera = camera.position - centres
+        facing = np.einsum("ij,ij->i", normals, to_camera) >= cos_limit * np.linalg.norm(to_camera, axis=1)
+        pixels, depth = project(camera, corners.reshape(-1, 3))
+        pixels, depth = pixels.reshape(-1, 4, 2), depth.reshape(-1, 4)
+        size = np.array([camera.intrinsics.width - 1, camera.intrinsics.height - 1])
+        inside = np.all((depth > 0.0)[..., None] & (pixels >= 0.0) & (pixels <= size), axis=(1, 2))
+        sides = np.linalg.norm(pixels - np.roll(pixels, -1, axis=1), axis=2).min(axis=1)
+        candidates = np.flatnonzero(facing & inside & (sides >= cfg.min_tag_pixels))
+        if model is not None and len(candidates):  # the corners and the centre of each tag must be in sight
+            points = np.concatenate([corners[candidates], centres[candidates, None]], axis=1)
+            reached = _reached(model, data, scene, camera, points.reshape(-1, 3), payload_body,
+                               cfg.occlusion_tolerance).reshape(-1, 5).all(axis=1)
+            candidates = candidates[reached]
+        for k in candidates:
+            seen = pixels[k] if rng is None else pixels[k] + rng.normal(0.0, cfg.pixel_noise, (4, 2))
+            detections.append(TagDetection(c, tags[k].id, seen))
+    return detections
+
+
+def _stacked_corners(tags: tuple[Tag, ...]) -> np.ndarray:
+    return np.stack([t.corners for t in tags])
+
+
+def _normals(tags: tuple[Tag, ...]) -> np.ndarray:
+    return np.stack([t.normal for t in tags])
+
+
+def _reached(model, data, scene: PoseScene, camera: PlateCamera, points: np.ndarray, payload_body: int,
+             tolerance: float) -> np.ndarray:
+    """(n,) whether a ray from the camera reaches each point first (``mj_multiRay``, one call): the points lie on
+    the payload's surface, so the ray's first hit must be a payload geom at the point's distance."""
+    rays = points - camera.position
+    distance = np.linalg.norm(rays, axis=1)
+    n = len(points)
+    geomid = np.zeros(n, dtype=np.int32)
+    hits = np.zeros(n)
+    origin = scene.plate_position + camera.position
+    mujoco.mj_multiRay(model, data, origin, (rays / distance[:, None]).ravel(), None, 1, -1, geomid, hits, None,
+                       n, 10.0)
+    on_payload = (geomid >= 0) & (model.geom_bodyid[np.maximum(geomid, 0)] == payload_body)
+    return on_payload & (np.abs(hits - distance) <= tolerance)
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The payload's pose in the plate frame from one frame's detections."""
+
+    position: np.ndarray  # (3,) m
+    rotation: np.ndarray  # (3, 3)
+    corners: int  # corners used
+    cameras: int  # cameras that contributed
+    rms_pixels: float  # reprojection error of each camera's own pose, over all corners
+
+
+def estimate_pose(detections: list[TagDetection], cameras: tuple[PlateCamera, ...],
+                  tags: tuple[Tag, ...]) -> PoseEstimate | None:
+    """The payload's pose in the plate frame, fused over the cameras (module docstring); None without a detection.
+
+    Each camera's detected corners give one pose by PnP (OpenCV's SQPnP: a global minimum, no starting guess);
+    the poses are averaged weighted by their corner counts (positions; rotations averaged and projected back onto
+    the rotations by SVD). One joint problem over all cameras would weigh the cameras the same way and cost a
+    nonlinear fit per frame; fused per-camera solutions run at every control step of an evaluation."""
+    import cv2
+
+    by_id = {t.id: t for t in tags}
+    per_camera: dict[int, tuple[list, list]] = {}
+    for d in detections:
+        points, pixels = per_camera.setdefault(d.camera, ([], []))
+        points.append(by_id[d.tag].corners)
+        pixels.append(d.corners)
+    positions, rotations, weights, errors = [], [], [], []
+    for c, (points, pixels) in per_camera.items():
+        camera, points, pixels = cameras[c], np.concatenate(points), np.concatenate(pixels)
+        ok, rvec, tvec = cv2.solvePnP(points, pixels, camera.intrinsics.matrix, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            continue
+        rotation_cam, _ = cv2.Rodrigues(rvec)
+        rotation = camera.rotation @ rotation_cam  # x_plate = R_c (R x + t) + p_c
+        position = camera.rotation @ tvec.ravel() + camera.position
+        projected, _ = project(camera, position + points @ rotation.T)
+        positions.append(position)
+        rotations.append(rotation)
+        weights.append(len(points))
+        errors.append(np.sum((projected - pixels) ** 2))
+    if not weights:
+        return None
+    w = np.asarray(weights, dtype=float)
+    position = (w[:, None] * np.stack(positions)).sum(axis=0) / w.sum()
+    u, _, vt = np.linalg.svd((w[:, None, None] * np.stack(rotations)).sum(axis=0))
+    rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    return PoseEstimate(position, rotation, int(w.sum()), len(weights), float(np.sqrt(sum(errors) / (2 * w.sum()))))
