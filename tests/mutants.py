@@ -197,6 +197,20 @@ MUTATIONS = [
     Mutation("rig", "the first camera packet not checked against the end effector", "swingrl/rig/supervisor.py",
              "if not hangs_below(packet, ee_position, cable_length):", "if False:",
              "tests/test_supervisor.py::test_the_first_camera_packet_must_show_a_payload_hanging_from_the_end_effector"),
+    # the plate cameras
+    Mutation("cameras", "occlusion ignored", "swingrl/sim/cameras.py",
+             "        if model is not None and len(candidates):  # the corners and the centre of each tag must be in sight",
+             "        if False:",
+             "tests/test_cameras.py::test_a_ray_cast_hides_exactly_the_tag_behind_an_occluder", quick=True),
+    Mutation("cameras", "tags seen from behind", "swingrl/sim/cameras.py",
+             "candidates = np.flatnonzero(facing & inside & (sides >= cfg.min_tag_pixels))",
+             "candidates = np.flatnonzero(inside & (sides >= cfg.min_tag_pixels))",
+             "tests/test_cameras.py::test_at_rest_every_camera_sees_the_four_top_tags_and_no_side_tag_at_that_grazing"
+             "_angle"),
+    Mutation("cameras", "blinded camera still sees", "swingrl/sim/camera_channel.py",
+             "            detections = [d for d in detections if d.camera != 0]", "            pass",
+             "tests/test_camera_channel.py::test_a_blinded_single_camera_loses_every_frame_from_then_on_and_the_age"
+             "_grows"),
     # PPO and the trainer
     Mutation("ppo", "advantage normalisation removed", "swingrl/rl/ppo.py", "if cfg.normalise_advantages:",
              "if False:", SURROGATE, quick=True),
