@@ -27,6 +27,7 @@ import numpy as np
 
 from swingrl import spaces
 from swingrl.sim import cameras as cam
+from swingrl.sim.geometry import Geometry
 
 MAX_RATE_GAP = 3  # control steps: a rate differenced over a longer gap would be an old average, not a rate
 CAMERA_STREAM = 8  # the pixel-noise stream's key beside the scenario's (seed, level, episode)
@@ -75,7 +76,7 @@ class CameraChannel:
         rot = pose.rotation
         packet[spaces.SWING_OFFSET] = r
         packet[spaces.SWING_RATE] = rate
-        packet[spaces.HEIGHT_ERROR] = z - 0.5 * cam.Geometry().payload_size[2]
+        packet[spaces.HEIGHT_ERROR] = z - Geometry().half_height
         packet[spaces.PAYLOAD_VZ] = vz
         packet[spaces.PAYLOAD_OFFSET] = ee_position[:2] + r
         packet[spaces.TILT] = math.acos(min(max(rot[2, 2], -1.0), 1.0))

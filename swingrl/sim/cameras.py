@@ -34,9 +34,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from swingrl.levels import NOMINAL_CABLE_LENGTH
 from swingrl.sim.geometry import Geometry
-
-NOMINAL_CABLE_LENGTH_M = 0.5  # the cameras are aimed for it (levels.NOMINAL_CABLE_LENGTH)
 
 
 @dataclass(frozen=True)
@@ -85,7 +84,7 @@ def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array(
 
 
 def plate_cameras(count: int = 3, radius: float = 0.20, below: float = 0.015, geometry: Geometry = Geometry(),
-                  cable_length: float = NOMINAL_CABLE_LENGTH_M, first_azimuth_deg: float = 90.0,
+                  cable_length: float = NOMINAL_CABLE_LENGTH, first_azimuth_deg: float = 90.0,
                   intrinsics: Intrinsics = Intrinsics()) -> tuple[PlateCamera, ...]:
     """``count`` cameras evenly around the plate, each aimed at the top face of a payload hanging straight on
     ``cable_length`` cables. ``count`` 1 or 2 keeps the first of the three positions (the paper's camera-count
