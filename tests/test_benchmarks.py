@@ -26,6 +26,7 @@ SMALL = {
                         "--probe-steps", "20"], "Projection"),
     "rig_latency.py": (["--quick"], "latency"),
     "install_size.py": (["--quick"], "first command"),
+    "camera_channel.py": (["--episodes", "1", "--out", "camera_channel.txt"], "frames lost"),
 }
 
 
