@@ -12,6 +12,7 @@ the mean observation age, and the tags seen per frame.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -69,7 +70,7 @@ def main() -> int:
         for k in range(len(VARIANTS)):  # rotating order within each episode
             v = VARIANTS[(episode + k) % len(VARIANTS)]
             results[v].append(play(args.level + v, int(episode)))
-    lines = [f"`python benchmarks/camera_channel.py{''.join(' ' + a for a in __import__('sys').argv[1:])}`", "",
+    lines = [f"`python benchmarks/camera_channel.py{''.join(' ' + a for a in sys.argv[1:])}`", "",
              f"prior-wm on {args.episodes} tuning episodes of {args.level} (from {TUNING.start}); per channel:", "",
              "| channel | ms per step | × statistical | frames lost | mean burst (steps) | mean age (steps) | tags per frame |",
              "|---|---|---|---|---|---|---|"]

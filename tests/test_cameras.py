@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import mujoco
@@ -186,5 +187,5 @@ def test_the_printed_board_is_read_back_with_the_layouts_ids_corners_and_sizes(t
         face, corners = found[tag.id]
         assert face == tag.face
         np.testing.assert_allclose(corners, face_coordinates(tag, Geometry()) * px_per_m, atol=2.0)
-    layout = __import__("json").loads((tmp_path / "layout.json").read_text())
+    layout = json.loads((tmp_path / "layout.json").read_text())
     assert [r["size_mm"] for r in layout["tags"]] == [1000 * t.size for t in TAGS]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import re
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def _readme() -> str:
 
 
 def _summaries(folder: str) -> dict[tuple[str, str], dict]:
-    data = __import__("json").loads((RESULTS / folder / "summary.json").read_text(encoding="utf-8"))
+    data = json.loads((RESULTS / folder / "summary.json").read_text(encoding="utf-8"))
     return {(s["method"], s["level"]): s for s in data["summaries"]}
 
 
@@ -82,7 +83,7 @@ def test_the_results_table_is_reproduces_table_ii_beside_the_papers():
 
 def test_the_storm_paragraph_is_the_committed_descent_evaluation():
     s = _summaries("descent")
-    comparisons = __import__("json").loads((RESULTS / "descent" / "summary.json").read_text())["comparisons"]
+    comparisons = json.loads((RESULTS / "descent" / "summary.json").read_text())["comparisons"]
     versus = next(c for c in comparisons if c["level"] == "L6" and c["method_a"] == "swingrl"
                   and c["method_b"] == "swingrl-descent")
     storm = " ".join(_readme().split("Beyond the paper, on L6", 1)[1].split("\n\n", 1)[0].split())

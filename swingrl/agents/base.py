@@ -125,8 +125,8 @@ class AgentStep:
             return None
         arrays = {k: None if v is None else np.asarray(v) for k, v in state.items() if k != "residual"}
         residual = state["residual"]
-        return cls(**arrays, residual=None if residual is None else ResidualAction(
-            residual["velocity"], None if residual["descent_command"] is None else float(residual["descent_command"])))
+        return cls(**arrays, residual=None if residual is None else ResidualAction(residual["velocity"],
+                                                                                    residual["descent_command"]))
 
 
 class Agent:

@@ -58,7 +58,7 @@ class Decision:
     raw: torch.Tensor
     log_prob: torch.Tensor
     value: torch.Tensor
-    actions: np.ndarray | None = None  # (n, 3), a = G(u_base + a_res) as committed; None for the bootstrap step
+    actions: np.ndarray  # the sampled residuals (n, A); after _execute, a = G(u_base + a_res) as committed (n, 3)
 
 
 class SimGroup:
@@ -162,7 +162,7 @@ class RolloutCollector:
     def _collect_in_turn(self, buffer: RolloutBuffer, num_steps: int, final_values: torch.Tensor) -> None:
         (group,) = self.groups
         for t in range(num_steps + 1):
-            decision = self._decide(group, sample_actions=True)
+            decision = self._decide(group)
             if t == num_steps:  # the value after the last step; the prepared step opens the next rollout
                 buffer.set_next_values(decision.value, final_values)
                 return
@@ -180,7 +180,7 @@ class RolloutCollector:
         last_values: list[torch.Tensor] = []
         for t in range(num_steps + 1):
             for group in self.groups:
-                decision = self._decide(group, sample_actions=t < num_steps)
+                decision = self._decide(group)
                 if t < num_steps:
                     self._execute(group, decision)
                     if group.level_changed:  # not stepping now: the curriculum's change reaches it here
@@ -209,9 +209,9 @@ class RolloutCollector:
         if group is self.groups[-1]:
             buffer.advance()
 
-    def _decide(self, group: SimGroup, sample_actions: bool) -> Decision:
-        """The group's o_t (prepared once per step), the critic's value and, unless it only bootstraps the rollout's
-        last value, the sampled residual and the agents' commands."""
+    def _decide(self, group: SimGroup) -> Decision:
+        """The group's o_t (prepared once per step), the critic's value and the sampled residual (at a rollout's
+        last step only the value is used: it bootstraps the rollout)."""
         t0 = time.perf_counter()
         if group.prepared is None:
             group.prepared = group.agents.prepare(group.obs)
@@ -225,11 +225,9 @@ class RolloutCollector:
             mean, log_std = self.actor(window)
             raw = sample(mean, log_std, self.generator)
             decision = Decision(window, critic_obs, raw, log_prob(raw, mean, log_std, self.actor.bound),
-                                self.critic(critic_obs))
-            residual = self.actor.squash(raw).double().numpy()
+                                self.critic(critic_obs), self.actor.squash(raw).double().numpy())
         self.timings["agents"] += t1 - t0
         self.timings["policy"] += time.perf_counter() - t1
-        decision.actions = residual if sample_actions else None
         return decision
 
     def _execute(self, group: SimGroup, decision: Decision) -> None:

@@ -110,17 +110,17 @@ class Tag:
     face: str
     size: float
     corners: np.ndarray  # (4, 3)
+    normal: np.ndarray = field(init=False)
+    """The outward normal of the face it is printed on (from the corner order: right × down points inwards)."""
+
+    def __post_init__(self):
+        right, down = self.corners[1] - self.corners[0], self.corners[3] - self.corners[0]
+        n = -np.cross(right, down)
+        object.__setattr__(self, "normal", n / np.linalg.norm(n))
 
     @property
     def center(self) -> np.ndarray:
         return self.corners.mean(axis=0)
-
-    @property
-    def normal(self) -> np.ndarray:
-        """The outward normal of the face it is printed on (from the corner order: right × down points inwards)."""
-        right, down = self.corners[1] - self.corners[0], self.corners[3] - self.corners[0]
-        n = -np.cross(right, down)
-        return n / np.linalg.norm(n)
 
 
 def _square(center: np.ndarray, right: np.ndarray, down: np.ndarray, size: float) -> np.ndarray:
