@@ -53,6 +53,8 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
                    "dir"),
     "cameras board": ("swingrl.sim.tag_board", "BoardConfig", "main",
                       "Write the payload's AprilTag faces to print at scale, and their layout.", "dir"),
+    "cameras validate": ("swingrl.eval.camera_validation", "ValidateConfig", "main",
+                         "Fit the geometric camera model to rendered cameras read by OpenCV, and check it.", "dir"),
     "rig keygen": ("swingrl.rig.signing", "KeygenConfig", "keygen",
                    "Write an Ed25519 key pair for signing bundles (export --sign, rig sign; rig serve --trust).",
                    "dir"),

@@ -8,7 +8,9 @@ tuning and validation never see a benchmark episode and no two uses share one (`
 range           indices                          used for
 =============== ================================ =====================================================
 ``BENCHMARK``   0 … 255                          the paired evaluation set (``swingrl eval``)
-``TUNING``      10 000 … 99 999                  tuning gains and weights by hand (10 000–10 031 so far)
+``TUNING``      10 000 … 99 999                  tuning gains and weights by hand (10 000–10 031 so far), the rig's
+                                                 fault trials (10 040), the camera model's validation
+                                                 frames (``CAMERA_FRAMES``: 10 100 … 10 199)
 ``VALIDATION``  100 000 … 999 999                periodic validation while training (RL)
 ``WM_TRAINING`` 2 000 000 … 2 999 999            world-model training rollouts (``swingrl train-wm``)
 ``RL_TRAINING`` 2³¹ … 2³² − 1                    episodes drawn by the RL trainer's vector envs
@@ -69,6 +71,7 @@ WM_TRAINING = EpisodeRange("world-model training", 2_000_000, 3_000_000)
 RL_TRAINING = EpisodeRange("RL training", 2**31, 2**32)
 FRESH = EpisodeRange("fresh", 2**32, 2**32 + 2**31)
 RANGES = (BENCHMARK, TUNING, VALIDATION, WM_TRAINING, RL_TRAINING, FRESH)
+CAMERA_FRAMES = EpisodeRange("camera validation frames", 10_100, 10_200)  # within TUNING: swingrl cameras validate
 
 
 def range_of(episode: int) -> EpisodeRange | None:

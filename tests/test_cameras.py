@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -76,10 +78,17 @@ def test_the_tags_lie_on_the_payload_faces_facing_out_and_clear_of_the_cable_anc
         assert gap >= 0.005
 
 
-def test_at_rest_every_camera_sees_the_four_top_tags_and_no_side_tag_at_that_grazing_angle():
+SIDE_AT_REST = {(0, 5), (1, 6), (2, 4)}  # (camera, side tag) read at rest, at a grazing angle
+
+
+def test_at_rest_every_camera_sees_the_four_top_tags_and_the_side_tag_turned_to_it_at_a_grazing_angle():
+    """Cameras at +y, 210° and 330° face the +y, −x and +x side faces: tags 5, 6 and 4, seen past 70° off their
+    normal (within the 86° the rendered detector still reads, docs/cameras.md)."""
     detections = cam.observe(_scene(), CAMERAS, TAGS, CFG)
     seen = {(d.camera, d.tag) for d in detections}
-    assert seen == {(c, t) for c in range(3) for t in range(4)}
+    assert seen == {(c, t) for c in range(3) for t in range(4)} | SIDE_AT_REST
+    for c, tag in SIDE_AT_REST:
+        assert 70.0 < cam.tag_views(_scene(), CAMERAS[c], TAGS).view_angle_deg[tag] < CFG.max_view_angle_deg
 
 
 @pytest.mark.parametrize("offset", [(0.10, 0.0), (-0.10, 0.0), (0.0, 0.10), (0.07, -0.07), (-0.05, -0.09)])
@@ -90,10 +99,11 @@ def test_over_the_swing_range_every_camera_sees_some_tag(offset):
 
 
 def test_a_side_tag_comes_into_view_when_its_face_tilts_up_towards_a_camera():
-    """Camera 0 sits at +y: level, the +y face is seen at a grazing angle; tilted up 0.1 rad towards it, it is read."""
+    """Camera 0 sits at +y: with the payload swung 0.1 m towards it, the +y face is edge-on (90°) and unread;
+    tilted up 0.3 rad towards it (70°), it turns into the image and is read."""
     assert CAMERAS[0].position[1] > 0
-    assert 5 not in {d.tag for d in cam.observe(_scene((0.0, -0.1)), CAMERAS[:1], TAGS, CFG)}
-    assert 5 in {d.tag for d in cam.observe(_scene((0.0, -0.1), tilt_x=0.1), CAMERAS[:1], TAGS, CFG)}
+    assert 5 not in {d.tag for d in cam.observe(_scene((0.0, 0.1)), CAMERAS[:1], TAGS, CFG)}
+    assert 5 in {d.tag for d in cam.observe(_scene((0.0, 0.1), tilt_x=0.3), CAMERAS[:1], TAGS, CFG)}
 
 
 def test_limits_drop_tags_seen_too_small_too_obliquely_or_outside_the_image():
@@ -135,13 +145,13 @@ def test_a_ray_cast_hides_exactly_the_tag_behind_an_occluder():
     mujoco.mj_kinematics(model, data)
     scene = cam.scene_of(model, data)
     seen = {(d.camera, d.tag) for d in cam.observe(scene, CAMERAS, TAGS, CFG, model=model, data=data)}
-    assert seen == {(c, t) for c in range(3) for t in range(4)} - {(0, 0)}
+    assert seen == ({(c, t) for c in range(3) for t in range(4)} | SIDE_AT_REST) - {(0, 0)}
     small = OCCLUDER.format(x=payload[0], y=payload[1], z=payload[2], ox=ball[0] + 0.2, oy=ball[1], oz=ball[2],
                             r=0.02)  # moved out of the line of sight: nothing hidden
     model = mujoco.MjModel.from_xml_string(small)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    assert len(cam.observe(cam.scene_of(model, data), CAMERAS, TAGS, CFG, model=model, data=data)) == 12
+    assert len(cam.observe(cam.scene_of(model, data), CAMERAS, TAGS, CFG, model=model, data=data)) == 15
 
 
 def test_pnp_recovers_the_pose_exactly_without_noise_and_to_a_millimetre_with_it():
@@ -189,3 +199,11 @@ def test_the_printed_board_is_read_back_with_the_layouts_ids_corners_and_sizes(t
         np.testing.assert_allclose(corners, face_coordinates(tag, Geometry()) * px_per_m, atol=2.0)
     layout = json.loads((tmp_path / "layout.json").read_text())
     assert [r["size_mm"] for r in layout["tags"]] == [1000 * t.size for t in TAGS]
+
+
+def test_the_model_s_defaults_are_the_committed_fit():
+    """The geometric channel's limits and noise are the ones `swingrl cameras validate` fitted (docs/cameras.md)."""
+    from swingrl.sim.cameras import CameraModelConfig
+
+    fitted = json.loads((Path(__file__).resolve().parents[1] / "docs" / "results" / "camera_validation" / "summary.json").read_text())["fit"]["model"]
+    assert dataclasses.asdict(CameraModelConfig()) == fitted

@@ -38,26 +38,59 @@ from swingrl.levels import NOMINAL_CABLE_LENGTH
 from swingrl.sim.geometry import Geometry
 
 
+D435_VERTICAL_FOV_DEG = 42.0  # D435 colour camera, datasheet
+D435_FOCAL = 0.5 * 480 / math.tan(math.radians(0.5 * D435_VERTICAL_FOV_DEG))  # px at 640×480
+
+
 @dataclass(frozen=True)
 class Intrinsics:
-    """A pinhole camera without distortion (pixels; principal point at the image centre)."""
+    """A calibrated camera as OpenCV describes it: image size, focal lengths and principal point (px; pixel
+    centres at integer coordinates), and distortion coefficients (k1, k2, p1, p2[, k3 …]; empty: none). The
+    default is the simulated D435 colour camera: a pinhole with its principal point at the image centre."""
 
     width: int = 640
     height: int = 480
-    vertical_fov_deg: float = 42.0  # D435 colour camera, datasheet
+    fx: float = D435_FOCAL
+    fy: float = D435_FOCAL
+    cx: float = 319.5
+    cy: float = 239.5
+    distortion: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        if self.width < 1 or self.height < 1:
+            raise ValueError(f"an image of {self.width} x {self.height} pixels has no pixels")
+        values = (self.fx, self.fy, self.cx, self.cy, *self.distortion)
+        if not all(math.isfinite(v) for v in values) or self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"intrinsics need finite values and positive focal lengths, got fx={self.fx}, "
+                             f"fy={self.fy}, cx={self.cx}, cy={self.cy}, distortion={self.distortion}")
+        if len(self.distortion) not in (0, 4, 5, 8, 12, 14):
+            raise ValueError(f"OpenCV takes 4, 5, 8, 12 or 14 distortion coefficients, got {len(self.distortion)}")
 
     @property
     def focal(self) -> float:
-        return 0.5 * self.height / math.tan(math.radians(0.5 * self.vertical_fov_deg))
+        """The focal length of a camera with square pixels (fx = fy)."""
+        if self.fx != self.fy:
+            raise ValueError(f"fx {self.fx} and fy {self.fy} differ: this camera has no single focal length")
+        return self.fx
 
     @property
     def matrix(self) -> np.ndarray:
-        f = self.focal
-        return np.array([[f, 0.0, 0.5 * self.width - 0.5], [0.0, f, 0.5 * self.height - 0.5], [0.0, 0.0, 1.0]])
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def vertical_fov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan(0.5 * self.height / self.fy))
 
     @property
     def horizontal_fov_deg(self) -> float:
-        return math.degrees(2.0 * math.atan(0.5 * self.width / self.focal))
+        return math.degrees(2.0 * math.atan(0.5 * self.width / self.fx))
+
+    @property
+    def is_ideal(self) -> bool:
+        """A pinhole without distortion, square pixels and its principal point at the centre: what a renderer
+        draws."""
+        return (self.fx == self.fy and self.cx == 0.5 * self.width - 0.5 and self.cy == 0.5 * self.height - 0.5
+                and not any(self.distortion))
 
 
 @dataclass(frozen=True)
@@ -152,12 +185,16 @@ def tag_layout(geometry: Geometry = Geometry(), top_size: float = 0.070, side_si
 
 @dataclass(frozen=True)
 class CameraModelConfig:
-    """The geometric camera channel's detection limits and noise (docs/cameras.md says where they come from)."""
+    """The geometric camera channel's detection limits and noise; ``swingrl cameras validate`` fits them to the
+    rendered cameras (docs/cameras.md)."""
 
-    pixel_noise: float = 0.5  # px, σ of each detected corner
-    min_tag_pixels: float = 16.0  # px, a tag's shortest side must be at least this long in the image
-    max_view_angle_deg: float = 70.0  # a tag seen further off its face normal is not detected
+    pixel_noise: float = 0.52  # px, σ of each detected corner on its own
+    tag_shift_noise: float = 0.24  # px, σ per image axis of a shift common to a tag's four corners
+    tag_scale_noise: float = 0.26  # px, σ of a tag's corners moving out from (or in to) its centre together
+    min_tag_pixels: float = 13.0  # px, a tag's shortest side must be at least this long in the image
+    max_view_angle_deg: float = 86.0  # a tag seen further off its face normal is not detected
     occlusion_tolerance: float = 0.002  # m, a ray must reach the corner to within this
+    cables_break_tags: bool = True  # a cable drawn across a tag (its projected width) hides it
 
 
 @dataclass(frozen=True)
@@ -195,36 +232,83 @@ def project(camera: PlateCamera, points: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.column_stack([k[0, 0] * uv[:, 0] + k[0, 2], k[1, 1] * uv[:, 1] + k[1, 2]]), depth
 
 
-def observe(scene: PoseScene, cameras: tuple[PlateCamera, ...], tags: tuple[Tag, ...], cfg: CameraModelConfig,
-            rng: np.random.Generator | None = None, model: mujoco.MjModel | None = None,
-            data: mujoco.MjData | None = None) -> list[TagDetection]:
-    """Every tag every camera detects (module docstring), its corners with pixel noise from ``rng`` (None: none).
-    With ``model``/``data`` the corners are ray-cast in MuJoCo for occlusion; without, nothing occludes."""
+@dataclass
+class TagViews:
+    """What one camera sees of every tag before the detection limits (arrays over the layout's tags): the
+    limits of :class:`CameraModelConfig` are thresholds on these, and ``swingrl cameras validate`` fits them."""
+
+    pixels: np.ndarray  # (T, 4, 2) corners in the image
+    inside: np.ndarray  # (T,) all four corners in the image, in front of the camera
+    view_angle_deg: np.ndarray  # (T,) angle between the face's normal and the direction to the camera
+    min_side: np.ndarray  # (T,) px, the tag's shortest side in the image
+    in_sight: np.ndarray  # (T,) rays reach its corners and centre first (True where not cast)
+    cable_crossed: np.ndarray  # (T,) a cable's projected width overlaps the tag (False where not tested)
+
+    def detected(self, cfg: CameraModelConfig) -> np.ndarray:
+        """(T,) bool: the tags this camera detects under ``cfg``'s limits."""
+        seen = (self.inside & (self.view_angle_deg <= cfg.max_view_angle_deg) & (self.min_side >= cfg.min_tag_pixels)
+                & self.in_sight)
+        return seen & ~self.cable_crossed if cfg.cables_break_tags else seen
+
+
+def tag_views(scene: PoseScene, camera: PlateCamera, tags: tuple[Tag, ...], cfg: CameraModelConfig | None = None,
+              model: mujoco.MjModel | None = None, data: mujoco.MjData | None = None,
+              occlusion_tolerance: float = CameraModelConfig.occlusion_tolerance) -> TagViews:
+    """Every tag as ``camera`` sees it (:class:`TagViews`). With ``model``/``data`` the occlusion tests run (rays in
+    MuJoCo; the cables' projections): only for the tags that pass ``cfg``'s other limits, or for every tag in the
+    image when ``cfg`` is None. Without them nothing occludes."""
     rotation = scene.payload_rotation
     corners = scene.payload_position + _stacked_corners(tags) @ rotation.T  # (T, 4, 3) in the plate frame
     centres = corners.mean(axis=1)
     normals = _normals(tags) @ rotation.T
-    cos_limit = math.cos(math.radians(cfg.max_view_angle_deg))
-    payload_body = model.body("payload").id if model is not None else -1
+    to_camera = camera.position - centres
+    cos_angle = np.einsum("ij,ij->i", normals, to_camera) / np.linalg.norm(to_camera, axis=1)
+    angle = np.degrees(np.arccos(np.clip(cos_angle, -1.0, 1.0)))
+    pixels, depth = project(camera, corners.reshape(-1, 3))
+    pixels, depth = pixels.reshape(-1, 4, 2), depth.reshape(-1, 4)
+    size = np.array([camera.intrinsics.width - 1, camera.intrinsics.height - 1])
+    inside = np.all((depth > 0.0)[..., None] & (pixels >= 0.0) & (pixels <= size), axis=(1, 2))
+    sides = np.linalg.norm(pixels - np.roll(pixels, -1, axis=1), axis=2).min(axis=1)
+    in_sight, crossed = np.ones(len(tags), dtype=bool), np.zeros(len(tags), dtype=bool)
+    if model is not None:
+        test = inside
+        if cfg is not None:
+            test = inside & (angle <= cfg.max_view_angle_deg) & (sides >= cfg.min_tag_pixels)
+        candidates = np.flatnonzero(test)
+        if len(candidates):  # the corners and the centre of each tag must be in sight
+            points = np.concatenate([corners[candidates], centres[candidates, None]], axis=1)
+            in_sight[candidates] = _reached(model, data, scene, camera, points.reshape(-1, 3),
+                                            model.body("payload").id, occlusion_tolerance).reshape(-1, 5).all(axis=1)
+            if cfg is None or cfg.cables_break_tags:
+                crossed[candidates] = _cables_cross(model, data, scene, camera, pixels[candidates],
+                                                    depth[candidates].min(axis=1))
+    return TagViews(pixels, inside, angle, sides, in_sight, crossed)
+
+
+def observe(scene: PoseScene, cameras: tuple[PlateCamera, ...], tags: tuple[Tag, ...], cfg: CameraModelConfig,
+            rng: np.random.Generator | None = None, model: mujoco.MjModel | None = None,
+            data: mujoco.MjData | None = None) -> list[TagDetection]:
+    """Every tag every camera detects (module docstring), its corners with pixel noise from ``rng`` (None: none).
+    With ``model``/``data`` the tags are tested for occlusion in MuJoCo; without, nothing occludes."""
     detections = []
     for c, camera in enumerate(cameras):
-        to_camera = camera.position - centres
-        facing = np.einsum("ij,ij->i", normals, to_camera) >= cos_limit * np.linalg.norm(to_camera, axis=1)
-        pixels, depth = project(camera, corners.reshape(-1, 3))
-        pixels, depth = pixels.reshape(-1, 4, 2), depth.reshape(-1, 4)
-        size = np.array([camera.intrinsics.width - 1, camera.intrinsics.height - 1])
-        inside = np.all((depth > 0.0)[..., None] & (pixels >= 0.0) & (pixels <= size), axis=(1, 2))
-        sides = np.linalg.norm(pixels - np.roll(pixels, -1, axis=1), axis=2).min(axis=1)
-        candidates = np.flatnonzero(facing & inside & (sides >= cfg.min_tag_pixels))
-        if model is not None and len(candidates):  # the corners and the centre of each tag must be in sight
-            points = np.concatenate([corners[candidates], centres[candidates, None]], axis=1)
-            reached = _reached(model, data, scene, camera, points.reshape(-1, 3), payload_body,
-                               cfg.occlusion_tolerance).reshape(-1, 5).all(axis=1)
-            candidates = candidates[reached]
-        for k in candidates:
-            seen = pixels[k] if rng is None else pixels[k] + rng.normal(0.0, cfg.pixel_noise, (4, 2))
+        views = tag_views(scene, camera, tags, cfg, model, data, cfg.occlusion_tolerance)
+        for k in np.flatnonzero(views.detected(cfg)):
+            seen = views.pixels[k] if rng is None else noisy_corners(views.pixels[k], cfg, rng)
             detections.append(TagDetection(c, tags[k].id, seen))
     return detections
+
+
+def noisy_corners(pixels: np.ndarray, cfg: CameraModelConfig, rng: np.random.Generator) -> np.ndarray:
+    """A tag's four corners (4, 2) as a detector reports them: a shift and a scale common to the tag (a detector
+    finds a tag's edges slightly off together: thresholding, sub-pixel refinement) plus each corner's own
+    noise (``swingrl cameras validate`` measured all three)."""
+    draw = rng.standard_normal(11)
+    centre = pixels.mean(axis=0)
+    outward = pixels - centre
+    outward /= np.maximum(np.linalg.norm(outward, axis=1, keepdims=True), 1e-9)
+    return (pixels + cfg.tag_shift_noise * draw[:2] + cfg.tag_scale_noise * draw[2] * outward
+            + cfg.pixel_noise * draw[3:].reshape(4, 2))
 
 
 def _stacked_corners(tags: tuple[Tag, ...]) -> np.ndarray:
@@ -249,6 +333,70 @@ def _reached(model, data, scene: PoseScene, camera: PlateCamera, points: np.ndar
                        n, 10.0)
     on_payload = (geomid >= 0) & (model.geom_bodyid[np.maximum(geomid, 0)] == payload_body)
     return on_payload & (np.abs(hits - distance) <= tolerance)
+
+
+def cable_segments(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """The cables' capsule links in the world: (ends (L, 2, 3), radii (L,))."""
+    ids = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+           and (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or "").startswith("cable")]
+    centre = data.geom_xpos[ids]
+    axis = data.geom_xmat[ids].reshape(-1, 3, 3)[:, :, 2] * model.geom_size[ids, 1:2]
+    return np.stack([centre - axis, centre + axis], axis=1), model.geom_size[ids, 0].copy()
+
+
+def _cables_cross(model, data, scene: PoseScene, camera: PlateCamera, quads: np.ndarray,
+                  quad_depth: np.ndarray) -> np.ndarray:
+    """(T,) whether a cable link in front of a tag overlaps its image quad (``quads`` (T, 4, 2), their nearest
+    depths (T,)) within the link's projected radius: a cable across a tag breaks its black border, and the
+    detector loses the tag although its corners and centre are in sight."""
+    ends, radii = cable_segments(model, data)
+    pixels, depth = project(camera, (ends - scene.plate_position).reshape(-1, 3))
+    pixels, depth = pixels.reshape(-1, 2, 2), depth.reshape(-1, 2)
+    front = np.all(depth > 1e-3, axis=1)
+    pixels, depth, radii = pixels[front], depth[front], radii[front]
+    radius_px = camera.intrinsics.fx * radii / depth.max(axis=1)
+    crossed = np.zeros(len(quads), dtype=bool)
+    for k, quad in enumerate(quads):
+        nearer = depth.min(axis=1) < quad_depth[k]
+        crossed[k] = bool(np.any(nearer & (_segment_quad_distance(pixels, quad) <= radius_px)))
+    return crossed
+
+
+def _segment_quad_distance(segments: np.ndarray, quad: np.ndarray) -> np.ndarray:
+    """(L,) distance in the image between each segment (L, 2, 2) and a convex quad (4, 2); 0 where they meet."""
+    a, b = segments[:, 0], segments[:, 1]
+    edges_a, edges_b = quad, np.roll(quad, -1, axis=0)
+    inside = _in_convex(a, quad) | _in_convex(b, quad)
+    crossing = np.zeros(len(a), dtype=bool)
+    distance = np.full(len(a), np.inf)
+    for p, q in zip(edges_a, edges_b):
+        crossing |= _segments_intersect(a, b, p, q)
+        distance = np.minimum(distance, _point_segment_distance(p, a, b))
+        distance = np.minimum(distance, _point_segment_distance(a, p[None], q[None]))
+        distance = np.minimum(distance, _point_segment_distance(b, p[None], q[None]))
+    return np.where(inside | crossing, 0.0, distance)
+
+
+def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _in_convex(points: np.ndarray, quad: np.ndarray) -> np.ndarray:
+    signs = np.stack([_cross2(np.roll(quad, -1, axis=0)[k] - quad[k], points - quad[k]) for k in range(4)], axis=1)
+    return np.all(signs >= 0, axis=1) | np.all(signs <= 0, axis=1)
+
+
+def _segments_intersect(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    d1, d2 = _cross2(q - p, a - p), _cross2(q - p, b - p)
+    d3, d4 = _cross2(b - a, p - a), _cross2(b - a, q - a)
+    return (d1 * d2 < 0) & (d3 * d4 < 0)
+
+
+def _point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from points to segments a–b (broadcast over the leading axis)."""
+    d, ab = points - a, b - a
+    t = np.clip(np.sum(d * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(d - t[..., None] * ab, axis=-1)
 
 
 @dataclass(frozen=True)
