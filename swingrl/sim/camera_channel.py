@@ -33,6 +33,37 @@ MAX_RATE_GAP = 3  # control steps: a rate differenced over a longer gap would be
 CAMERA_STREAM = 8  # the pixel-noise stream's key beside the scenario's (seed, level, episode)
 
 
+class CameraRows:
+    """The camera rows of the packets (``spaces.CAMERA``, module docstring) from successive poses: one per camera
+    channel in simulation, one per ``swingrl rig perceive`` on the rig. ``max_rate_gap`` (s): a pose further
+    from the previous one than this gives zero rates (an old average is not a rate)."""
+
+    def __init__(self, max_rate_gap: float, half_height: float = Geometry().half_height):
+        self.max_rate_gap, self.half_height = max_rate_gap, half_height
+        self._last: tuple[float, np.ndarray, float] | None = None  # (time, r, z_pl) of the last pose
+
+    def rows(self, time: float, pose: cam.PoseEstimate, ee_position: np.ndarray) -> np.ndarray:
+        """(10,) the camera entries of a frame captured at ``time`` (s) with the end effector at ``ee_position``
+        (world or target frame, m)."""
+        r = pose.position[:2]
+        z = float(ee_position[2] + pose.position[2])  # payload centre height
+        rate, vz = np.zeros(2), 0.0
+        if self._last is not None and 0.0 < time - self._last[0] <= self.max_rate_gap:
+            gap = time - self._last[0]
+            rate, vz = (r - self._last[1]) / gap, (z - self._last[2]) / gap
+        self._last = (time, r.copy(), z)
+        rot = pose.rotation
+        rows = np.zeros(spaces.CAMERA.stop - spaces.CAMERA.start)
+        rows[spaces.SWING_OFFSET] = r
+        rows[spaces.SWING_RATE] = rate
+        rows[spaces.HEIGHT_ERROR] = z - self.half_height
+        rows[spaces.PAYLOAD_VZ] = vz
+        rows[spaces.PAYLOAD_OFFSET] = np.asarray(ee_position[:2]) + r
+        rows[spaces.TILT] = math.acos(min(max(rot[2, 2], -1.0), 1.0))
+        rows[spaces.YAW] = math.atan2(rot[1, 0], rot[0, 0])
+        return rows
+
+
 class CameraChannel:
     """One simulation's plate cameras for one episode: its frames, losses and capture steps."""
 
@@ -42,7 +73,8 @@ class CameraChannel:
         self.delay, self.control_dt, self.rng, self.blind_step = int(delay), control_dt, rng, blind_step
         self.lost = np.zeros(horizon + 1, dtype=bool)
         self.capture = 0  # c_t of the newest received frame
-        self._last: tuple[int, np.ndarray, float] | None = None  # (step, r, z_pl) of the last frame with a pose
+        # Rates over at most MAX_RATE_GAP steps (half a step's slack for the float times of the steps)
+        self._rows = CameraRows((MAX_RATE_GAP + 0.5) * control_dt)
         self.detections = np.zeros(horizon + 1, dtype=np.int64)  # tags detected per frame (for the channel's stats)
 
     def frame(self, t: int, model: mujoco.MjModel, data: mujoco.MjData, true_state: np.ndarray) -> np.ndarray | None:
@@ -50,7 +82,6 @@ class CameraChannel:
         the capture step on. ``true_state``: the simulation's task state, whose proprioception rows the packet
         copies (the robot measures them); the end effector's world position is the robot's kinematics too."""
         scene = cam.scene_of(model, data)
-        ee_position = scene.plate_position
         detections = cam.observe(scene, self.cameras, self.tags, self.cfg, self.rng, model, data)
         if self.blind_step is not None and t >= self.blind_step:
             detections = [d for d in detections if d.camera != 0]
@@ -58,29 +89,11 @@ class CameraChannel:
         pose = cam.estimate_pose(detections, self.cameras, self.tags)
         packet = None
         if pose is not None:
-            packet = self._packet(t, pose, true_state, ee_position)
+            packet = np.array(true_state, dtype=float)  # proprioception rows as measured; camera rows replaced
+            packet[spaces.CAMERA] = self._rows.rows(t * self.control_dt, pose, scene.plate_position)
         elif t > 0:
             self.lost[t] = True
         self._advance_capture(t)
-        return packet
-
-    def _packet(self, t: int, pose: cam.PoseEstimate, true_state: np.ndarray, ee_position: np.ndarray) -> np.ndarray:
-        packet = np.array(true_state, dtype=float)  # proprioception rows as measured; camera rows replaced below
-        r = pose.position[:2]
-        z = float(ee_position[2] + pose.position[2])  # payload centre height in the world
-        rate, vz = np.zeros(2), 0.0
-        if self._last is not None and t - self._last[0] <= MAX_RATE_GAP:
-            gap = (t - self._last[0]) * self.control_dt
-            rate, vz = (r - self._last[1]) / gap, (z - self._last[2]) / gap
-        self._last = (t, r.copy(), z)
-        rot = pose.rotation
-        packet[spaces.SWING_OFFSET] = r
-        packet[spaces.SWING_RATE] = rate
-        packet[spaces.HEIGHT_ERROR] = z - Geometry().half_height
-        packet[spaces.PAYLOAD_VZ] = vz
-        packet[spaces.PAYLOAD_OFFSET] = ee_position[:2] + r
-        packet[spaces.TILT] = math.acos(min(max(rot[2, 2], -1.0), 1.0))
-        packet[spaces.YAW] = math.atan2(rot[1, 0], rot[0, 0])
         return packet
 
     def _advance_capture(self, t: int) -> None:
