@@ -45,6 +45,9 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
     "rig trials": ("swingrl.rig.trials", "TrialsConfig", "main",
                    "Table IV through the wire: rig trials (serve + sim processes) beside the same trials in process.",
                    "dir"),
+    "rig camera-trials": ("swingrl.rig.camera_trials", "CameraTrialsConfig", "main",
+                          "L5 through rendered pixels: rig sim --cameras, rig perceive and rig serve as processes.",
+                          "dir"),
     "rig replay": ("swingrl.rig.replay", "ReplayConfig", "main",
                    "Rerun the controller on an MCAP log's inputs and compare its commands with the logged ones.",
                    None),
@@ -55,6 +58,12 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
                       "Write the payload's AprilTag faces to print at scale, and their layout.", "dir"),
     "cameras validate": ("swingrl.eval.camera_validation", "ValidateConfig", "main",
                          "Fit the geometric camera model to rendered cameras read by OpenCV, and check it.", "dir"),
+    "rig perceive": ("swingrl.rig.perceive", "PerceiveConfig", "main",
+                     "Turn plate-camera frames (devices, files, the simulated rig's images) into camera packets.",
+                     None),
+    "cameras calibration": ("swingrl.rig.calibration", "CalibrationConfig", "main",
+                            "Write the simulated rig's plate cameras as a calibration file for `rig perceive`.",
+                            "file"),
     "rig keygen": ("swingrl.rig.signing", "KeygenConfig", "keygen",
                    "Write an Ed25519 key pair for signing bundles (export --sign, rig sign; rig serve --trust).",
                    "dir"),
@@ -64,6 +73,10 @@ _COMMANDS: dict[str, tuple[str, str, str, str, OutKind]] = {
                    "Write a lab CA, rig and controller certificates, and Zenoh configs: an mTLS bus with an ACL.",
                    "dir"),
 }
+
+
+# command -> the option with which it renders offscreen (its module imports mujoco, which reads MUJOCO_GL at import)
+_RENDERS = {"rig sim": "--cameras"}
 
 
 def check_out(out: str | Path, kind: OutKind) -> None:
@@ -124,6 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     module_name, config_name, func_name, doc, out_kind = _COMMANDS[name]
     cfg = None
     try:
+        if _RENDERS.get(name) in args:  # MuJoCo reads MUJOCO_GL once, at its import: choose it first
+            from swingrl.sim.render import use_offscreen_gl
+
+            use_offscreen_gl()
         module = importlib.import_module(module_name)
         config_cls, func = getattr(module, config_name), getattr(module, func_name)
         cfg = tyro.cli(config_cls, args=args, prog=f"swingrl {name}", description=doc)

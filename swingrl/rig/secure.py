@@ -27,12 +27,18 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from swingrl.rig.transport import CONTROLLER_OUTPUTS, DEFAULT_RIG, RIG_INPUTS, endpoint_host, key
+from swingrl.rig.transport import CAMERA_IMAGES, CONTROLLER_OUTPUTS, DEFAULT_RIG, RIG_INPUTS, endpoint_host, key
 
 RIG_NAME = "swingrl-rig"  # common name of the rig's certificate: the ACL's subject for the rig inputs
 CONTROLLER_NAME = "swingrl-controller"  # common name of the controller's certificate: the subject for commands
 DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
-FILES = ("ca.pem", "controller.pem", "controller.key", "rig.pem", "rig.key", "controller.json5", "rig.json5")
+CAMERA_NAME = "swingrl-camera"  # common name of the perception process's certificate (swingrl rig perceive)
+ROLES = {"controller": CONTROLLER_NAME, "rig": RIG_NAME, "camera": CAMERA_NAME}
+# Who may put what to whom: (sender, receiver, kinds). The rig may still send camera packets itself (a lab whose
+# cameras publish poses), or leave them to the camera role's process, which reads the rig's images and proprio.
+FLOWS = (("rig", "controller", RIG_INPUTS), ("controller", "rig", CONTROLLER_OUTPUTS),
+         ("camera", "controller", ("camera", "camera_alive")), ("rig", "camera", CAMERA_IMAGES + ("proprio",)))
+FILES = ("ca.pem", *(f"{role}.{ext}" for role in ROLES for ext in ("pem", "key", "json5")))
 
 
 @dataclass(frozen=True)
@@ -100,7 +106,7 @@ def write_recipe(out: Path, rig: str = DEFAULT_RIG, endpoint: str = DEFAULT_TLS_
         alt_names.append(extra)
 
     written: dict[str, Path] = {"ca.pem": _write(out / "ca.pem", ca.public_bytes(serialization.Encoding.PEM))}
-    for role, common_name in (("controller", CONTROLLER_NAME), ("rig", RIG_NAME)):
+    for role, common_name in ROLES.items():
         leaf_key = ec.generate_private_key(ec.SECP256R1())
         leaf = (x509.CertificateBuilder().subject_name(name(common_name)).issuer_name(ca_name)
                 .public_key(leaf_key.public_key()).serial_number(x509.random_serial_number())
@@ -117,7 +123,7 @@ def write_recipe(out: Path, rig: str = DEFAULT_RIG, endpoint: str = DEFAULT_TLS_
         written[f"{role}.pem"] = _write(out / f"{role}.pem", leaf.public_bytes(serialization.Encoding.PEM))
         written[f"{role}.key"] = _write(out / f"{role}.key", leaf_key.private_bytes(
             serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()), private=True)
-    for role in ("controller", "rig"):
+    for role in ROLES:
         text = json.dumps(zenoh_settings(out, role, rig), indent=2)
         written[f"{role}.json5"] = _write(out / f"{role}.json5", (_HEADER[role] + text + "\n").encode())
     return written
@@ -127,24 +133,42 @@ _HEADER = {
     "controller": "// swingrl rig serve --zenoh-config: mTLS with the lab CA; only the rig's certificate may put\n"
                   "// the rig inputs, and only to it go the commands. Endpoints come from --listen / --connect.\n",
     "rig": "// the rig side's --zenoh-config: mTLS with the lab CA; only the controller's certificate may put\n"
-           "// commands, and only to it go the rig inputs. Endpoints come from --listen / --connect.\n",
+           "// commands, and only to it go the rig inputs (and to the camera's: images and proprio).\n",
+    "camera": "// swingrl rig perceive --zenoh-config: mTLS with the lab CA; images and proprio only from the rig's\n"
+              "// certificate, camera packets and heartbeats only to the controller's.\n",
 }
 
 
 def zenoh_settings(folder: Path, role: str, rig: str = DEFAULT_RIG) -> dict:
-    """One side's Zenoh configuration (``role`` "controller" or "rig"): TLS with this side's certificate on both
-    listen and connect, client certificates required, and the access-control list of its role."""
+    """One side's Zenoh configuration (``role`` one of ``ROLES``): TLS with this side's certificate on both listen
+    and connect, client certificates required, and the access-control list of its role: per peer role, the
+    ``FLOWS`` between the two and nothing else."""
     folder = Path(folder).resolve()
-    if role not in ("controller", "rig"):
-        raise ValueError(f"role must be 'controller' or 'rig', got {role!r}")
-    peer = RIG_NAME if role == "controller" else CONTROLLER_NAME
-    inputs = [key(rig, kind) for kind in RIG_INPUTS]
-    outputs = [key(rig, kind) for kind in CONTROLLER_OUTPUTS]
-    received, sent = (inputs, outputs) if role == "controller" else (outputs, inputs)
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
 
     def rule(rule_id: str, message: str, flow: str, keys: list[str]) -> dict:
         return {"id": rule_id, "messages": [message], "flows": [flow], "permission": "allow", "key_exprs": keys}
 
+    rules, subjects, policies = [], [], []
+    for peer, common_name in ROLES.items():
+        received = [key(rig, kind) for sender, receiver, kinds in FLOWS if (sender, receiver) == (peer, role)
+                    for kind in kinds]
+        sent = [key(rig, kind) for sender, receiver, kinds in FLOWS if (sender, receiver) == (role, peer)
+                for kind in kinds]
+        if peer == role or not (received or sent):
+            continue
+        ids = []
+        for rule_id, message, flow, keys in (
+                (f"{peer}_puts", "put", "ingress", received),  # what this side reads, from that role only
+                (f"{peer}_subscribes", "declare_subscriber", "ingress", sent),  # so our publishers match
+                (f"own_puts_to_{peer}", "put", "egress", sent),  # what this side writes, to that role only
+                (f"own_subscribes_to_{peer}", "declare_subscriber", "egress", received)):
+            if keys:
+                rules.append(rule(rule_id, message, flow, keys))
+                ids.append(rule_id)
+        subjects.append({"id": peer, "cert_common_names": [common_name]})
+        policies.append({"id": f"{role}_talks_to_{peer}", "rules": ids, "subjects": [peer]})
     return {
         "transport": {"link": {"tls": {
             "root_ca_certificate": str(folder / "ca.pem"),
@@ -156,20 +180,8 @@ def zenoh_settings(folder: Path, role: str, rig: str = DEFAULT_RIG) -> dict:
             "verify_name_on_connect": True,
             "close_link_on_expiration": True,
         }}},
-        "access_control": {
-            "enabled": True,
-            "default_permission": "deny",
-            "rules": [
-                rule("peer_puts", "put", "ingress", received),  # what this side reads, from the other role only
-                rule("peer_subscribes", "declare_subscriber", "ingress", sent),  # so our publishers match
-                rule("own_puts", "put", "egress", sent),  # what this side writes, to the other role only
-                rule("own_subscribes", "declare_subscriber", "egress", received),
-            ],
-            "subjects": [{"id": "peer", "cert_common_names": [peer]}],
-            "policies": [{"id": f"{role}_talks_to_{peer}",
-                          "rules": ["peer_puts", "peer_subscribes", "own_puts", "own_subscribes"],
-                          "subjects": ["peer"]}],
-        },
+        "access_control": {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                           "policies": policies},
     }
 
 
@@ -193,6 +205,8 @@ def main(cfg: SecureConfig) -> int:
           f"--zenoh-config {folder / 'controller.json5'}")
     print(f"rig:        swingrl rig sim --rig {cfg.rig} --connect {cfg.endpoint} "
           f"--zenoh-config {folder / 'rig.json5'}")
+    print(f"cameras:    swingrl rig perceive --calibration FILE --source … --rig {cfg.rig} --connect {cfg.endpoint} "
+          f"--zenoh-config {folder / 'camera.json5'}")
     print(f"\nthe controller's machine needs ca.pem, controller.pem, controller.key and controller.json5; the rig's "
           f"ca.pem, rig.pem, rig.key and rig.json5 (the .json5 files name the others by absolute path in {folder})")
     return 0

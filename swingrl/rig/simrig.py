@@ -149,6 +149,9 @@ class SimRigConfig:
     """Wall seconds the --flood is spread over."""
     fault_at: float = 1.0
     """Rig seconds after tick 0 at which --cut, --skew and --flood begin."""
+    cameras: bool = False
+    """Render the level's plate cameras (a level with cameras=N, e.g. L5:cameras=3) and publish their images for
+    `swingrl rig perceive` instead of camera packets (offscreen GL: OSMesa; slow: give a --time-scale below 1)."""
 
     def faults(self) -> "RigFaults":
         return RigFaults(self.cut, self.skew, self.flood, self.flood_seconds, self.fault_at)
@@ -322,16 +325,54 @@ def trial_messages(agent, level: str | Level, episode: int, seed: int = BENCHMAR
         done, t = terminated or truncated, t + 1
 
 
+class CameraImages:
+    """The plate cameras of a level with cameras=N, rendered at every step and published as images after the
+    level's delay (processing and transport, as the geometric channel models them): what ``swingrl rig perceive``
+    turns into packets. Frame t's images go out at step t + d, stamped with T_t; a camera blinded from
+    ``blind=T`` on sends nothing."""
+
+    def __init__(self, env: HoistEnv, level: Level):
+        from swingrl.sim import cameras as cam
+        from swingrl.sim.camera_render import CameraRenderer
+
+        self.env, self.delay = env, int(env.scenario.channel.delay)
+        dt = env.config.control_dt
+        self.blind_step = int(round(level.blind / dt)) if level.blind else None
+        self.renderer = CameraRenderer(env.scenario.physical, cam.plate_cameras(level.cameras), cam.tag_layout(),
+                                       env.config.physics, env.config.end_effector)
+        self._pending: dict[int, list] = {}
+
+    def capture(self, t: int) -> None:
+        _, data = self.env.core.mj_data(0)
+        self._pending[t] = self.renderer.render(data.qpos)
+
+    def due(self, t: int) -> tuple[int, list] | None:
+        """(capture step, grey images) to publish at step t."""
+        import cv2
+
+        images = self._pending.pop(t - self.delay, None)
+        if images is None:
+            return None
+        return t - self.delay, [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) for image in images]
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
 def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, episode: int, seed: int,
                lead: float, config: EnvConfig = EnvConfig(), faults: RigFaults = RigFaults(),
-               abandon_after: float = math.inf, on_start=None) -> tuple[dict, list[dict]]:
+               abandon_after: float = math.inf, on_start=None, cameras: bool = False) -> tuple[dict, list[dict]]:
     """One trial on the rig clock (module docstring): the judged result and the per-step trace. ``on_start(S)`` is
-    called once tick 0 (rig time S) has been announced."""
+    called once tick 0 (rig time S) has been announced. ``cameras``: publish rendered images (``CameraImages``)
+    in place of camera packets and heartbeats."""
+    from swingrl.rig.images import encode_image
+
     dt = config.control_dt
     env = trial_env(level, config)
     obs, info = env.reset(options={"scenario": trial_scenario(level, episode, seed, config)})
+    images = CameraImages(env, level) if cameras else None
     start = math.ceil(clock.now() / dt + START_PERIODS) * dt  # the controller's tick 0, on the 10 Hz grid
-    published = {"proprio": 0, "context": 0, "camera": 0, "camera_alive": 0, "flood": 0}
+    published = {"proprio": 0, "context": 0, "camera": 0, "camera_alive": 0, "flood": 0, "image": 0}
     fault_step = math.ceil(round(faults.at / dt, 9))  # the first step the rig's own faults apply to
     lifetime = MAX_COMMAND_LIFETIME_PERIODS * dt + 1e-9
     flood: _Flood | None = None
@@ -345,6 +386,18 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
     def publish(t: int, last_capture: int) -> int:
         nonlocal flood
         sent, capture = step_messages(env, obs, info, lambda step: stamp_of(step) + skew(step), t, last_capture)
+        cut_camera = t >= fault_step and "camera" in faults.cut
+        if images is not None:  # the cameras' images stand in for the packets and the heartbeat
+            sent = [m for m in sent if messages.KIND[type(m)] not in ("camera", "camera_alive")]
+            images.capture(t)
+            due = images.due(t)
+            if due is not None and not cut_camera:
+                step, frames = due
+                for k, frame in enumerate(frames):
+                    if images.blind_step is not None and k == 0 and step >= images.blind_step:
+                        continue
+                    link.send_payload("image", encode_image(k, stamp_of(step) + skew(step), frame))
+                    published["image"] += 1
         for message in sent:
             kind = messages.KIND[type(message)]
             if t >= fault_step and (kind in faults.cut or kind == "camera_alive" and "camera" in faults.cut):
@@ -390,6 +443,8 @@ def play_trial(link: Link, inbox: _CommandInbox, clock: RigClock, level: Level, 
             flood.stopped.set()
             flood.join()
             published["flood"] = flood.sent
+        if images is not None:
+            images.close()
     clock.sleep_until(stamp_of(t) + 0.5 * dt)  # the tick that reads the last step has run
     _end(link, inbox, clock, dt)
     if ended == "abandoned":  # no outcome of its own: the episode did not end
@@ -453,10 +508,13 @@ def main(cfg: SimRigConfig) -> int:
     if not cfg.abandon_after > 0:
         raise ValueError(f"--abandon-after must be positive (inf: never), got {cfg.abandon_after}")
     faults = cfg.faults()
+    if cfg.cameras and not level.cameras:
+        raise ValueError(f"--cameras renders the level's plate cameras: give a level with cameras=N (from L3), e.g. "
+                         f"{level.name.split(':')[0]}:cameras=3, not {level.name}")
     clock = RigClock(time.monotonic() if cfg.epoch is None else cfg.epoch, cfg.time_scale)
     inbox = _CommandInbox()
     with Link(cfg.rig, listen=cfg.listen, connect=cfg.connect,
-              sends=("proprio", "camera", "camera_alive", "context", "trial"),
+              sends=("proprio", "camera", "camera_alive", "context", "trial") + (("image",) if cfg.cameras else ()),
               receives=("command",), on_payload=inbox.on_payload, clock=clock.now, zenoh_config=cfg.zenoh_config,
               insecure=cfg.insecure) as link:
         try:
@@ -464,8 +522,10 @@ def main(cfg: SimRigConfig) -> int:
                 link.wait_for_receiver(kind, cfg.wait)
         except TimeoutError as err:  # a user error: nothing to play against
             raise ValueError(f"{err}: is `swingrl rig serve` running on {', '.join(cfg.connect + cfg.listen)}?")
+        if cfg.cameras:
+            link.wait_for_receiver("image", cfg.wait)  # `swingrl rig perceive` is up
         result, trace = play_trial(link, inbox, clock, level, cfg.episode, cfg.seed, cfg.lead, faults=faults,
-                                   abandon_after=cfg.abandon_after,
+                                   abandon_after=cfg.abandon_after, cameras=cfg.cameras,
                                    on_start=lambda start: print(json.dumps({"start": start}), flush=True))
         if cfg.stop:
             link.send_until_unsubscribed(messages.Trial(clock.now(), "stop"), cfg.wait)
@@ -532,11 +592,14 @@ class ServerProcess:
 
 def run_sim(endpoint: str, epoch: float, time_scale: float, level: str, episode: int, injected_loss: float = 0.0,
             stop: bool = False, out=None, rig: str = DEFAULT_RIG, timeout: float = 300.0,
-            zenoh_config: str | Path | None = None, insecure: bool = False) -> dict:
-    """`swingrl rig sim` in its own process, connecting to ``endpoint``: its judged result (a failure raises)."""
+            zenoh_config: str | Path | None = None, insecure: bool = False, listen: str | None = None,
+            cameras: bool = False) -> dict:
+    """`swingrl rig sim` in its own process, connecting to ``endpoint`` (and listening on ``listen``, for
+    ``swingrl rig perceive``): its judged result (a failure raises)."""
     args = ["--level", level, "--injected-loss", injected_loss, "--episode", episode, "--connect", endpoint,
             "--epoch", repr(epoch), "--time-scale", time_scale, "--rig", rig, "--stop" if stop else "--no-stop"]
     args += ["--insecure"] if insecure else []
+    args += (["--listen", listen] if listen else []) + (["--cameras"] if cameras else [])
     for flag, value in (("--out", out), ("--zenoh-config", zenoh_config)):
         if value is not None:
             args += [flag, value]

@@ -33,11 +33,13 @@ DEFAULT_RIG = "sim"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RIG_INPUTS = ("proprio", "camera", "camera_alive", "context", "estop", "trial")  # rig → controller
 CONTROLLER_OUTPUTS = ("command",)  # controller → rig
+CAMERA_IMAGES = ("image",)  # rig cameras → perception (swingrl.rig.images, not a message)
 # Zenoh drops an express sample when its queue is congested by default. A dropped rig input silently changes what
 # the controller estimates (the step's proprio or wind is missing), so rig inputs wait for the queue; a command
 # never waits: the next tick's supersedes it, and it expires anyway
+# An image is dropped too: the next frame supersedes it, and perception counts the frame it never got.
 CONGESTION = {kind: zenoh.CongestionControl.BLOCK for kind in RIG_INPUTS} | {
-    kind: zenoh.CongestionControl.DROP for kind in CONTROLLER_OUTPUTS}
+    kind: zenoh.CongestionControl.DROP for kind in CONTROLLER_OUTPUTS + CAMERA_IMAGES}
 _RIG_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # one key chunk: no "/", and none of Zenoh's wildcards "*", "$", "?", "#"
 ENCRYPTED_PROTOCOLS = ("tls", "quic")  # links that carry TLS: encrypted, and authenticated with certificates
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe")  # links with no network address: this machine only
@@ -47,8 +49,8 @@ def key(rig: str, kind: str) -> str:
     """The key expression of one message kind of one rig: ``swingrl/<rig>/<kind>``."""
     if not _RIG_NAME.fullmatch(rig):
         raise ValueError(f"rig name must be letters, digits, '_', '.' or '-' (one key chunk), got {rig!r}")
-    if kind not in messages.MESSAGES:
-        raise ValueError(f"unknown message kind {kind!r}; known: {', '.join(messages.MESSAGES)}")
+    if kind not in messages.MESSAGES and kind not in CAMERA_IMAGES:
+        raise ValueError(f"unknown message kind {kind!r}; known: {', '.join((*messages.MESSAGES, *CAMERA_IMAGES))}")
     return f"swingrl/{rig}/{kind}"
 
 
