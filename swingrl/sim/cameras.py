@@ -337,8 +337,9 @@ def _reached(model, data, scene: PoseScene, camera: PlateCamera, points: np.ndar
 
 def cable_segments(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
     """The cables' capsule links in the world: (ends (L, 2, 3), radii (L,))."""
-    ids = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
-           and (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or "").startswith("cable")]
+    capsules = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE)
+    ids = [g for g in capsules
+           if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or "").startswith("cable")]
     centre = data.geom_xpos[ids]
     axis = data.geom_xmat[ids].reshape(-1, 3, 3)[:, :, 2] * model.geom_size[ids, 1:2]
     return np.stack([centre - axis, centre + axis], axis=1), model.geom_size[ids, 0].copy()
@@ -355,41 +356,27 @@ def _cables_cross(model, data, scene: PoseScene, camera: PlateCamera, quads: np.
     front = np.all(depth > 1e-3, axis=1)
     pixels, depth, radii = pixels[front], depth[front], radii[front]
     radius_px = camera.intrinsics.fx * radii / depth.max(axis=1)
-    crossed = np.zeros(len(quads), dtype=bool)
-    for k, quad in enumerate(quads):
-        nearer = depth.min(axis=1) < quad_depth[k]
-        crossed[k] = bool(np.any(nearer & (_segment_quad_distance(pixels, quad) <= radius_px)))
-    return crossed
+    nearer = depth.min(axis=1)[None, :] < quad_depth[:, None]  # (T, L)
+    return np.any(nearer & (segment_quad_distance(pixels, quads) <= radius_px[None, :]), axis=1)
 
 
-def _segment_quad_distance(segments: np.ndarray, quad: np.ndarray) -> np.ndarray:
-    """(L,) distance in the image between each segment (L, 2, 2) and a convex quad (4, 2); 0 where they meet."""
-    a, b = segments[:, 0], segments[:, 1]
-    edges_a, edges_b = quad, np.roll(quad, -1, axis=0)
-    inside = _in_convex(a, quad) | _in_convex(b, quad)
-    crossing = np.zeros(len(a), dtype=bool)
-    distance = np.full(len(a), np.inf)
-    for p, q in zip(edges_a, edges_b):
-        crossing |= _segments_intersect(a, b, p, q)
-        distance = np.minimum(distance, _point_segment_distance(p, a, b))
-        distance = np.minimum(distance, _point_segment_distance(a, p[None], q[None]))
-        distance = np.minimum(distance, _point_segment_distance(b, p[None], q[None]))
+def segment_quad_distance(segments: np.ndarray, quads: np.ndarray) -> np.ndarray:
+    """(T, L) distance in the image between each convex quad (T, 4, 2) and each segment (L, 2, 2); 0 where they
+    meet (an end inside, or the segment crossing an edge). All edges at once: (T, 4 edges, L segments)."""
+    a, b = segments[None, None, :, 0], segments[None, None, :, 1]  # (1, 1, L, 2)
+    p, q = quads[:, :, None], np.roll(quads, -1, axis=1)[:, :, None]  # (T, 4, 1, 2)
+    edge = q - p
+    side_a, side_b = _cross2(edge, a - p), _cross2(edge, b - p)  # (T, 4, L)
+    crossing = np.any((side_a * side_b < 0) & (_cross2(b - a, p - a) * _cross2(b - a, q - a) < 0), axis=1)
+    inside = (np.all(side_a >= 0, axis=1) | np.all(side_a <= 0, axis=1)
+              | np.all(side_b >= 0, axis=1) | np.all(side_b <= 0, axis=1))
+    distance = np.minimum(np.minimum(_point_segment_distance(p, a, b), _point_segment_distance(a, p, q)),
+                          _point_segment_distance(b, p, q)).min(axis=1)
     return np.where(inside | crossing, 0.0, distance)
 
 
 def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
-def _in_convex(points: np.ndarray, quad: np.ndarray) -> np.ndarray:
-    signs = np.stack([_cross2(np.roll(quad, -1, axis=0)[k] - quad[k], points - quad[k]) for k in range(4)], axis=1)
-    return np.all(signs >= 0, axis=1) | np.all(signs <= 0, axis=1)
-
-
-def _segments_intersect(a: np.ndarray, b: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    d1, d2 = _cross2(q - p, a - p), _cross2(q - p, b - p)
-    d3, d4 = _cross2(b - a, p - a), _cross2(b - a, q - a)
-    return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
 def _point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
