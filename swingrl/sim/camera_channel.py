@@ -76,13 +76,16 @@ class CameraChannel:
         # Rates over at most MAX_RATE_GAP steps (half a step's slack for the float times of the steps)
         self._rows = CameraRows((MAX_RATE_GAP + 0.5) * control_dt)
         self.detections = np.zeros(horizon + 1, dtype=np.int64)  # tags detected per frame (for the channel's stats)
+        self._cable_model, self._cable_ids = None, None
 
     def frame(self, t: int, model: mujoco.MjModel, data: mujoco.MjData, true_state: np.ndarray) -> np.ndarray | None:
         """Frame t's packet (15,) from what the cameras see in ``data`` (kinematics computed; None: lost); it moves
         the capture step on. ``true_state``: the simulation's task state, whose proprioception rows the packet
         copies (the robot measures them); the end effector's world position is the robot's kinematics too."""
         scene = cam.scene_of(model, data)
-        detections = cam.observe(scene, self.cameras, self.tags, self.cfg, self.rng, model, data)
+        if self._cable_model is not model:  # one model per episode: its cable links looked up once
+            self._cable_model, self._cable_ids = model, cam.cable_geoms(model)
+        detections = cam.observe(scene, self.cameras, self.tags, self.cfg, self.rng, model, data, self._cable_ids)
         if self.blind_step is not None and t >= self.blind_step:
             detections = [d for d in detections if d.camera != 0]
         self.detections[t] = len(detections)

@@ -243,6 +243,7 @@ class TagViews:
     min_side: np.ndarray  # (T,) px, the tag's shortest side in the image
     in_sight: np.ndarray  # (T,) rays reach its corners and centre first (True where not cast)
     cable_crossed: np.ndarray  # (T,) a cable's projected width overlaps the tag (False where not tested)
+    nearest: np.ndarray  # (T,) m, the tag's nearest corner's depth along the optical axis
 
     def detected(self, cfg: CameraModelConfig) -> np.ndarray:
         """(T,) bool: the tags this camera detects under ``cfg``'s limits."""
@@ -253,10 +254,12 @@ class TagViews:
 
 def tag_views(scene: PoseScene, camera: PlateCamera, tags: tuple[Tag, ...], cfg: CameraModelConfig | None = None,
               model: mujoco.MjModel | None = None, data: mujoco.MjData | None = None,
-              occlusion_tolerance: float = CameraModelConfig.occlusion_tolerance) -> TagViews:
+              occlusion_tolerance: float = CameraModelConfig.occlusion_tolerance,
+              test_cables: bool = True) -> TagViews:
     """Every tag as ``camera`` sees it (:class:`TagViews`). With ``model``/``data`` the occlusion tests run (rays in
-    MuJoCo; the cables' projections): only for the tags that pass ``cfg``'s other limits, or for every tag in the
-    image when ``cfg`` is None. Without them nothing occludes."""
+    MuJoCo; the cables' projections unless ``test_cables`` is False, for a caller that tests them itself): only for
+    the tags that pass ``cfg``'s other limits, or for every tag in the image when ``cfg`` is None. Without them
+    nothing occludes."""
     rotation = scene.payload_rotation
     corners = scene.payload_position + _stacked_corners(tags) @ rotation.T  # (T, 4, 3) in the plate frame
     centres = corners.mean(axis=1)
@@ -279,23 +282,38 @@ def tag_views(scene: PoseScene, camera: PlateCamera, tags: tuple[Tag, ...], cfg:
             points = np.concatenate([corners[candidates], centres[candidates, None]], axis=1)
             in_sight[candidates] = _reached(model, data, scene, camera, points.reshape(-1, 3),
                                             model.body("payload").id, occlusion_tolerance).reshape(-1, 5).all(axis=1)
-            if cfg is None or cfg.cables_break_tags:
-                crossed[candidates] = _cables_cross(model, data, scene, camera, pixels[candidates],
-                                                    depth[candidates].min(axis=1))
-    return TagViews(pixels, inside, angle, sides, in_sight, crossed)
+            if test_cables and (cfg is None or cfg.cables_break_tags):
+                crossed[candidates] = cables_cross(cable_segments(model, data), scene, (camera,),
+                                                   np.zeros(len(candidates), dtype=np.int64), pixels[candidates],
+                                                   depth[candidates].min(axis=1))
+    return TagViews(pixels, inside, angle, sides, in_sight, crossed, depth.min(axis=1))
 
 
 def observe(scene: PoseScene, cameras: tuple[PlateCamera, ...], tags: tuple[Tag, ...], cfg: CameraModelConfig,
             rng: np.random.Generator | None = None, model: mujoco.MjModel | None = None,
-            data: mujoco.MjData | None = None) -> list[TagDetection]:
+            data: mujoco.MjData | None = None, cable_ids: np.ndarray | None = None) -> list[TagDetection]:
     """Every tag every camera detects (module docstring), its corners with pixel noise from ``rng`` (None: none).
-    With ``model``/``data`` the tags are tested for occlusion in MuJoCo; without, nothing occludes."""
+    With ``model``/``data`` the tags are tested for occlusion in MuJoCo (``cable_ids``: :func:`cable_geoms` of
+    the model, when the caller keeps them); without, nothing occludes."""
+    test_cables = model is not None and cfg.cables_break_tags
+    views = [tag_views(scene, camera, tags, cfg, model, data, cfg.occlusion_tolerance, test_cables=False)
+             for camera in cameras]
+    seen = [v.detected(cfg) for v in views]
+    if test_cables:  # one test for every camera's candidates at once (the per-camera arrays are tiny)
+        pairs = [(c, k) for c, s in enumerate(seen) for k in np.flatnonzero(s)]
+        if pairs:
+            which, tag = (np.array(x, dtype=np.int64) for x in zip(*pairs))
+            crossed = cables_cross(cable_segments(model, data, cable_ids), scene, cameras, which,
+                                   np.stack([views[c].pixels[k] for c, k in pairs]),
+                                   np.array([views[c].nearest[k] for c, k in pairs]))
+            for (c, k), hidden in zip(pairs, crossed):
+                views[c].cable_crossed[k] = hidden
+                seen[c][k] = not hidden
     detections = []
-    for c, camera in enumerate(cameras):
-        views = tag_views(scene, camera, tags, cfg, model, data, cfg.occlusion_tolerance)
-        for k in np.flatnonzero(views.detected(cfg)):
-            seen = views.pixels[k] if rng is None else noisy_corners(views.pixels[k], cfg, rng)
-            detections.append(TagDetection(c, tags[k].id, seen))
+    for c, view in enumerate(views):
+        for k in np.flatnonzero(seen[c]):
+            corners = view.pixels[k] if rng is None else noisy_corners(view.pixels[k], cfg, rng)
+            detections.append(TagDetection(c, tags[k].id, corners))
     return detections
 
 
@@ -335,35 +353,50 @@ def _reached(model, data, scene: PoseScene, camera: PlateCamera, points: np.ndar
     return on_payload & (np.abs(hits - distance) <= tolerance)
 
 
-def cable_segments(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-    """The cables' capsule links in the world: (ends (L, 2, 3), radii (L,))."""
+def cable_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """The ids of the cables' capsule links (the geoms of bodies named ``cable…``)."""
     capsules = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE)
-    ids = [g for g in capsules
-           if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or "").startswith("cable")]
+    return np.array([g for g in capsules
+                     if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or "").startswith(
+                         "cable")], dtype=np.int64)
+
+
+def cable_segments(model: mujoco.MjModel, data: mujoco.MjData,
+                   geoms: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The cables' capsule links in the world: (ends (L, 2, 3), radii (L,)); ``geoms``: :func:`cable_geoms`,
+    when the caller keeps them."""
+    ids = cable_geoms(model) if geoms is None else geoms
     centre = data.geom_xpos[ids]
-    axis = data.geom_xmat[ids].reshape(-1, 3, 3)[:, :, 2] * model.geom_size[ids, 1:2]
+    axis = data.geom_xmat[ids][:, 2::3] * model.geom_size[ids, 1:2]  # the capsule's z axis (column 2 of xmat)
     return np.stack([centre - axis, centre + axis], axis=1), model.geom_size[ids, 0].copy()
 
 
-def _cables_cross(model, data, scene: PoseScene, camera: PlateCamera, quads: np.ndarray,
-                  quad_depth: np.ndarray) -> np.ndarray:
-    """(T,) whether a cable link in front of a tag overlaps its image quad (``quads`` (T, 4, 2), their nearest
-    depths (T,)) within the link's projected radius: a cable across a tag breaks its black border, and the
-    detector loses the tag although its corners and centre are in sight."""
-    ends, radii = cable_segments(model, data)
-    pixels, depth = project(camera, (ends - scene.plate_position).reshape(-1, 3))
-    pixels, depth = pixels.reshape(-1, 2, 2), depth.reshape(-1, 2)
-    front = np.all(depth > 1e-3, axis=1)
-    pixels, depth, radii = pixels[front], depth[front], radii[front]
-    radius_px = camera.intrinsics.fx * radii / depth.max(axis=1)
-    nearer = depth.min(axis=1)[None, :] < quad_depth[:, None]  # (T, L)
-    return np.any(nearer & (segment_quad_distance(pixels, quads) <= radius_px[None, :]), axis=1)
+def cables_cross(cables: tuple[np.ndarray, np.ndarray], scene: PoseScene, cameras: tuple[PlateCamera, ...],
+                 which: np.ndarray, quads: np.ndarray, quad_depth: np.ndarray) -> np.ndarray:
+    """(N,) whether a cable link in front of a tag overlaps its image quad within the link's projected radius:
+    ``quads`` (N, 4, 2) as seen by cameras ``which`` (N,), their nearest depths (N,). A cable across a tag breaks
+    its black border, and the detector loses the tag although its corners and centre are in sight."""
+    ends, radii = cables
+    pixels, depth = [], []
+    for camera in cameras:
+        p, d = project(camera, (ends - scene.plate_position).reshape(-1, 3))
+        pixels.append(p.reshape(-1, 2, 2))
+        depth.append(d.reshape(-1, 2))
+    pixels, depth = np.stack(pixels)[which], np.stack(depth)[which]  # (N, L, 2, 2), (N, L, 2)
+    fx = np.array([c.intrinsics.fx for c in cameras])[which]
+    front = np.all(depth > 1e-3, axis=2)
+    radius_px = fx[:, None] * radii[None, :] / np.where(front, depth.max(axis=2), 1.0)
+    nearer = front & (depth.min(axis=2) < quad_depth[:, None])  # (N, L)
+    pixels = np.where(front[..., None, None], pixels, 0.0)  # links behind a camera: placeholders, masked out
+    return np.any(nearer & (segment_quad_distance(pixels, quads) <= radius_px), axis=1)
 
 
 def segment_quad_distance(segments: np.ndarray, quads: np.ndarray) -> np.ndarray:
-    """(T, L) distance in the image between each convex quad (T, 4, 2) and each segment (L, 2, 2); 0 where they
-    meet (an end inside, or the segment crossing an edge). All edges at once: (T, 4 edges, L segments)."""
-    a, b = segments[None, None, :, 0], segments[None, None, :, 1]  # (1, 1, L, 2)
+    """(T, L) distance in the image between each convex quad (T, 4, 2) and each segment, the same L segments
+    (L, 2, 2) for every quad or each quad's own (T, L, 2, 2); 0 where they meet (an end inside, or the segment
+    crossing an edge). All edges at once: (T, 4 edges, L segments)."""
+    segments = segments[None] if segments.ndim == 3 else segments
+    a, b = segments[:, None, :, 0], segments[:, None, :, 1]  # (T or 1, 1, L, 2)
     p, q = quads[:, :, None], np.roll(quads, -1, axis=1)[:, :, None]  # (T, 4, 1, 2)
     edge = q - p
     side_a, side_b = _cross2(edge, a - p), _cross2(edge, b - p)  # (T, 4, L)
@@ -380,10 +413,12 @@ def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from points to segments a–b (broadcast over the leading axis)."""
-    d, ab = points - a, b - a
-    t = np.clip(np.sum(d * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(d - t[..., None] * ab, axis=-1)
+    """Distance in the image from points to segments a–b (broadcast; the last axis is x, y)."""
+    dx, dy = points[..., 0] - a[..., 0], points[..., 1] - a[..., 1]
+    ex, ey = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    t = np.clip((dx * ex + dy * ey) / np.maximum(ex * ex + ey * ey, 1e-12), 0.0, 1.0)
+    rx, ry = dx - t * ex, dy - t * ey
+    return np.sqrt(rx * rx + ry * ry)
 
 
 @dataclass(frozen=True)
