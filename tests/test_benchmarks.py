@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import HAVE_OSMESA
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 # script: (smallest arguments, a line its report must print)
@@ -27,7 +29,9 @@ SMALL = {
     "rig_latency.py": (["--quick"], "latency"),
     "install_size.py": (["--quick"], "first command"),
     "camera_channel.py": (["--episodes", "1", "--out", "camera_channel.txt"], "frames lost"),
+    "perceive_latency.py": (["--sets", "3", "--out", "perceive_latency.txt"], "frame set"),
 }
+RENDERS = {"perceive_latency.py"}  # need offscreen GL (OSMesa)
 
 
 def test_every_benchmark_has_a_smoke_run():
@@ -39,6 +43,8 @@ def test_every_benchmark_has_a_smoke_run():
 
 @pytest.mark.parametrize("script", sorted(SMALL))
 def test_benchmark_runs_in_its_smallest_configuration(script, tmp_path):
+    if script in RENDERS and not HAVE_OSMESA:
+        pytest.skip("rendering needs the OSMesa library (libosmesa6)")
     args, expected = SMALL[script]
     env = {**os.environ, "PYTHONPATH": str(BENCHMARKS.parent)}
     done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True,
