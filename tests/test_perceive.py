@@ -239,3 +239,22 @@ def test_the_process_reads_files_and_counts_a_missing_and_a_stopping_camera(epis
     assert len(lines) == 2 and "camera 1" in lines[0] and "no proprio" in lines[1], lines
     records = [json.loads(line) for line in log.read_text().splitlines()]
     assert len(records) == 6 and records[0]["missing"] == [1] and records[5]["missing"] == [1, 2]
+
+
+@needs_gl
+@pytest.mark.timeout(900)
+def test_l5_through_rendered_pixels_across_three_processes(tmp_path):
+    """`rig sim --cameras` renders and publishes the images, `rig perceive` turns them into packets, `rig serve`
+    commands the simulated robot from them: the trial plays to its end on the perceived packets, each frame set
+    whole (three images) and every one with a packet, on time."""
+    from swingrl.rig.bundle import export
+    from swingrl.rig.camera_trials import run_camera_trial
+
+    bundle = export("swingrl", tmp_path / "bundle")
+    result = run_camera_trial(bundle, "L5:cameras=3", 0, 0.05, tmp_path)
+    seen, steps = result["perception"], result["steps"]
+    assert result["ended"] == "episode" and result["failure"] is None, result
+    assert result["published"]["camera"] == 0 and result["published"]["image"] == 3 * seen["frame_sets"]
+    assert seen["frame_sets"] >= steps - 1 and seen["packets"] == seen["frame_sets"] and not seen["rejected"]
+    assert result["controller"]["packets_used"] >= steps - 2
+    assert result["commands"]["late"] + result["commands"]["missing"] <= 0.05 * steps, result["commands"]

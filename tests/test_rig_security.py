@@ -14,12 +14,13 @@ import stat
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from swingrl.cli import main as cli
 from swingrl.rig import messages
 from swingrl.rig.config import RigClock
-from swingrl.rig.secure import CONTROLLER_NAME, RIG_NAME, write_recipe, zenoh_settings
+from swingrl.rig.secure import CAMERA_NAME, CONTROLLER_NAME, RIG_NAME, write_recipe, zenoh_settings
 from swingrl.rig.simrig import ServerProcess, free_endpoint
 from swingrl.rig.transport import RIG_INPUTS, Link, check_endpoint, load_config, session_config
 
@@ -140,7 +141,7 @@ def test_the_recipe_writes_a_ca_two_roles_and_private_keys_0600(lab, capsys):
     from cryptography import x509
     from cryptography.x509.oid import NameOID
 
-    for role, common_name in (("controller", CONTROLLER_NAME), ("rig", RIG_NAME)):
+    for role, common_name in (("controller", CONTROLLER_NAME), ("rig", RIG_NAME), ("camera", CAMERA_NAME)):
         assert stat.S_IMODE((lab / f"{role}.key").stat().st_mode) == 0o600
         cert = x509.load_pem_x509_certificate((lab / f"{role}.pem").read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == common_name
@@ -321,3 +322,39 @@ def test_a_secured_server_ignores_rogues_and_obeys_its_rig(bundle, lab, other_la
             rogue.close()
         server.kill()
     assert summary["stopped"] == "stop message" and summary["malformed"] == 0  # no rogue garbage reached it
+
+
+@pytest.mark.timeout(120)
+def test_the_camera_role_reads_the_rig_s_images_and_may_only_give_the_controller_camera_packets(lab, tmp_path):
+    """Three processes' links on mTLS: the rig's (rig.json5) sends images and proprio, the perception process's
+    (camera.json5) receives them and sends camera packets to the controller (controller.json5), which takes them.
+    A peer with the camera's certificate and no access control of its own cannot release the e-stop or end the
+    trial: the controller's list gives that certificate camera packets and heartbeats only."""
+    from swingrl.rig.images import encode_image
+
+    controller_end, rig_end = free_endpoint("tls"), free_endpoint("tls")
+    at_controller, at_camera = Inbox(), Inbox()
+    packet = messages.CameraPacket(1.0, (0.01, 0.0), (0.0, 0.0), 0.3, 0.0, (0.0, 0.0), 0.0, 0.0)
+    with Link(listen=[controller_end], receives=RIG_INPUTS, sends=("command",), on_payload=at_controller,
+              zenoh_config=lab / "controller.json5"), \
+            Link(connect=[controller_end], listen=[rig_end], sends=("image", "proprio"), receives=("command",),
+                 zenoh_config=lab / "rig.json5") as rig, \
+            Link(connect=[controller_end, rig_end], sends=("camera", "camera_alive"), receives=("image", "proprio"),
+                 on_payload=at_camera, zenoh_config=lab / "camera.json5") as camera:
+        rig.wait_for_receiver("image", timeout=20)
+        camera.wait_for_receiver("camera", timeout=20)
+        rig.send_payload("image", encode_image(0, 1.0, np.zeros((8, 8), np.uint8)))
+        rig.send(WITNESS)
+        at_camera.until(lambda kind, payload: kind == "proprio", timeout=10)
+        at_camera.drain()
+        assert {kind for kind, _ in at_camera.got} == {"image", "proprio"}
+        assert "proprio" in {kind for kind, _ in at_controller.drain()}  # the rig's own, before the attack
+        rogue = rogue_link(controller_end, zenoh_config=tls_only(lab, "camera", tmp_path / "camera_rogue.json5"))
+        assert rogue is not None
+        try:
+            time.sleep(0.5)
+            got = attack(rogue, camera, packet, at_controller)
+        finally:
+            rogue.close()
+    kinds = [kind for kind, payload in got if payload != messages.encode(packet)]
+    assert set(kinds) <= {"camera"}, kinds  # the rogue's camera packets pass (its role's); nothing else does

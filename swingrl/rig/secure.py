@@ -1,5 +1,6 @@
-"""`swingrl rig secure`: a lab CA, a certificate for the rig and one for the controller, and the two Zenoh
-configurations that make the bus mutually authenticated (TLS with client certificates) and access-controlled.
+"""`swingrl rig secure`: a lab CA, a certificate for the rig, one for the controller and one for the cameras'
+perception process, and the three Zenoh configurations that make the bus mutually authenticated (TLS with client
+certificates) and access-controlled.
 
 Without them, anyone who reaches the controller's port is obeyed: a process that knows the key names can release
 an e-stop, end a trial or inject camera packets. With them (``--zenoh-config``, :mod:`swingrl.rig.transport`):
@@ -10,8 +11,10 @@ an e-stop, end a trial or inject camera packets. With them (``--zenoh-config``, 
 * each side's ``access_control`` denies by default and allows, per peer certificate common name, only its role:
   the rig's certificate (``swingrl-rig``) may put ``proprio``, ``camera``, ``camera_alive``, ``context``, ``estop``
   and ``trial`` of its rig and subscribe to its ``command``; the controller's (``swingrl-controller``) may put ``command`` and
-  subscribe to the rig inputs. A peer without a certificate of this CA never gets a link; one with the other
-  role's certificate gets a link whose every other message is dropped.
+  subscribe to the rig inputs; the camera's (``swingrl-camera``, ``swingrl rig perceive``) may read the rig's
+  ``image`` and ``proprio`` and put ``camera`` and ``camera_alive`` to the controller, nothing else (``FLOWS``). A
+  peer without a certificate of this CA never gets a link; one with another role's certificate gets a link whose
+  every message outside that role's flows is dropped.
 
 The CA's private key is not kept (nothing else is to be signed with it; run the recipe again to renew). Private
 keys are written with mode 0600. This is a recipe for a lab bench: a lab with its own PKI issues its own
@@ -44,7 +47,7 @@ FILES = ("ca.pem", *(f"{role}.{ext}" for role in ROLES for ext in ("pem", "key",
 @dataclass(frozen=True)
 class SecureConfig:
     out: Path = Path("rig_tls")
-    """Folder for ca.pem, controller.pem/.key, rig.pem/.key, controller.json5 and rig.json5."""
+    """Folder for ca.pem, controller.pem/.key, rig.pem/.key, camera.pem/.key and their .json5 configurations."""
     rig: str = DEFAULT_RIG
     """Rig name: the access-control rules cover swingrl/<rig>/… only."""
     endpoint: str = DEFAULT_TLS_ENDPOINT
