@@ -100,7 +100,7 @@ def check_out(out: str | Path, kind: OutKind) -> None:
 
 
 EXTRAS = {"torch": "train", "tensorboard": "train", "onnx": "train", "onnxruntime": "rig", "zenoh": "rig",
-          "mcap": "rig", "cryptography": "rig", "cv2": "cameras"}  # top-level module -> the extra of pyproject.toml that installs it
+          "mcap": "rig", "cryptography": "rig", "cv2": "cameras", "yaml": "cameras"}  # top-level module -> the extra of pyproject.toml that installs it
 
 
 def missing_extra(err: ModuleNotFoundError) -> str | None:
