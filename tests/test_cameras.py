@@ -207,3 +207,43 @@ def test_the_model_s_defaults_are_the_committed_fit():
 
     fitted = json.loads((Path(__file__).resolve().parents[1] / "docs" / "results" / "camera_validation" / "summary.json").read_text())["fit"]["model"]
     assert dataclasses.asdict(CameraModelConfig()) == fitted
+
+
+CABLE_ACROSS = """
+<mujoco>
+  <worldbody>
+    <body name="end_effector" pos="0 0 1.5"/>
+    <body name="payload" pos="{x} {y} {z}">
+      <freejoint/>
+      <geom type="box" size="0.1 0.1 0.1775" mass="6"/>
+    </body>
+    <body name="cable0_link0" pos="{cx} {cy} {cz}">
+      <geom type="capsule" size="0.002" fromto="-0.012 0 0 0.012 0 0" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_a_cable_drawn_across_a_tag_hides_it_though_its_corners_and_centre_are_in_sight():
+    """A 2 mm cable halfway between camera 0 and top tag 0, across the tag a quarter of the way from its centre to
+    its edge: no ray to the corners or the centre touches it, but the detector loses a tag whose border a cable
+    breaks (docs/results/camera_validation), so the model does too; without the cable test it would not."""
+    plate = np.array([0.0, 0.0, 1.5])
+    payload = plate + HANG
+    camera = CAMERAS[0]
+    tag0 = TAGS[0]
+    quarter = tag0.center + 0.25 * (tag0.corners[0] - tag0.corners[3]) / 2  # towards the tag's top edge
+    cable = plate + camera.position + 0.5 * (HANG + quarter - camera.position)
+    xml = CABLE_ACROSS.format(x=payload[0], y=payload[1], z=payload[2], cx=cable[0], cy=cable[1], cz=cable[2])
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    scene = cam.scene_of(model, data)
+    views = cam.tag_views(scene, camera, TAGS, None, model, data)
+    assert views.in_sight[0] and views.cable_crossed[0] and not views.cable_crossed[1:4].any()
+    seen = {(d.camera, d.tag) for d in cam.observe(scene, CAMERAS[:1], TAGS, CFG, model=model, data=data)}
+    assert (0, 0) not in seen and {(0, 1), (0, 2), (0, 3)} <= seen
+    blind_to_cables = dataclasses.replace(CFG, cables_break_tags=False)
+    assert (0, 0) in {(d.camera, d.tag) for d in cam.observe(scene, CAMERAS[:1], TAGS, blind_to_cables, model=model,
+                                                            data=data)}

@@ -44,6 +44,7 @@ from typing import Annotated
 
 import numpy as np
 
+from swingrl import spaces
 from swingrl.options import MaybeFloat, MaybeInt, MaybePath, shown_default
 from swingrl.rig import messages
 from swingrl.rig.calibration import load_calibration
@@ -52,8 +53,9 @@ from swingrl.rig.images import decode_image
 from swingrl.rig.transport import DEFAULT_ENDPOINT, DEFAULT_RIG, Link, decode_as
 from swingrl.sim import cameras as cam
 from swingrl.sim.camera_channel import MAX_RATE_GAP, CameraRows
+from swingrl.sim.config import EnvConfig
 
-CONTROL_DT = 0.1  # s: the controller's period, which bounds a rate's differencing gap (MAX_RATE_GAP periods)
+CONTROL_DT = EnvConfig().control_dt  # s: the controller's period; a rate is differenced over MAX_RATE_GAP of them
 MAX_PROPRIO_GAP = 0.2  # s: the end effector's position is carried forward by its velocity at most this far
 MAX_REACH = 3.0  # m: a pose farther from the plate than this is a misdetection, not the payload
 PROPRIO_HISTORY = 256
@@ -227,9 +229,8 @@ class Perception:
                 self.reporter.once("no robot state", "no proprio near a frame's capture stamp: is the rig "
                                                      "publishing proprio? (counted as lost)")
             else:
-                rows = self._rows.rows(stamp, pose, ee)
-                state = np.zeros(15)
-                state[:10] = rows
+                state = np.zeros(spaces.STATE_DIM)
+                state[spaces.CAMERA] = self._rows.rows(stamp, pose, ee)
                 packet = messages.CameraPacket.from_state(stamp, state)
                 counters.packets += 1
         if why is not None:
