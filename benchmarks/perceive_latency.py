@@ -6,7 +6,7 @@ Frames: the three plate cameras rendered (offscreen, OSMesa) on tuning episodes 
 (``episodes.CAMERA_FRAMES``, never the benchmark's), one frame set per second of each episode. The process is
 pinned to one core and OpenCV to one thread; each set goes through :class:`swingrl.rig.perceive.Perception`
 (detection in all three images, PnP, the packet's rows) as the process runs it. Printed: p50, p99 and max over
-the sets, split into detection and the rest, and the p99 against the issue's aim of 30 ms (a ratio below 1 meets
+the sets, split into detection and the rest, and the p99 against the aim of 30 ms (a ratio below 1 meets
 it). Rendering is not timed (it stands in for the cameras).
 """
 
@@ -34,7 +34,7 @@ from swingrl.sim.camera_render import CameraRenderer  # noqa: E402
 from swingrl.sim.env import HoistEnv  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-AIM_MS = 30.0  # the issue's p99 per set of three frames, on one core
+AIM_MS = 30.0  # the perception aim: p99 per set of three frames, on one core
 LEVELS = ("L3", "L4", "L5")
 
 

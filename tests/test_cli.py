@@ -19,7 +19,8 @@ REQUIRED = {"eval": ["--methods", "pid", "--levels", "L0"], "train-wm": [], "tra
             "plot": ["energy", "--results", "."], "render": [], "reproduce": [], "sweep": [],
             "export": [], "rig serve": [], "rig sim": [], "rig trials": [], "rig replay": ["run.mcap"],
             "rig secure": [], "rig keygen": [], "rig sign": ["--bundle", "b", "--key", "k"], "rig faults": [],
-            "cameras board": []}
+            "cameras board": [], "cameras validate": [], "cameras calibration": [], "rig perceive": [],
+            "rig camera-trials": []}
 DIR_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "dir"]
 FILE_COMMANDS = [name for name, entry in cli._COMMANDS.items() if entry[4] == "file"]
 OUT_COMMANDS = DIR_COMMANDS + FILE_COMMANDS  # the others have no --out
@@ -42,7 +43,7 @@ def _one_error_line(capsys, name: str) -> str:
 def test_every_command_is_covered():
     assert set(REQUIRED) == set(cli._COMMANDS) and set(DIR_COMMANDS) == {
         "eval", "train-wm", "train", "eval-wm", "reproduce", "sweep", "export", "rig trials", "rig secure",
-        "rig keygen", "rig faults", "cameras board"}
+        "rig keygen", "rig faults", "cameras board", "cameras validate", "rig camera-trials"}
 
 
 @pytest.mark.parametrize("name", DIR_COMMANDS)

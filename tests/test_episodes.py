@@ -27,7 +27,11 @@ def test_ranges_are_disjoint_and_named_once():
         assert a.stop <= b.start or b.stop <= a.start, (a, b)
     assert len({r.name for r in RANGES}) == len(RANGES)
     assert {name for name, v in vars(episodes).items() if isinstance(v, episodes.EpisodeRange)} == {
-        "BENCHMARK", "TUNING", "VALIDATION", "WM_TRAINING", "RL_TRAINING", "FRESH"}
+        "BENCHMARK", "TUNING", "VALIDATION", "WM_TRAINING", "RL_TRAINING", "FRESH", "CAMERA_FRAMES"}
+    # a named part of a range (the camera validation's frames) lies inside it, clear of the others' uses
+    frames = episodes.CAMERA_FRAMES
+    assert range_of(frames.start) is TUNING and range_of(frames.stop - 1) is TUNING
+    assert 10_040 not in frames and 10_031 < frames.start  # the fault trials' and the hand tuning's episodes
 
 
 def test_the_benchmark_is_the_paired_set():
