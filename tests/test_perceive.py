@@ -258,3 +258,25 @@ def test_l5_through_rendered_pixels_across_three_processes(tmp_path):
     assert seen["frame_sets"] >= steps - 1 and seen["packets"] == seen["frame_sets"] and not seen["rejected"]
     assert result["controller"]["packets_used"] >= steps - 2
     assert result["commands"]["late"] + result["commands"]["missing"] <= 0.05 * steps, result["commands"]
+
+
+@needs_gl
+@pytest.mark.timeout(900)
+def test_killing_the_perception_process_stops_the_robot_through_the_supervisor(tmp_path):
+    """SIGKILL `rig perceive` mid-trial: its heartbeats stop, so the controller commands zero (mode stop) within
+    the supervisor's 0.3 s plus a period, and the rig, holding no motion command, abandons the trial."""
+    from swingrl.rig.bundle import export
+    from swingrl.rig.camera_trials import run_camera_trial
+
+    bundle = export("swingrl", tmp_path / "bundle")
+    result = run_camera_trial(bundle, "L5:cameras=3", 0, 0.05, tmp_path, kill_perception_at=2.0)
+    assert result["ended"] == "abandoned" and result["perception"] is None, result
+    killed, start, dt = result["killed_at"], result["start"], 0.1
+    assert start < killed
+    stops = [entry for entry in result["trace"] if entry["mode"] == "stop"]
+    assert stops, result["trace"][-5:]
+    first_stop = start + stops[0]["step"] * dt
+    assert first_stop <= killed + 0.3 + 2 * dt, (killed, first_stop)
+    after = [entry for entry in result["trace"] if start + entry["step"] * dt > first_stop]
+    assert after and all(entry["velocity"] == [0.0, 0.0, 0.0] for entry in after)
+    assert result["controller"]["stale_stops"] >= 1

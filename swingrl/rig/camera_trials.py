@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import subprocess
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,9 +47,13 @@ class CameraTrialsConfig:
     """Rig seconds per wall second (rendering is slow: keep it below 1)."""
 
 
-def run_camera_trial(bundle: Path, level: str, episode: int, time_scale: float, workdir: Path) -> dict:
-    """One trial with all three processes (module docstring): the rig's judged result with perception's summary."""
+def run_camera_trial(bundle: Path, level: str, episode: int, time_scale: float, workdir: Path,
+                     kill_perception_at: float | None = None) -> dict:
+    """One trial with all three processes (module docstring): the rig's judged result with perception's summary
+    and the rig's per-step trace. ``kill_perception_at``: SIGKILL the perception process once the rig clock reads
+    this (a fault trial: the camera pipeline dies; the result then holds ``killed_at``, and no summary)."""
     from swingrl.rig.calibration import calibration_yaml
+    from swingrl.rig.config import RigClock
     from swingrl.rig.simrig import ServerProcess, free_endpoint, rig_command, run_sim
     from swingrl.sim.cameras import plate_cameras
 
@@ -60,9 +65,20 @@ def run_camera_trial(bundle: Path, level: str, episode: int, time_scale: float, 
     perceive = subprocess.Popen(rig_command("perceive", "--calibration", calibration, "--source", "sim",
                                             "--connect", controller, rig, "--epoch", repr(epoch), "--time-scale",
                                             time_scale), stdout=subprocess.PIPE, stderr=stderr, text=True)
+    killed = {}
+    if kill_perception_at is not None:
+        clock = RigClock(epoch, time_scale)
+
+        def kill():
+            clock.sleep_until(kill_perception_at)
+            perceive.kill()
+            killed["at"] = clock.now()
+
+        threading.Thread(target=kill, daemon=True).start()
+    trace = workdir / "sim.json"
     try:
         result = run_sim(controller, epoch, time_scale, level, episode, stop=True, listen=rig, cameras=True,
-                         timeout=3600.0)
+                         timeout=3600.0, out=trace)
     except BaseException:
         server.kill()
         perceive.kill()
@@ -72,9 +88,11 @@ def run_camera_trial(bundle: Path, level: str, episode: int, time_scale: float, 
     stdout, _ = perceive.communicate(timeout=60)
     summary = server.finish()
     stderr.seek(0)
-    return {**result, "perception": json.loads(stdout.strip().splitlines()[-1]),
+    lines = stdout.strip().splitlines()
+    return {**result, "perception": json.loads(lines[-1]) if not killed and lines else None,
             "perception_lines": stderr.read().strip().splitlines()[:20],
-            "controller": summary["trials"][-1]["counters"]}
+            "controller": summary["trials"][-1]["counters"], "trace": json.loads(trace.read_text())["trace"],
+            **({"killed_at": killed["at"]} if killed else {})}
 
 
 def run(cfg: CameraTrialsConfig, progress=print) -> Path:
@@ -105,6 +123,7 @@ def run(cfg: CameraTrialsConfig, progress=print) -> Path:
                 started = time.monotonic()
                 with tempfile.TemporaryDirectory() as tmp:
                     result = run_camera_trial(bundle, level.name, episode, cfg.time_scale, Path(tmp))
+                result.pop("trace")
                 wire[episode] = {**result, "wall_seconds": round(time.monotonic() - started, 1)}
                 append_line(wire_file, wire[episode])
             progress(f"episode {episode}: wire strict {wire[episode]['strict']} ({wire[episode]['failure']}), "
