@@ -280,3 +280,12 @@ def test_killing_the_perception_process_stops_the_robot_through_the_supervisor(t
     after = [entry for entry in result["trace"] if start + entry["step"] * dt > first_stop]
     assert after and all(entry["velocity"] == [0.0, 0.0, 0.0] for entry in after)
     assert result["controller"]["stale_stops"] >= 1
+
+
+@needs_gl
+def test_the_simulated_rig_renders_only_a_level_with_plate_cameras(capsys):
+    from swingrl.cli import main as cli
+
+    assert cli(["rig", "sim", "--level", "L5", "--cameras"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "L5:cameras=3" in err[0], err
