@@ -59,6 +59,7 @@ CONTROL_DT = EnvConfig().control_dt  # s: the controller's period; a rate is dif
 MAX_PROPRIO_GAP = 0.2  # s: the end effector's position is carried forward by its velocity at most this far
 MAX_REACH = 3.0  # m: a pose farther from the plate than this is a misdetection, not the payload
 PROPRIO_HISTORY = 256
+_MISSING = object()  # a camera without a frame in a set
 STALL_FRAMES = 10  # a capture camera that failed this many frame sets in a row is reported as stopped
 
 
@@ -180,7 +181,9 @@ class Perception:
         self.counters = counters or Counters()
         self.reporter = reporter or Reporter()
         self._rows = CameraRows((MAX_RATE_GAP + 0.5) * CONTROL_DT)
-        self._newest_stamp = -math.inf
+        import cv2
+
+        self._cv2_error = cv2.error  # OpenCV's own exception: a frame or a corner set it cannot take
 
     def process(self, stamp: float, images: dict[int, np.ndarray | None]) -> tuple[messages.CameraPacket | None,
                                                                                     dict]:
@@ -193,8 +196,8 @@ class Perception:
         detections = []
         for k, camera in enumerate(self.cameras):
             frames = counters.camera(k)
-            image = images.get(k, "missing")
-            if isinstance(image, str):
+            image = images.get(k, _MISSING)
+            if image is _MISSING:
                 frames["missing"] += 1
                 record["missing"].append(k)
                 continue
@@ -205,7 +208,7 @@ class Perception:
                 continue
             try:
                 found = self.detector.detect(image, k, camera.intrinsics)
-            except ValueError as err:
+            except (ValueError, self._cv2_error) as err:
                 frames["corrupt"] += 1
                 record["corrupt"].append(k)
                 self.reporter.once(("unreadable", k), f"camera {k}: {err} (counted as lost)")
@@ -217,7 +220,10 @@ class Perception:
         if not detections:
             why = "no tag" if record["tags"] else "no frame"
         else:
-            pose = cam.estimate_pose(detections, self.cameras, self.tags)
+            try:
+                pose = cam.estimate_pose(detections, self.cameras, self.tags)
+            except self._cv2_error:
+                pose = None
             ee = self.robot.position_at(stamp)
             if pose is None:
                 why = "no pose"
