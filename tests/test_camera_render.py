@@ -108,6 +108,8 @@ def test_validation_fits_a_model_that_agrees_with_the_detector_on_frames_it_did_
     check = summary["check"]["fitted"]
     assert summary["fit"]["frames"] >= 3 and summary["check"]["frames"] >= 3
     assert check["detection"]["either"] >= 0.9
+    assert set(check["per_tag"]) == {str(t) for t in range(8)}
+    assert sum(d["rows"] for d in check["per_tag"].values()) == check["detection"]["rows"]
     assert 0.5 < check["median_position_ratio"] < 2.0
     assert summary["check"]["fitted"]["detection"]["either"] > summary["check"]["a priori"]["detection"]["either"]
     assert (tmp_path / "errors.png").stat().st_size > 10_000 and "| fitted |" in (tmp_path / "summary.md").read_text()

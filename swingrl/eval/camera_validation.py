@@ -320,7 +320,7 @@ def main(cfg: ValidateConfig) -> int:
     for name in cfg.levels:
         get_level(name)  # a bad level name is reported before any rendering
     use_offscreen_gl()
-    from swingrl.sim.cameras import CameraModelConfig
+    from swingrl.sim.cameras import CameraModelConfig, tag_layout
 
     fit_frames = collect(cfg, CAMERA_FRAMES.start, cfg.fit_episodes)
     fitted, noise = fit(fit_frames)
@@ -334,6 +334,10 @@ def main(cfg: ValidateConfig) -> int:
         seen = detected(arrays, model_cfg.max_view_angle_deg, model_cfg.min_tag_pixels, model_cfg.cables_break_tags)
         errors = pose_errors(check_frames, model_cfg, cfg.seed)
         entry = {"model": asdict(model_cfg), "detection": agreement(seen, arrays["rendered"])}
+        tags = len(tag_layout())
+        tag_of_row = np.arange(len(seen)) % tags  # rows run (frame, camera, tag)
+        entry["per_tag"] = {str(t): agreement(seen[tag_of_row == t], arrays["rendered"][tag_of_row == t])
+                            for t in range(tags)}
         for key in ("rendered", "model"):
             entry[key] = {"position_mm": _quantiles(errors[key]["position"], 1000.0),
                           "rotation_deg": _quantiles(errors[key]["rotation"]), "lost": errors[key]["lost"]}
@@ -373,5 +377,13 @@ def report(summary: dict) -> str:
                      f"{d['rendered_only']} | {e['model']['position_mm']['p50']:.2f} / "
                      f"{e['rendered']['position_mm']['p50']:.2f} | {e['median_position_ratio']:.2f} | "
                      f"{e['model']['rotation_deg']['p50']:.3f} / {e['rendered']['rotation_deg']['p50']:.3f} |")
+    e = check["fitted"]["per_tag"]
+    lines += ["", "Per tag, fitted model, check frames (ids 0–3 top, 4–7 sides):", "",
+              "| tag | found by both | model only | rendered only | identical (rows either found) |",
+              "|---|---|---|---|---|"]
+    for t, d in e.items():
+        seen = d["both"] + d["model_only"] + d["rendered_only"]
+        share = f"{100 * d['either']:.1f} %" if seen else "– (never in view)"
+        lines.append(f"| {t} | {d['both']} | {d['model_only']} | {d['rendered_only']} | {share} |")
     lines += ["", "![errors](errors.png)", ""]
     return "\n".join(lines)
