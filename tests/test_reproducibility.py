@@ -169,3 +169,26 @@ def _recorded_cpu() -> str:
     with open(RESULTS / "summary.json", encoding="utf-8") as f:
         recorded = _recorded_versions(json.load(f)) or {}
     return str(recorded.get("cpu", "not recorded"))
+
+
+# The camera channel's records (docs/results/cameras): PnP in OpenCV, whose kernels may vary with the CPU, so they
+# are compared where they were made
+CAMERA_RESULTS = ROOT / "docs" / "results" / "cameras"
+CAMERA_RERUN = (("prior", "L4:cameras=3"), ("prior-wm", "L5:cameras=1"))
+
+
+@pytest.mark.parametrize("method,level", CAMERA_RERUN, ids=[f"{m}-{lv}" for m, lv in CAMERA_RERUN])
+def test_committed_camera_record_reruns_byte_for_byte(pinned_install, method, level):
+    with open(CAMERA_RESULTS / "summary.json", encoding="utf-8") as f:
+        made_on = str((_recorded_versions(json.load(f)) or {}).get("cpu", "not recorded"))
+    if made_on != versions.cpu_model():
+        pytest.skip(f"the camera records were made on {made_on}, not on {versions.cpu_model()}")
+    with open(CAMERA_RESULTS / "episodes.jsonl", encoding="utf-8") as f:
+        committed = _shortest([json.loads(line) for line in f if line.strip()], method, level)
+    assert committed is not None, f"no committed record of {method} on {level}"
+    record, _ = run_episode(HoistEnv(level), make_agent(method, level), method, committed["episode"],
+                            committed["seed"])
+    rerun = record.to_json()
+    differing = {k: (committed[k], rerun[k]) for k in sorted(set(rerun) & set(committed))
+                 if json.dumps(committed[k]) != json.dumps(rerun[k])}
+    assert not differing, f"{method} on {level}, episode {committed['episode']}: {differing}"
