@@ -1,7 +1,7 @@
 """`swingrl rig camera-trials`: L5 with its cameras as pixels, across processes, beside the geometric channel.
 
-Each trial is one L5 benchmark episode with plate cameras (``L5:cameras=N``) run as four programs' worth of work
-in three processes on loopback Zenoh: ``swingrl rig sim --cameras`` steps the physics and renders the cameras'
+Each trial is one L5 benchmark episode with plate cameras (``L5:cameras=N``) played by three processes
+on loopback Zenoh: ``swingrl rig sim --cameras`` steps the physics and renders the cameras'
 images (published after the level's delay, stamped with their capture time), ``swingrl rig perceive`` detects the
 tags and publishes the ``camera`` packets, and ``swingrl rig serve`` runs the exported controller on them, whose
 commands the simulated robot executes. Beside each, the same episode and controller in one process with the
