@@ -156,12 +156,13 @@ def test_the_recipe_writes_a_ca_two_roles_and_private_keys_0600(lab, capsys):
     assert len(err) == 1 and "already holds" in err[0] and "--overwrite" in err[0]
 
 
-def test_rig_secure_prints_the_two_commands(tmp_path, capsys):
+def test_rig_secure_prints_the_three_commands(tmp_path, capsys):
     assert cli(["rig", "secure", "--out", str(tmp_path / "tls"), "--rig", "bench", "--endpoint",
                 "tls/192.168.7.2:7447"]) == 0
     out = capsys.readouterr().out
     assert "swingrl rig serve" in out and "--listen tls/192.168.7.2:7447" in out and "controller.json5" in out
     assert "swingrl rig sim" in out and "--connect tls/192.168.7.2:7447" in out and "rig.json5" in out
+    assert "swingrl rig perceive" in out and "camera.json5" in out and "camera.key" in out
     assert "swingrl/bench/command" in (tmp_path / "tls" / "rig.json5").read_text()
     assert cli(["rig", "secure", "--out", str(tmp_path / "plain"), "--endpoint", "tcp/127.0.0.1:7447"]) == 2
     assert "tls/" in capsys.readouterr().err

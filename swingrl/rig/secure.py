@@ -7,7 +7,7 @@ an e-stop, end a trial or inject camera packets. With them (``--zenoh-config``, 
 
 * a link is TLS, both sides present a certificate signed by the lab CA (``enable_mtls``), and the connecting side
   checks the listener's certificate names the host it dialled (``verify_name_on_connect``; the endpoint's host and
-  the loopback names are in both certificates' subject alternative names);
+  the loopback names are in every certificate's subject alternative names);
 * each side's ``access_control`` denies by default and allows, per peer certificate common name, only its role:
   the rig's certificate (``swingrl-rig``) may put ``proprio``, ``camera``, ``camera_alive``, ``context``, ``estop``
   and ``trial`` of its rig and subscribe to its ``command``; the controller's (``swingrl-controller``) may put ``command`` and
@@ -51,9 +51,9 @@ class SecureConfig:
     rig: str = DEFAULT_RIG
     """Rig name: the access-control rules cover swingrl/<rig>/… only."""
     endpoint: str = DEFAULT_TLS_ENDPOINT
-    """The tls/ endpoint the controller listens on and the rig dials: its host goes into both certificates."""
+    """The tls/ endpoint the controller listens on and the rig dials: its host goes into every certificate."""
     days: float = 365.0
-    """Validity of the CA and of both certificates, in days."""
+    """Validity of the CA and of every certificate, in days."""
     overwrite: bool = False
     """Replace certificates and keys already in OUT (otherwise refused, so a lab's keys are not lost by mistake)."""
 
@@ -211,5 +211,6 @@ def main(cfg: SecureConfig) -> int:
     print(f"cameras:    swingrl rig perceive --calibration FILE --source … --rig {cfg.rig} --connect {cfg.endpoint} "
           f"--zenoh-config {folder / 'camera.json5'}")
     print(f"\nthe controller's machine needs ca.pem, controller.pem, controller.key and controller.json5; the rig's "
-          f"ca.pem, rig.pem, rig.key and rig.json5 (the .json5 files name the others by absolute path in {folder})")
+          f"ca.pem, rig.pem, rig.key and rig.json5; the cameras' ca.pem, camera.pem, camera.key and camera.json5 (the "
+          f".json5 files name the others by absolute path in {folder})")
     return 0
