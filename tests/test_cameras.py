@@ -118,40 +118,43 @@ def test_limits_drop_tags_seen_too_small_too_obliquely_or_outside_the_image():
         assert np.all((d.corners >= 0) & (d.corners <= [639, 479]))
 
 
-OCCLUDER = """
+PLATE_AT = np.array([0.0, 0.0, 1.5])
+RIG_WITH = """
 <mujoco>
   <worldbody>
-    <body name="end_effector" pos="0 0 1.5"/>
-    <body name="payload" pos="{x} {y} {z}">
+    <body name="end_effector" pos="{plate[0]} {plate[1]} {plate[2]}"/>
+    <body name="payload" pos="{payload[0]} {payload[1]} {payload[2]}">
       <freejoint/>
       <geom type="box" size="0.1 0.1 0.1775" mass="6"/>
     </body>
-    <body name="occluder" pos="{ox} {oy} {oz}"><geom type="sphere" size="{r}" contype="0" conaffinity="0"/></body>
+    {extra}
   </worldbody>
 </mujoco>
 """
 
 
+def _rig_with(extra: str) -> tuple[mujoco.MjModel, mujoco.MjData, cam.PoseScene]:
+    """A plate at PLATE_AT with the payload hanging straight below it, and one more body (``extra``, MJCF)."""
+    model = mujoco.MjModel.from_xml_string(RIG_WITH.format(plate=PLATE_AT, payload=PLATE_AT + HANG, extra=extra))
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    return model, data, cam.scene_of(model, data)
+
+
+def _in_world(point_in_plate_frame: np.ndarray) -> str:
+    return " ".join(str(v) for v in PLATE_AT + point_in_plate_frame)
+
+
 def test_a_ray_cast_hides_exactly_the_tag_behind_an_occluder():
     """A 2 cm ball on the line from camera 0 to the centre of top tag 0: that camera loses tag 0 only."""
-    plate = np.array([0.0, 0.0, 1.5])
-    payload = plate + HANG
     camera = CAMERAS[0]
-    tag0 = HANG + TAGS[0].center
-    ball = plate + camera.position + 0.5 * (tag0 - camera.position)
-    xml = OCCLUDER.format(x=payload[0], y=payload[1], z=payload[2], ox=ball[0], oy=ball[1], oz=ball[2], r=0.02)
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    scene = cam.scene_of(model, data)
+    ball = camera.position + 0.5 * (HANG + TAGS[0].center - camera.position)
+    sphere = '<body name="occluder" pos="{}"><geom type="sphere" size="0.02" contype="0" conaffinity="0"/></body>'
+    model, data, scene = _rig_with(sphere.format(_in_world(ball)))
     seen = {(d.camera, d.tag) for d in cam.observe(scene, CAMERAS, TAGS, CFG, model=model, data=data)}
     assert seen == ({(c, t) for c in range(3) for t in range(4)} | SIDE_AT_REST) - {(0, 0)}
-    small = OCCLUDER.format(x=payload[0], y=payload[1], z=payload[2], ox=ball[0] + 0.2, oy=ball[1], oz=ball[2],
-                            r=0.02)  # moved out of the line of sight: nothing hidden
-    model = mujoco.MjModel.from_xml_string(small)
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    assert len(cam.observe(cam.scene_of(model, data), CAMERAS, TAGS, CFG, model=model, data=data)) == 15
+    model, data, scene = _rig_with(sphere.format(_in_world(ball + [0.2, 0.0, 0.0])))  # out of the line of sight
+    assert len(cam.observe(scene, CAMERAS, TAGS, CFG, model=model, data=data)) == 15
 
 
 def test_pnp_recovers_the_pose_exactly_without_noise_and_to_a_millimetre_with_it():
@@ -205,41 +208,21 @@ def test_the_model_s_defaults_are_the_committed_fit():
     """The geometric channel's limits and noise are the ones `swingrl cameras validate` fitted (docs/cameras.md)."""
     from swingrl.sim.cameras import CameraModelConfig
 
-    fitted = json.loads((Path(__file__).resolve().parents[1] / "docs" / "results" / "camera_validation" / "summary.json").read_text())["fit"]["model"]
+    summary = Path(__file__).resolve().parents[1] / "docs" / "results" / "camera_validation" / "summary.json"
+    fitted = json.loads(summary.read_text())["fit"]["model"]
     assert dataclasses.asdict(CameraModelConfig()) == fitted
-
-
-CABLE_ACROSS = """
-<mujoco>
-  <worldbody>
-    <body name="end_effector" pos="0 0 1.5"/>
-    <body name="payload" pos="{x} {y} {z}">
-      <freejoint/>
-      <geom type="box" size="0.1 0.1 0.1775" mass="6"/>
-    </body>
-    <body name="cable0_link0" pos="{cx} {cy} {cz}">
-      <geom type="capsule" size="0.002" fromto="-0.012 0 0 0.012 0 0" contype="0" conaffinity="0"/>
-    </body>
-  </worldbody>
-</mujoco>
-"""
 
 
 def test_a_cable_drawn_across_a_tag_hides_it_though_its_corners_and_centre_are_in_sight():
     """A 2 mm cable halfway between camera 0 and top tag 0, across the tag a quarter of the way from its centre to
     its edge: no ray to the corners or the centre touches it, but the detector loses a tag whose border a cable
     breaks (docs/results/camera_validation), so the model does too; without the cable test it would not."""
-    plate = np.array([0.0, 0.0, 1.5])
-    payload = plate + HANG
     camera = CAMERAS[0]
     tag0 = TAGS[0]
     quarter = tag0.center + 0.25 * (tag0.corners[0] - tag0.corners[3]) / 2  # towards the tag's top edge
-    cable = plate + camera.position + 0.5 * (HANG + quarter - camera.position)
-    xml = CABLE_ACROSS.format(x=payload[0], y=payload[1], z=payload[2], cx=cable[0], cy=cable[1], cz=cable[2])
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    scene = cam.scene_of(model, data)
+    cable = camera.position + 0.5 * (HANG + quarter - camera.position)
+    model, data, scene = _rig_with(f'<body name="cable0_link0" pos="{_in_world(cable)}"><geom type="capsule" '
+                                   'size="0.002" fromto="-0.012 0 0 0.012 0 0" contype="0" conaffinity="0"/></body>')
     views = cam.tag_views(scene, camera, TAGS, None, model, data)
     assert views.in_sight[0] and views.cable_crossed[0] and not views.cable_crossed[1:4].any()
     seen = {(d.camera, d.tag) for d in cam.observe(scene, CAMERAS[:1], TAGS, CFG, model=model, data=data)}
