@@ -71,6 +71,10 @@ class Level:
                              f"{control_dt:g} s control periods")
         return steps
 
+    def blind_step(self, control_dt: float) -> int | None:
+        """The control step from which camera 0 sees nothing (``blind``), or None where it never goes blind."""
+        return int(round(self.blind / control_dt)) if self.blind else None
+
 
 # Fields added after the paper's records were made, with their "off" value: left out of a digest at that value.
 _DIGEST_OPTIONAL = {f.name: f.default for f in dataclasses.fields(Level)

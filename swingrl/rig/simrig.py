@@ -336,8 +336,7 @@ class CameraImages:
         from swingrl.sim.camera_render import CameraRenderer
 
         self.env, self.delay = env, int(env.scenario.channel.delay)
-        dt = env.config.control_dt
-        self.blind_step = int(round(level.blind / dt)) if level.blind else None
+        self.blind_step = level.blind_step(env.config.control_dt)
         self.renderer = CameraRenderer(env.scenario.physical, cam.plate_cameras(level.cameras), cam.tag_layout(),
                                        env.config.physics, env.config.end_effector)
         self._pending: dict[int, list] = {}

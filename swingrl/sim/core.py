@@ -168,7 +168,7 @@ class HoistCore:
         dt, level = self.config.control_dt, scen.level
         self.camera_channels[i] = CameraChannel(
             level.cameras, scen.channel.delay, self.horizon, dt, channel_rng(scen.seed, level_number(level), scen.episode),
-            blind_step=int(round(level.blind / dt)) if level.blind else None)
+            blind_step=level.blind_step(dt))
         self._camera_data[i] = mujoco.MjData(self.models[i])
         packet = self._camera_frame(i, 0)
         if packet is not None:
