@@ -11,14 +11,16 @@ hoisting plate. This module models them from geometry alone, fast enough to run 
 * **The tags** (:func:`tag_layout`): AprilTag 36h11, four 70 mm tags on the top face, one per quadrant between the
   cable anchors, and one 120 mm tag high on each side face. The cameras look down at the payload from a shallow
   angle (16° off vertical at rest), so the top face is the one every camera sees over the whole swing range; the
-  four top tags let a camera keep a pose when a cable hides one. Level, the side faces are seen at more than the
-  70° viewing-angle limit; a side tag is read when its face tilts up towards a camera (0.1 rad does it).
-  ``swingrl cameras board`` writes the tags and the layout to print.
-* **What a camera sees** (:func:`observe`): every tag corner projected through the camera's intrinsics; a corner
-  counts only inside the image and on a tag whose face is turned towards the camera within ``max_view_angle``, a
-  tag only with all four corners seen and at least ``min_tag_pixels`` on its shortest side, and only when rays
-  cast in MuJoCo (``mj_multiRay``) from the camera reach its four corners and its centre first: cables, pins, the
-  plate and the payload itself occlude exactly (a detector that loses a corner or the code's middle loses the tag). Each seen corner gets Gaussian pixel noise (``pixel_noise``).
+  four top tags let a camera keep a pose when a cable hides one. Each camera reads the side face turned towards it
+  at a grazing angle (about 80° off its normal at rest). ``swingrl cameras board`` writes the tags and the layout
+  to print.
+* **What a camera sees** (:func:`tag_views`, :func:`observe`): every tag corner projected through the camera's
+  intrinsics; a tag counts only with its four corners inside the image, its face turned towards the camera within
+  ``max_view_angle_deg``, at least ``min_tag_pixels`` on its shortest side, rays cast in MuJoCo (``mj_multiRay``)
+  from the camera reaching its four corners and its centre first (cables, pins, the plate and the payload itself
+  occlude exactly), and no cable in front of it drawn across it (a cable across a tag breaks its black border).
+  The seen corners get a shift and a scale common to the tag and each corner's own noise (:func:`noisy_corners`).
+  ``swingrl cameras validate`` fitted these limits and the noise to rendered cameras read by OpenCV.
 * **The pose** (:func:`estimate_pose`): the payload's pose in the plate frame by PnP (OpenCV's SQPnP) over each
   camera's seen corners, the cameras' poses fused by their corner counts.
 
@@ -302,7 +304,7 @@ def observe(scene: PoseScene, cameras: tuple[PlateCamera, ...], tags: tuple[Tag,
     if test_cables:  # one test for every camera's candidates at once (the per-camera arrays are tiny)
         pairs = [(c, k) for c, s in enumerate(seen) for k in np.flatnonzero(s)]
         if pairs:
-            which, tag = (np.array(x, dtype=np.int64) for x in zip(*pairs))
+            which = np.array([c for c, _ in pairs], dtype=np.int64)
             crossed = cables_cross(cable_segments(model, data, cable_ids), scene, cameras, which,
                                    np.stack([views[c].pixels[k] for c, k in pairs]),
                                    np.array([views[c].nearest[k] for c, k in pairs]))
