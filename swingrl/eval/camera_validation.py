@@ -73,10 +73,6 @@ class Frames:
     def empty(cls) -> "Frames":
         return cls(*([] for _ in range(10)))
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {name: np.asarray(getattr(self, name)) for name in
-                ("inside", "angle", "min_side", "in_sight", "crossed", "rendered", "frame")}
-
 
 def collect(cfg: ValidateConfig, first: int, count: int) -> Frames:
     """Frames of episodes ``first`` … ``first + count - 1`` of every level: the geometry's views and the rendered
@@ -135,10 +131,12 @@ def collect(cfg: ValidateConfig, first: int, count: int) -> Frames:
     return frames
 
 
-def detected(arrays: dict[str, np.ndarray], angle: float, size: float, cables: bool) -> np.ndarray:
-    """The geometric model's detections of every row under these limits."""
-    seen = arrays["inside"] & (arrays["angle"] <= angle) & (arrays["min_side"] >= size) & arrays["in_sight"]
-    return seen & ~arrays["crossed"] if cables else seen
+def detected(arrays: dict[str, np.ndarray], cfg) -> np.ndarray:
+    """The geometric model's detections of every row under ``cfg``'s limits (``TagViews.detected`` over all rows)."""
+    from swingrl.sim.cameras import TagViews
+
+    return TagViews(None, arrays["inside"], arrays["angle"], arrays["min_side"], arrays["in_sight"],
+                    arrays["crossed"], None).detected(cfg)
 
 
 def agreement(model: np.ndarray, rendered: np.ndarray) -> dict[str, float]:
@@ -161,7 +159,9 @@ def fit(frames: Frames) -> tuple:
     for cables in (False, True):
         for angle in ANGLE_GRID:
             for size in SIZE_GRID:
-                score = agreement(detected(arrays, angle, size, cables), arrays["rendered"])["either"]
+                limits = replace(prior, max_view_angle_deg=float(angle), min_tag_pixels=float(size),
+                                 cables_break_tags=cables)
+                score = agreement(detected(arrays, limits), arrays["rendered"])["either"]
                 # Among equal scores the limits nearest the a priori ones: a limit that no frame tests stays put.
                 distance = abs(angle - prior.max_view_angle_deg) / 10.0 + abs(size - prior.min_tag_pixels) / 4.0
                 key = (round(score, 12), -distance)
@@ -223,10 +223,10 @@ def corner_noise(frames: Frames) -> dict:
 
 
 def arrays_of(frames: Frames) -> dict[str, np.ndarray]:
-    arrays = frames.arrays()
-    for key in ("inside", "in_sight", "crossed", "rendered"):
-        arrays[key] = arrays[key].astype(bool)
-    return arrays
+    """The per-row lists of ``frames`` as arrays (the flags as bool)."""
+    flags = ("inside", "in_sight", "crossed", "rendered")
+    return {name: np.asarray(getattr(frames, name), dtype=bool if name in flags else None)
+            for name in ("inside", "angle", "min_side", "in_sight", "crossed", "rendered", "frame")}
 
 
 def _rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -240,7 +240,7 @@ def pose_errors(frames: Frames, cfg, seed: int) -> dict[str, dict[str, np.ndarra
 
     cameras, tags = cam.plate_cameras(3), cam.tag_layout()
     arrays = arrays_of(frames)
-    model_seen = detected(arrays, cfg.max_view_angle_deg, cfg.min_tag_pixels, cfg.cables_break_tags)
+    model_seen = detected(arrays, cfg)
     rng = np.random.default_rng([seed, 29])
     out = {"rendered": {"position": [], "rotation": [], "lost": 0}, "model": {"position": [], "rotation": [], "lost": 0}}
     per_camera = len(tags)
@@ -285,7 +285,7 @@ def figure(path: Path, errors: dict, frames: Frames, cfg) -> None:
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axes[0].set_ylabel("fraction of frames")
     axes[0].legend(loc="lower right")
-    model = detected(arrays, cfg.max_view_angle_deg, cfg.min_tag_pixels, cfg.cables_break_tags)
+    model = detected(arrays, cfg)
     bins = np.arange(0.0, 95.0, 5.0)
     rows = arrays["inside"] & arrays["in_sight"]
     centres, rendered_rate, model_rate = [], [], []
@@ -331,7 +331,7 @@ def main(cfg: ValidateConfig) -> int:
                "fit": {"frames": len(fit_frames.poses), "model": asdict(fitted), **noise},
                "check": {"frames": len(check_frames.poses)}}
     for name, model_cfg in (("fitted", fitted), ("a priori", CameraModelConfig(**A_PRIORI))):
-        seen = detected(arrays, model_cfg.max_view_angle_deg, model_cfg.min_tag_pixels, model_cfg.cables_break_tags)
+        seen = detected(arrays, model_cfg)
         errors = pose_errors(check_frames, model_cfg, cfg.seed)
         entry = {"model": asdict(model_cfg), "detection": agreement(seen, arrays["rendered"])}
         tags = len(tag_layout())
