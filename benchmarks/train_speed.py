@@ -81,7 +81,8 @@ RAW_KEYS = ("proprio", "packet", "observation_age", "capture_step", "context")  
 TARGET_RATIO, TARGET_MINUTES, TARGET_LATENCY_US = 0.9, 40.0, 1000.0
 TARGET_DESCENT_MINUTES = 60.0  # swingrl-descent's whole schedule, stages 1–3
 TARGET_VS_RECURRENT_PPO, TARGET_VS_MLP_PPO = 1.5, 1.0
-TRAINERS = {"ours": False, "ours, pipelined": True}  # name -> TrainConfig.pipeline ("ours": the default trainer)
+TRAINERS = {"ours": {}, "ours, pipelined": {"pipeline": True},  # name -> TrainConfig changes ("ours": the default)
+            "ours, 2 workers": {"workers": 2}}
 
 
 # ------------------------------------------------------------------------------------------ the contenders
@@ -127,14 +128,23 @@ class PriorRunner:
         return Sample(steps * env.num_envs, time.perf_counter() - t0, time.process_time() - c0)
 
 
+def cpu_seconds(trainer: Trainer | None = None) -> float:
+    """CPU seconds of this process and of the trainer's collector worker processes (``--workers``; Linux)."""
+    total = time.process_time()
+    for worker in getattr(getattr(trainer, "collector", None), "_workers", ()):
+        fields = Path(f"/proc/{worker.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+    return total
+
+
 def run_trainer(trainer: Trainer, iterations: int) -> Sample:
     """``iterations`` calls of ``Trainer.iterate()``; wall time is the trainer's own ``train_seconds``."""
     before, seconds, steps = dict(trainer.timings), trainer.train_seconds, trainer.total_steps
     minibatch_steps = 0.0
-    c0 = time.process_time()
+    c0 = cpu_seconds(trainer)
     for _ in range(iterations):
         minibatch_steps += trainer.iterate().get("minibatch_updates", 0.0)
-    return Sample(trainer.total_steps - steps, trainer.train_seconds - seconds, time.process_time() - c0,
+    return Sample(trainer.total_steps - steps, trainer.train_seconds - seconds, cpu_seconds(trainer) - c0,
                   {k: trainer.timings[k] - before[k] for k in PHASES},
                   minibatch_steps / iterations / trainer.cfg.ppo.num_minibatches)
 
@@ -412,8 +422,8 @@ def measure(args: argparse.Namespace) -> Results:
         cfg = TrainConfig(out=Path(tmp), num_envs=args.num_envs, num_steps=args.num_steps, threads=args.threads,
                           stage_steps=(batch * (2 + args.iterations * args.repeats), 10**9), world_model=wm,
                           progress=False)
-        trainers = {name: Trainer(dataclasses.replace(cfg, out=Path(tmp) / str(k), pipeline=pipeline))
-                    for k, (name, pipeline) in enumerate(TRAINERS.items())}
+        trainers = {name: Trainer(dataclasses.replace(cfg, out=Path(tmp) / str(k), **mode))
+                    for k, (name, mode) in enumerate(TRAINERS.items())}
         first = next(iter(trainers.values()))
         level = lambda: first.env.level  # noqa: E731  (the level the trainers' new episodes use)
         for trainer in trainers.values():
@@ -452,8 +462,8 @@ def measure(args: argparse.Namespace) -> Results:
         # stage 3: swingrl-descent from the shipped swingrl artifact, at the same ramp position (1: L6 itself)
         thirds = {name: Trainer(TrainConfig(method="swingrl-descent", out=Path(tmp) / f"stage3_{k}",
                                             num_envs=args.num_envs, num_steps=args.num_steps, threads=args.threads,
-                                            world_model=wm, progress=False, pipeline=pipeline))
-                  for k, (name, pipeline) in enumerate(TRAINERS.items())}
+                                            world_model=wm, progress=False, **mode))
+                  for k, (name, mode) in enumerate(TRAINERS.items())}
         for third in thirds.values():
             at_ramp_position(third, args.ramp_position)
             warm = max(warm, warm_up_world_model(third, wm))
@@ -506,7 +516,8 @@ def report(args: argparse.Namespace, res: Results) -> None:
                                   " — the replay never held a world-model batch: NO world-model update timed."))
 
     print("\n1–2. Trainer.iterate() vs the same vector env stepped by the prior alone (env steps/s); ours: the "
-          "default collector (all simulations in turn), pipelined: --pipeline, measured in the same run\n")
+          "default collector (all simulations in turn), pipelined: --pipeline, 2 workers: --workers 2 (two "
+          "processes, 8 simulations and one MuJoCo thread each), measured in the same run\n")
     rows = []
     for name, st in stages:
         for trainer in TRAINERS:
@@ -516,7 +527,9 @@ def report(args: argparse.Namespace, res: Results) -> None:
                          f"{np.median([x.cpu_us for x in st[trainer]]):.0f} / "
                          f"{np.median([x.cpu_us for x in st['prior']]):.0f}",
                          "met" if best >= TARGET_RATIO else "missed"])
-        rows.append([name, "pipelined / ours", "", "", ratios(st["ours, pipelined"], st["ours"]), "", ""])
+        for trainer in list(TRAINERS)[1:]:
+            rows.append([name, f"{trainer.removeprefix('ours, ')} / ours", "", "", ratios(st[trainer], st["ours"]),
+                         "", ""])
     table(["stage", "trainer", "training", "prior alone", "training / prior", "in CPU time",
            "CPU µs per step (train / prior)", f"≥ {TARGET_RATIO}×"], rows)
 
@@ -530,7 +543,8 @@ def report(args: argparse.Namespace, res: Results) -> None:
                          f"{np.mean([x.epochs for x in st[trainer]]):.1f}"])
     table(["stage", "trainer", *PHASES, "other", "PPO epochs per update"], rows)
     print("\n(pipelined: simulation is the time the main thread waited for the physics; the agents and the policy "
-          "of one group ran while the other group's physics did)")
+          "of one group ran while the other group's physics did. 2 workers: each worker's own split, averaged over "
+          "the two, which run side by side; other: the main process's merge of their shares)")
 
     pol = cfg.policy
     if not sb3:

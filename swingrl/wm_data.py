@@ -117,8 +117,9 @@ def observation_row(batch: dict, i: int) -> dict:
 
 
 # Independent random streams of one training seed: np.random.default_rng([seed, RNG_STREAMS[name]]).
-# "rl_trainer" is swingrl train's: the seeds of its fresh episode sets and its online world-model batches.
-RNG_STREAMS = {"collect": 1, "train": 2, "validation": 3, "rl_trainer": 7}
+# "rl_trainer" is swingrl train's: the seeds of its fresh episode sets and its online world-model batches;
+# "rl_worker" its collector workers' (``rl.process_collector``: [seed, 8, worker index]).
+RNG_STREAMS = {"collect": 1, "train": 2, "validation": 3, "rl_trainer": 7, "rl_worker": 8}
 
 
 def rng_stream(seed: int, name: str) -> np.random.Generator:

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from swingrl.agents.base import Agent
+from swingrl.agents.methods import MethodSpec, assemble
 from swingrl.episodes import RL_TRAINING
 from swingrl.levels import Level
 from swingrl.rl import checkpoint
@@ -44,7 +45,7 @@ from swingrl.rl.policy import Critic, critic_observation, log_prob, sample
 from swingrl.rl.storage import RolloutBuffer
 from swingrl.sim.core import EnvConfig
 from swingrl.sim.vector import HoistVectorEnv
-from swingrl.wm_data import observation_row
+from swingrl.wm_data import RecordedEpisode, observation_row
 
 RECENT_EPISODES = 100  # finished episodes the rolling log statistics average over
 
@@ -59,6 +60,45 @@ class Decision:
     log_prob: torch.Tensor
     value: torch.Tensor
     actions: np.ndarray  # the sampled residuals (n, A); after _execute, a = G(u_base + a_res) as committed (n, 3)
+
+
+@dataclass
+class EpisodeEnd:
+    """A finished training episode: the step of the rollout it ended in, its simulation, strict success, return,
+    length, and its world-model recording (when the stage trains the world model)."""
+
+    step: int
+    sim: int
+    strict: bool
+    episode_return: float
+    length: int
+    recording: RecordedEpisode | None = None
+
+
+def record_episode_end(end: EpisodeEnd, curriculum: Curriculum, recent: deque, online: OnlineWorldModel | None,
+                       total_steps: int) -> bool:
+    """What a finished episode tells the run: the curriculum's gate, the rolling statistics, the world model's
+    replay. True when the ramp advanced (the episodes that start from now on take the new level)."""
+    recent.append((end.strict, end.episode_return, end.length))
+    if end.recording is not None:
+        online.replay.append(end.recording)
+    return curriculum.record_episode(end.strict, total_steps)
+
+
+def rolling_statistics(recent: deque) -> dict[str, float]:
+    """Mean strict success, return and length of the latest finished episodes (empty before the first)."""
+    if not recent:
+        return {}
+    strict, returns, lengths = zip(*recent)
+    return {"success_strict": float(np.mean(strict)), "return": float(np.mean(returns)),
+            "length": float(np.mean(lengths))}
+
+
+def training_agent(env_config: EnvConfig, method: MethodSpec, world_model, descent_command: bool) -> Agent:
+    """A training simulation's agent: the prior with the stage's estimator (``world_model`` or hold-last) and the
+    method's height source and envelope; its residual is the trainer's batched network."""
+    return assemble(env_config, world_model, kinematic_height=world_model is not None and method.height == "kinematic",
+                    envelope=method.envelope if descent_command else None)
 
 
 class SimGroup:
@@ -121,6 +161,7 @@ class RolloutCollector:
         self.total_steps = 0  # env steps of the run so far (all simulations)
         self.recent = deque(maxlen=RECENT_EPISODES)  # (strict success, return, length) of finished episodes
         self.timings = dict.fromkeys(("simulation", "agents", "policy"), 0.0)
+        self.deferred: list[EpisodeEnd] | None = None  # a worker's finished episodes, for the main process
 
     @property
     def env(self) -> HoistVectorEnv:
@@ -263,7 +304,7 @@ class RolloutCollector:
                 final_values[t, [group.ids[k] for k in trunc_ids]] = v
             level_of_new_episodes = group.env.level  # the autoreset inside env.step used it
             for k in ids:
-                self._finish_episode(group, k, final_obs, infos, level_of_new_episodes)
+                self._finish_episode(group, k, t, final_obs, infos, level_of_new_episodes)
             group.agents.restart(ids, obs)
         group.obs = obs
         for k in range(group.n):
@@ -274,28 +315,26 @@ class RolloutCollector:
         self.total_steps += group.n
         self.timings["agents"] += time.perf_counter() - began
 
-    def _finish_episode(self, group: SimGroup, k: int, final_obs: dict, infos: dict, level_of_new_episode) -> None:
-        strict = bool(infos["final_info"]["success_strict"][k])
-        self.recent.append((strict, float(group.episode_return[k]), len(group.actions[k])))
+    def _finish_episode(self, group: SimGroup, k: int, t: int, final_obs: dict, infos: dict,
+                        level_of_new_episode) -> None:
+        end = EpisodeEnd(t, group.ids[k], bool(infos["final_info"]["success_strict"][k]),
+                         float(group.episode_return[k]), len(group.actions[k]))
         group.episode_return[k] = 0.0
         if self.uses_world_model():
-            self.online.finish_episode(group.ids[k], observation_row(final_obs, k), infos["state"][k])
+            end.recording = self.online.finish_episode(group.ids[k], observation_row(final_obs, k), infos["state"][k])
         group.actions[k] = []
         group.episode_levels[k] = level_of_new_episode
-        if self.curriculum.record_episode(strict, self.total_steps):  # for the episodes that start from now on
-            if self._physics is None:
+        if self.deferred is not None:  # a worker's share: the main process records it after the rollout
+            self.deferred.append(end)
+        elif record_episode_end(end, self.curriculum, self.recent, self.online, self.total_steps):
+            if self._physics is None:  # for the episodes that start from now on
                 group.env.set_level(self.curriculum.level())
             else:  # another group may be stepping: each takes the new level before its next step
                 for other in self.groups:
                     other.level_changed = True
 
     def rolling(self) -> dict[str, float]:
-        """Mean strict success, return and length of the latest finished episodes (empty before the first)."""
-        if not self.recent:
-            return {}
-        strict, returns, lengths = zip(*self.recent)
-        return {"success_strict": float(np.mean(strict)), "return": float(np.mean(returns)),
-                "length": float(np.mean(lengths))}
+        return rolling_statistics(self.recent)
 
     def close(self) -> None:
         if self._physics is not None:

@@ -56,10 +56,12 @@ class OnlineWorldModel:
         """The command the env executed (clipped) in simulation ``i``'s last step."""
         self.recording[i].command(executed)
 
-    def finish_episode(self, i: int, final_obs: dict, final_state: np.ndarray) -> None:
+    def finish_episode(self, i: int, final_obs: dict, final_state: np.ndarray) -> RecordedEpisode:
+        """Simulation ``i``'s episode, ended: its recording, for the replay (``rl.collector.record_episode_end``)."""
         self.observe(i, final_obs, final_state)
-        self.replay.append(self.recording[i].finish())
+        episode = self.recording[i].finish()
         self.recording[i] = EpisodeRecorder()
+        return episode
 
     # ----------------------------------------------------------------------------------------------- update
     def update(self) -> dict[str, float]:

@@ -64,6 +64,10 @@ class Batch(NamedTuple):
     returns: torch.Tensor  # (B,)
 
 
+ROLLOUT_FIELDS = ("actor_obs", "critic_obs", "raw_actions", "log_probs", "values", "rewards", "terminated", "truncated",
+                  "next_values")  # what a rollout fills (the advantages and returns follow from them)
+
+
 class RolloutBuffer:
     """Fixed-size on-policy storage for T steps of N environments; fill with :meth:`insert`, then PPO reads it."""
 
@@ -124,6 +128,12 @@ class RolloutBuffer:
 
     def advance(self) -> None:
         self.step += 1
+
+    def put_columns(self, columns: slice, rollout: dict[str, torch.Tensor]) -> None:
+        """A whole rollout of the environments ``columns`` (``ROLLOUT_FIELDS``, next values included), as another
+        buffer of those environments holds it (a collector worker's share)."""
+        for name in ROLLOUT_FIELDS:
+            getattr(self, name)[:, columns] = rollout[name]
 
     def set_next_values(self, last_values: torch.Tensor, final_values: torch.Tensor) -> None:
         """Fill ``next_values`` from the stored values (see :func:`next_values_from`)."""

@@ -33,7 +33,7 @@ import torch
 
 from swingrl import artifacts, spaces
 from swingrl.agents.base import Agent
-from swingrl.agents.methods import METHODS, assemble, trainable_methods
+from swingrl.agents.methods import METHODS, trainable_methods
 from swingrl.agents.prior import GateConfig as DescentGate
 from swingrl.agents.residual import POLICY_ARTIFACT, PolicyConfig, validate_residual_bound
 from swingrl.agents.world_model import WorldModelConfig
@@ -41,9 +41,10 @@ from swingrl.levels import get_level
 from swingrl.options import MaybeInt, MaybeInts, MaybePath, shown_default
 from swingrl.rl import checkpoint
 from swingrl.rl.actor import ResidualActor, load_trained_policy, with_descent_command
-from swingrl.rl.collector import RolloutCollector
+from swingrl.rl.collector import RolloutCollector, training_agent
 from swingrl.rl.curriculum import SCHEDULES, Curriculum, PromotionGate
 from swingrl.rl.policy import Critic
+from swingrl.rl.process_collector import CollectorError, ProcessCollector
 from swingrl.rl.online_world_model import OnlineWorldModel, OnlineWorldModelConfig
 from swingrl.rl.run_log import TENSORBOARD_DIR, VALIDATION_FILE, RunLog
 from swingrl.rl.ppo import PPO, PPOConfig
@@ -98,6 +99,11 @@ class TrainConfig:
     """--pipeline: step half the simulations while the agents and the policy of the other half run
     (`rl.collector`). Its runs give other weights than the default (all simulations in turn): the policy samples
     for two groups in turn, and each group draws its own episodes. On 2 cores it is no faster (docs/speed.md)."""
+    workers: int = 0
+    """--workers K: collect in K worker processes, each stepping, deciding and posting its share of the simulations
+    with one MuJoCo thread (`rl.process_collector`): every core runs physics and Python at once. 0: in this
+    process. Its runs give other weights than in process (each worker samples from its own generator, and a ramp
+    advance reaches new episodes at the next rollout); docs/speed.md compares the speeds."""
     torch_threads: int = 1  # the policy in the rollout, beside the MuJoCo threads
     update_threads: int = 2
     """The PPO and world-model updates, when no physics runs: 2 threads made the PPO update 1.5× faster (same bits)."""
@@ -140,6 +146,9 @@ class TrainConfig:
             raise TrainingError(f"num_envs and num_steps must be >= 1, got {self.num_envs} and {self.num_steps}")
         if self.pipeline and self.num_envs < 2:
             raise TrainingError("--pipeline steps two groups of simulations: it needs --num-envs >= 2")
+        if not 0 <= self.workers <= self.num_envs or (self.workers and self.pipeline):
+            raise TrainingError(f"--workers must be between 0 and --num-envs ({self.num_envs}), and --pipeline needs "
+                                f"--workers 0; got --workers {self.workers}")
         if self.max_iterations is not None and self.max_iterations < 1:
             raise TrainingError(f"--max-iterations must be >= 1 (or None: the whole schedule), got "
                                 f"{self.max_iterations}")
@@ -156,6 +165,9 @@ class TrainConfig:
         if not 1 <= self.ppo.num_minibatches <= self.num_envs * self.num_steps:
             raise TrainingError(f"--ppo.num-minibatches must be in [1, {self.num_envs * self.num_steps}] (the batch), "
                                 f"got {self.ppo.num_minibatches}")
+
+
+COLLECTOR_ERROR_FILE = "collector_error.txt"  # in OUT: the traceback of a collector worker that failed
 
 
 class TrainingError(RuntimeError):
@@ -224,9 +236,12 @@ class Trainer:
             model = start["world_model"] if start else self._initial_world_model()
             self.online = OnlineWorldModel(model, cfg.world_model, cfg.num_envs, self.data_rng)
         self.buffer = RolloutBuffer(cfg.num_steps, cfg.num_envs, cfg.policy.window, action_dim=cfg.policy.action_dim)
-        self.collector = RolloutCollector(cfg.env, cfg.num_envs, cfg.threads, cfg.policy.window, self.curriculum,
-                                          self.actor, self.critic, self.generator, self.data_rng, self.online,
-                                          self._make_agent, groups=2 if cfg.pipeline else 1)
+        if cfg.workers:
+            self.collector = ProcessCollector(cfg, self.curriculum, self.actor, self.critic, self.online, cfg.workers)
+        else:
+            self.collector = RolloutCollector(cfg.env, cfg.num_envs, cfg.threads, cfg.policy.window, self.curriculum,
+                                              self.actor, self.critic, self.generator, self.data_rng, self.online,
+                                              self._make_agent, groups=2 if cfg.pipeline else 1)
         self.iteration, self.train_seconds = 0, 0.0
         if start is not None:  # the schedule's count goes on from stages 1–2
             self.total_steps, self.iteration = start["provenance"]["steps"], start["provenance"]["iterations"]
@@ -269,10 +284,9 @@ class Trainer:
 
     def _make_agent(self) -> Agent:
         """The prior with the stage's estimator; the residual is the trainer's batched network."""
-        uses_world_model = self.collector.uses_world_model()
-        return assemble(self.cfg.env, self.world_model if uses_world_model else None,
-                        kinematic_height=uses_world_model and self.method.height == "kinematic",
-                        envelope=self.method.envelope if self.cfg.policy.descent_command else None)
+        return training_agent(self.cfg.env, self.method,
+                              self.world_model if self.collector.uses_world_model() else None,
+                              self.cfg.policy.descent_command)
 
     # ----------------------------------------------------------------------------------------------- updates
     def collect(self) -> None:
@@ -337,7 +351,7 @@ class Trainer:
         """Restore a checkpoint written by :meth:`save_checkpoint` (networks, optimisers, RNGs, episodes)."""
         tensors, state, saved, _ = self._read_checkpoint(directory, "--resume")
         self._check_compatible(saved, ("method", "seed", "curriculum", "stage_steps", "env", "num_envs", "num_steps", "pipeline",
-                                       "policy", "ppo", "promotion", "world_model"))
+                                       "workers", "policy", "ppo", "promotion", "world_model"))
         try:
             self._restore_learning(tensors, state)
             if self.online is not None:
@@ -422,7 +436,7 @@ class Trainer:
         return self.collector.rolling()
 
     def close(self) -> None:
-        """Stop the collector's physics worker (a pipelined one has a thread)."""
+        """Stop the collector's physics thread (pipelined) or its worker processes (``--workers``)."""
         self.collector.close()
 
 
@@ -452,14 +466,16 @@ def train(cfg: TrainConfig) -> Path:
         raise TrainingError("--resume continues this run; --init-from starts a new one: give one of them")
     trainer = Trainer(cfg)  # every setting is checked before anything is written
     out = Path(cfg.out)
-    if cfg.resume and not out.is_dir():
-        raise TrainingError(f"no checkpoint to resume in {out}: there is no such folder")
-    out.mkdir(parents=True, exist_ok=True)
     try:
+        if cfg.resume and not out.is_dir():
+            raise TrainingError(f"no checkpoint to resume in {out}: there is no such folder")
+        out.mkdir(parents=True, exist_ok=True)
         with locked(out, "swingrl train"):
             return _train_locked(cfg, trainer, out)
     except RunLocked as err:
         raise TrainingError(str(err)) from None
+    finally:
+        trainer.close()  # its collector's thread or worker processes, whatever stopped the run
 
 
 def _start(cfg: TrainConfig, trainer: Trainer, out: Path) -> dict | None:
@@ -568,6 +584,18 @@ def main(cfg: TrainConfig) -> int:
     except TrainingError as err:
         print(f"swingrl train: error: {err}", file=sys.stderr)
         return 2
+    except CollectorError as err:  # a worker process failed or died: one line, a failed one's traceback in a file
+        where = ""
+        if err.detail:
+            trace = Path(cfg.out) / COLLECTOR_ERROR_FILE
+            try:
+                trace.write_text(err.detail, encoding="utf-8")
+                where = f" (its traceback: {trace})"
+            except OSError:
+                pass
+        print(f"swingrl train: error: {err}{where}; the run stopped at its last checkpoint (--resume continues it)",
+              file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\nswingrl train: interrupted; rerun with --resume to continue from {cfg.out / CHECKPOINT_DIR}",
               file=sys.stderr)
