@@ -243,6 +243,10 @@ MUTATIONS = [
              "            else:  # another group may be stepping: each takes the new level before its next step",
              "            elif False:",
              "tests/test_collector.py::test_a_pipelined_run_follows_the_curriculum_in_every_group"),
+    Mutation("trainer", "workers' episodes recorded worker by worker", "swingrl/rl/process_collector.py",
+             "for step, sim, end in sorted(ends, key=lambda e: e[:2]):", "for step, sim, end in ends:",
+             "tests/test_process_collector.py::"
+             "test_finished_episodes_reach_the_curriculum_in_order_and_a_ramp_advance_the_next_rollout"),
     Mutation("trainer", "validation on the benchmark episodes", "swingrl/rl/validation.py",
              "for episode in VALIDATION.indices(snapshot.episodes):", "for episode in range(snapshot.episodes):",
              T + "test_validation_plays_the_first_episodes_of_the_validation_range", quick=True),
