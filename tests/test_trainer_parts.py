@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -67,8 +68,26 @@ def test_a_config_checks_itself_before_anything_is_built(change, says):
 # samples for each group of simulations in turn, and each group draws its own episodes), but the same ones whatever
 # the threads' timing. In worker processes (--workers 2): other bits again (each worker samples from its own
 # generator; a ramp advance reaches new episodes at the next rollout). The bits depend on the CPU's SIMD level too
-# (torch's kernels are picked by it: torch.backends.cpu.get_cpu_capability()), so the pins are per level; on any
-# CPU a resumed run is the straight run, bit for bit.
+# (torch picks its kernels by torch.backends.cpu.get_cpu_capability(), oneDNN its LSTM kernels by the AVX-512
+# extensions), so the pins are per level (:func:`simd_level`); on any CPU a resumed run is the straight run, bit for
+# bit. The AVX2 pins come from the machine where the shipped command gave the shipped files byte for byte; on a CPU
+# whose level has no pins only the resume is checked.
+AVX512_DEVELOPMENT = (  # the 2-core development machine (an AMD EPYC)
+    "AVX512 avx512_bf16 avx512_bitalg avx512_vbmi2 avx512_vnni avx512_vp2intersect avx512_vpopcntdq avx512bw "
+              "avx512cd avx512dq avx512f avx512ifma avx512vbmi avx512vl")
+
+
+def simd_level() -> str:
+    """torch's CPU capability, with the CPU's AVX-512 and AMX extensions where it has AVX-512 (Linux)."""
+    level = torch.backends.cpu.get_cpu_capability()
+    if level == "AVX512":
+        cpuinfo = Path("/proc/cpuinfo")
+        flags = next((line.split(":", 1)[1].split() for line in cpuinfo.read_text().splitlines()
+                      if line.startswith("flags")), []) if cpuinfo.exists() else []
+        level = " ".join([level, *sorted(f for f in set(flags) if f.startswith(("avx512", "amx")))])
+    return level
+
+
 TINY_RUN_SHA256 = {
     "AVX2": {
         ("swingrl", "in turn"): {"actor.pt": "466cf03d0cc8d3f818ad96a409e81366c3b051c0ac550d55a42d63cffca5a1f0",
@@ -82,7 +101,7 @@ TINY_RUN_SHA256 = {
         ("residual-rl", "pipelined"): {"actor.pt": "90cdedbd0d930beb7fa227dcadc404d0c4051b4df2158b0d3a205cf0bbc83478",
                                        "critic.pt": "60a9c38154e9f0c1921929604e646970e436c2ed1ac9ec19d62a6525d7c84304"},
     },
-    "AVX512": {
+    AVX512_DEVELOPMENT: {
         ("swingrl", "in turn"): {"actor.pt": "bd1af111bde6548e5eda99a59d88c0a193b1837d3e8ce6450007ffbc584c8e53",
                                  "critic.pt": "28d5c142120765d38a4b8bd72b3675a99f4d9e022caabd4a87d398bf680e7473",
                                  "world_model.pt": "f551138fbe5314393bcf18ecd92b8c404fb82fc95bee9222f45999271e175acf"},
@@ -128,8 +147,8 @@ def test_a_tiny_run_gives_the_pinned_weights_straight_and_resumed(method, mode, 
     got = [{f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(policy.glob("*.pt"))}
            for policy in (straight, resumed)]
     assert got[0] == got[1], "a resumed run differs from the straight one"
-    pins = TINY_RUN_SHA256.get(torch.backends.cpu.get_cpu_capability(), {})
+    pins = TINY_RUN_SHA256.get(simd_level(), {})
     if (method, mode) not in pins:
-        pytest.skip(f"no pinned weights for {method}, {mode} on a {torch.backends.cpu.get_cpu_capability()} CPU "
-                    "(the resumed run matched the straight one)")
+        pytest.skip(f"no pinned weights for {method}, {mode} on a CPU of SIMD level {simd_level()!r} (the resumed run "
+                    "matched the straight one)")
     assert got[0] == pins[(method, mode)]

@@ -83,7 +83,7 @@ class _Worker:
     """A worker process's share: its own collector, networks, generator, episode seeds and world-model copy."""
 
     def __init__(self, spec: WorkerSpec):
-        cfg = spec.cfg
+        self.cfg = cfg = spec.cfg
         torch.set_num_threads(1)
         self.method = METHODS[cfg.method]
         self.curriculum = spec.curriculum
@@ -102,7 +102,6 @@ class _Worker:
             self.generator, self.data_rng, self.online, self._make_agent)
         self.collector.deferred = []
         self.buffer = RolloutBuffer(cfg.num_steps, spec.num_sims, cfg.policy.window, action_dim=cfg.policy.action_dim)
-        self.cfg = cfg
 
     def _make_agent(self):
         uses_world_model = self.collector.uses_world_model()
