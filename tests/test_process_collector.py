@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
+from pathlib import Path
 
 import pytest
 import torch
@@ -89,3 +90,38 @@ def test_swingrl_train_says_a_worker_s_failure_in_one_line(tmp_path, monkeypatch
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "collector worker 1 failed: ValueError: bad" in err and "--resume" in err
     assert (cfg.out / train.COLLECTOR_ERROR_FILE).read_text().startswith("Traceback")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after", ["while the workers import", "while they collect"])
+def test_ctrl_c_of_swingrl_train_stops_the_workers_without_a_traceback(tmp_path, after):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the workers ignore it from their start,
+    the main process says one line and exits 130, and no worker outlives it."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    # Python leaves SIGINT ignored when it starts ignored (as under a shell's `&`): the handler a terminal gives
+    wrapper = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+               "sys.argv = ['swingrl', *sys.argv[1:]]; runpy.run_module('swingrl.cli', run_name='__main__')")
+    command = [sys.executable, "-c", wrapper, "train", "--method", "swingrl", "--workers", "2", "--num-envs", "4",
+               "--num-steps", "8", "--validate-every", "0", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # until the workers exist, or until the run is under way
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        if len(children) >= 3 and (after == "while the workers import" or (out / "tensorboard").exists()):
+            break  # both workers and multiprocessing's resource tracker
+        time.sleep(0.05)
+    time.sleep(0.5 if after == "while the workers import" else 3.0)  # the workers import for seconds
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "swingrl train: interrupted" in err
+    deadline = time.time() + 15
+    while any(Path(f"/proc/{c}").exists() for c in children) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not [c for c in children if Path(f"/proc/{c}").exists()], "a worker outlived the run"

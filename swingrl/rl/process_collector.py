@@ -25,6 +25,7 @@ process stops them) and exit when the main process does.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import signal
 import time
@@ -69,20 +70,21 @@ def _torch(state: dict) -> dict:
 @dataclass(frozen=True)
 class WorkerSpec:
     """What a worker builds its share from: the run's config (after the trainer's own changes to it), the
-    schedule, its index and simulations, its MuJoCo threads, and the world model's parts (None without one)."""
+    schedule, its index and simulations, its MuJoCo threads. Small: the process start writes it to the worker's
+    pipe, and a write larger than the pipe would wait for the worker's imports (the weights follow it)."""
 
     cfg: object  # rl.train.TrainConfig (not imported: train imports this module)
     curriculum: Curriculum
     index: int
     num_sims: int
     threads: int
-    world_model: dict | None
 
 
 class _Worker:
     """A worker process's share: its own collector, networks, generator, episode seeds and world-model copy."""
 
-    def __init__(self, spec: WorkerSpec):
+    def __init__(self, spec: WorkerSpec, world_model: dict | None):
+        """``world_model``: the online world model's parts (None without one)."""
         self.cfg = cfg = spec.cfg
         torch.set_num_threads(1)
         self.method = METHODS[cfg.method]
@@ -92,8 +94,8 @@ class _Worker:
         self.generator = torch.Generator().manual_seed(int(np.random.default_rng(streams).integers(2**62)))
         self.data_rng = np.random.default_rng([*streams, 1])  # its episode sets' seeds
         self.online = None
-        if spec.world_model is not None:
-            parts = spec.world_model
+        if world_model is not None:
+            parts = world_model
             model = WorldModel.from_parts(parts["config"], parts["normalisation"], _torch(parts["weights"]))
             model.weights_version = parts["version"]
             self.online = OnlineWorldModel(model, cfg.world_model, spec.num_sims, self.data_rng)  # recording only
@@ -157,9 +159,9 @@ class _Worker:
 
 def _serve(conn, spec: WorkerSpec) -> None:
     """A worker process: build the share, then answer the main process's calls until it closes."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle (ignored since the start)
     try:
-        worker = _Worker(spec)
+        worker = _Worker(spec, conn.recv())
     except BaseException as err:  # noqa: BLE001 — reported to the main process, which raises it
         conn.send(("error", f"{type(err).__name__}: {err}", traceback.format_exc()))
         return
@@ -177,6 +179,18 @@ def _serve(conn, spec: WorkerSpec) -> None:
             conn.send(("error", f"{type(err).__name__}: {err}", traceback.format_exc()))
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while a worker process is started: an ignored signal stays ignored through the exec, so the
+    worker ignores a Ctrl-C from its first instruction, through the seconds it spends importing, until ``_serve``
+    ignores it for good. (A Ctrl-C in the few milliseconds of the start itself is lost: press it again.)"""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class _Handle:
     """The main process's end of one worker."""
 
@@ -185,12 +199,16 @@ class _Handle:
         self.conn, child = context.Pipe()
         self.process = context.Process(target=_serve, args=(child, spec), name=f"swingrl-collector-{spec.index}",
                                        daemon=True)
-        self.process.start()
+        with _sigint_ignored():
+            self.process.start()
         child.close()  # only the worker holds its end now: its death is an EOF here
 
     def call(self, name: str, *args) -> None:
+        self.call_raw((name, args))
+
+    def call_raw(self, message) -> None:
         try:
-            self.conn.send((name, args))
+            self.conn.send(message)
         except (BrokenPipeError, OSError):
             raise self._died() from None
 
@@ -244,8 +262,10 @@ class ProcessCollector:
         self._workers: list[_Handle] = []
         try:
             for index, (a, b) in enumerate(zip(bounds, bounds[1:])):
-                spec = WorkerSpec(cfg, curriculum, index, b - a, max(1, cfg.threads // workers), world_model)
+                spec = WorkerSpec(cfg, curriculum, index, b - a, max(1, cfg.threads // workers))
                 self._workers.append(_Handle(context, spec, slice(a, b)))
+            for worker in self._workers:  # once all have started: each read waits for that worker's imports
+                worker.call_raw(world_model)
             for worker in self._workers:
                 worker.reply()  # built
         except BaseException:

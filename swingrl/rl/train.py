@@ -597,8 +597,10 @@ def main(cfg: TrainConfig) -> int:
               file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"\nswingrl train: interrupted; rerun with --resume to continue from {cfg.out / CHECKPOINT_DIR}",
-              file=sys.stderr)
+        resume_from = Path(cfg.out) / CHECKPOINT_DIR
+        then = (f"rerun with --resume to continue from {resume_from}" if resume_from.exists() else
+                "it stopped before its first checkpoint, so a rerun starts afresh (remove what it wrote in --out first)")
+        print(f"\nswingrl train: interrupted; {then}", file=sys.stderr)
         return 130
     print(f"policy written to {path}")
     return 0
