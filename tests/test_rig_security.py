@@ -345,8 +345,13 @@ def test_the_camera_role_reads_the_rig_s_images_and_may_only_give_the_controller
         rig.wait_for_receiver("image", timeout=20)
         camera.wait_for_receiver("camera", timeout=20)
         rig.send_payload("image", encode_image(0, 1.0, np.zeros((8, 8), np.uint8)))
-        rig.send(WITNESS)
-        at_camera.until(lambda kind, payload: kind == "proprio", timeout=10)
+        for _ in range(50):  # the controller's match of proprio may come before the camera's: send until it has one
+            rig.send(WITNESS)
+            try:
+                at_camera.until(lambda kind, payload: kind == "proprio", timeout=0.2)
+                break
+            except TimeoutError:
+                continue
         at_camera.drain()
         assert {kind for kind, _ in at_camera.got} == {"image", "proprio"}
         assert "proprio" in {kind for kind, _ in at_controller.drain()}  # the rig's own, before the attack
