@@ -31,7 +31,7 @@ import signal
 import time
 import traceback
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -44,6 +44,7 @@ from swingrl.rl.curriculum import Curriculum
 from swingrl.rl.online_world_model import OnlineWorldModel
 from swingrl.rl.policy import Critic
 from swingrl.rl.storage import ROLLOUT_FIELDS, RolloutBuffer
+from swingrl.rl.validation import numpy_state, world_model_parts
 from swingrl.rl.world_model_network import WorldModel
 from swingrl.wm_data import RNG_STREAMS
 
@@ -57,10 +58,6 @@ class CollectorError(RuntimeError):
     def __init__(self, message: str, detail: str = ""):
         super().__init__(message)
         self.detail = detail
-
-
-def _numpy(state: dict) -> dict:
-    return {k: v.detach().cpu().numpy().copy() for k, v in state.items()}
 
 
 def _torch(state: dict) -> dict:
@@ -255,9 +252,7 @@ class ProcessCollector:
         bounds = np.linspace(0, cfg.num_envs, workers + 1).round().astype(int).tolist()
         world_model = None
         if online is not None:
-            model = online.model
-            world_model = {"config": asdict(model.config), "normalisation": asdict(model.normalisation),
-                           "weights": _numpy(model.state_dict()), "version": model.weights_version}
+            world_model = {**world_model_parts(online.model), "version": online.model.weights_version}
         context = multiprocessing.get_context("spawn")  # no fork of a process with MuJoCo's and torch's threads
         self._workers: list[_Handle] = []
         try:
@@ -279,9 +274,9 @@ class ProcessCollector:
         return self.curriculum.stage_index, self.curriculum.position_index
 
     def _weights(self) -> dict:
-        weights = {"actor": _numpy(self.actor.state_dict()), "critic": _numpy(self.critic.state_dict())}
+        weights = {"actor": numpy_state(self.actor.state_dict()), "critic": numpy_state(self.critic.state_dict())}
         if self.online is not None:
-            weights["world_model"] = _numpy(self.online.model.state_dict())
+            weights["world_model"] = numpy_state(self.online.model.state_dict())
             weights["world_model_version"] = self.online.model.weights_version
         return weights
 

@@ -57,11 +57,9 @@ class Snapshot:
         cfg = trainer.cfg
         wm = None
         if world_model:
-            model = trainer.world_model
-            wm = {"config": asdict(model.config), "normalisation": asdict(model.normalisation),
-                  "weights": _numpy(model.state_dict())}
+            wm = world_model_parts(trainer.world_model)
         return cls(trainer.total_steps, trainer.iteration, cfg.method, cfg.validation_level,
-                   cfg.validation_episodes, cfg.env, cfg.policy.to_dict(), _numpy(trainer.actor.state_dict()), wm)
+                   cfg.validation_episodes, cfg.env, cfg.policy.to_dict(), numpy_state(trainer.actor.state_dict()), wm)
 
     def state_dict(self) -> dict:
         """Plain data for a checkpoint: the fields, with the env config as a dict."""
@@ -72,8 +70,15 @@ class Snapshot:
         return cls(**{**state, "env": config_from_dict(EnvConfig, state["env"])})
 
 
-def _numpy(state: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
+def numpy_state(state: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
+    """A torch state dict as NumPy copies (for another process, or a checkpoint's plain data)."""
     return {k: v.detach().cpu().numpy().copy() for k, v in state.items()}
+
+
+def world_model_parts(model) -> dict:
+    """A world model as plain data: config, normalisation and weights (``WorldModel.from_parts`` rebuilds it)."""
+    return {"config": asdict(model.config), "normalisation": asdict(model.normalisation),
+            "weights": numpy_state(model.state_dict())}
 
 
 def validate(snapshot: Snapshot) -> dict:
